@@ -1,0 +1,396 @@
+//! Seeded synthetic scans of a mesh, with outliers whose labels are known.
+//!
+//! A line scanner is modelled as a fan of rays from a viewpoint, swept
+//! profile by profile, so that points come out in scan order as a real
+//! scanner delivers them. Each ray is cast against the mesh; the return gets
+//! range noise that grows with the incidence angle, and is lost beyond the
+//! maximum incidence or, near it, with rising probability. Outliers of three
+//! kinds are mixed in where a scanner produces them:
+//!
+//! - *air*: dust or a reflection in the beam, somewhere between scanner and
+//!   surface;
+//! - *near*: mixed pixels and multipath, a few point spacings off the surface;
+//! - *far*: stray returns anywhere in the part's bounding box;
+//! - *dust clusters*: a handful of returns from one dust particle, clustered
+//!   within about a point spacing, in the beam.
+//!
+//! Everything is derived from the seed, per profile, so the result does not
+//! depend on how many threads ran it.
+//!
+//! ```
+//! use mobiscan_processing::mesh::TriangleMesh;
+//! use mobiscan_processing::synth::{scan_mesh, ScanConfig};
+//! let plate = TriangleMesh::try_new(
+//!     vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]],
+//!     vec![[0, 1, 2], [0, 2, 3]],
+//! )?;
+//! let scan = scan_mesh(&plate, &ScanConfig { target_points: 5_000, ..ScanConfig::default() }, 1)?;
+//! assert!(scan.points.len() > 1_000);
+//! assert_eq!(scan.points.len(), scan.labels.len());
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+
+use crate::mesh::{MeshError, MeshQuery, TriangleMesh, cross, dot, norm, sub};
+
+/// What a synthetic point is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Label {
+    /// A return from the surface (with noise).
+    Surface,
+    /// Dust or a reflection in the beam.
+    Air,
+    /// A few spacings off the surface.
+    Near,
+    /// Anywhere in the bounding box.
+    Far,
+    /// One of a small cluster of returns from a dust particle.
+    Dust,
+}
+
+impl Label {
+    /// Whether the point is an outlier.
+    pub fn is_outlier(self) -> bool {
+        self != Self::Surface
+    }
+}
+
+/// Scanner and outlier model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanConfig {
+    /// About how many surface points to produce (sets the point spacing).
+    pub target_points: usize,
+    /// Number of viewpoints, spread evenly around the part.
+    pub views: usize,
+    /// Distance of the scanner from the part's centre, in bounding radii.
+    pub standoff_radii: f64,
+    /// Range noise σ as a fraction of the point spacing.
+    pub noise_spacings: f64,
+    /// Returns beyond this incidence angle (degrees) are lost.
+    pub max_incidence_deg: f64,
+    /// Chance of losing a return at the maximum incidence (rising as the
+    /// fourth power of the angle's share of it).
+    pub dropout_at_max: f64,
+    /// Isolated outliers per surface point (shared among air, near, far as
+    /// 40 %, 20 %, 40 %).
+    pub isolated_rate: f64,
+    /// Dust-cluster points per surface point.
+    pub dust_rate: f64,
+    /// Points per dust cluster (inclusive range).
+    pub dust_cluster_size: (usize, usize),
+}
+
+impl Default for ScanConfig {
+    fn default() -> Self {
+        Self {
+            target_points: 200_000,
+            views: 14,
+            standoff_radii: 2.5,
+            noise_spacings: 0.15,
+            max_incidence_deg: 75.0,
+            dropout_at_max: 0.6,
+            isolated_rate: 0.01,
+            dust_rate: 0.01,
+            dust_cluster_size: (3, 8),
+        }
+    }
+}
+
+/// A synthetic scan.
+#[derive(Debug, Clone, Default)]
+pub struct SyntheticScan {
+    /// Points in scan order.
+    pub points: Vec<[f32; 3]>,
+    /// What each point is.
+    pub labels: Vec<Label>,
+    /// The point spacing used.
+    pub spacing: f64,
+    /// The range-noise σ used.
+    pub noise_sigma: f64,
+}
+
+impl SyntheticScan {
+    /// Whether each point is an outlier.
+    pub fn outlier_mask(&self) -> Vec<bool> {
+        self.labels.iter().map(|l| l.is_outlier()).collect()
+    }
+}
+
+/// Scans `mesh` from `config.views` viewpoints.
+///
+/// # Errors
+/// When the mesh has no triangles.
+pub fn scan_mesh(
+    mesh: &TriangleMesh,
+    config: &ScanConfig,
+    seed: u64,
+) -> Result<SyntheticScan, MeshError> {
+    let query = mesh.to_query()?;
+    let (lo, hi) = mesh.bounds();
+    let center = [
+        0.5 * (lo[0] + hi[0]),
+        0.5 * (lo[1] + hi[1]),
+        0.5 * (lo[2] + hi[2]),
+    ];
+    let radius = 0.5 * norm(sub(hi, lo));
+    // Each surface element is seen by about two views on average.
+    #[allow(clippy::cast_precision_loss)]
+    let spacing = (2.0 * mesh.area() / config.target_points.max(1) as f64).sqrt();
+    let noise_sigma = config.noise_spacings * spacing;
+    let distance = config.standoff_radii * radius;
+    let half_angle = (1.05 * radius / distance).atan();
+    let step = spacing / distance;
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    let rays_per_axis = ((2.0 * half_angle.tan() / step).ceil() as usize).max(2);
+    let views = fibonacci_sphere(config.views.max(1));
+    let model = Model {
+        query: &query,
+        config,
+        center,
+        radius,
+        spacing,
+        noise_sigma,
+        lo,
+        hi,
+    };
+    let mut scan = SyntheticScan {
+        spacing,
+        noise_sigma,
+        ..SyntheticScan::default()
+    };
+    for (v, dir) in views.iter().enumerate() {
+        let origin = [
+            center[0] + distance * dir[0],
+            center[1] + distance * dir[1],
+            center[2] + distance * dir[2],
+        ];
+        let forward = dir.map(|c| -c);
+        let (u, w) = basis(forward);
+        let profiles: Vec<Vec<([f32; 3], Label)>> = (0..rays_per_axis)
+            .into_par_iter()
+            .map(|profile| {
+                let mut rng = ChaCha8Rng::seed_from_u64(mix(seed, v as u64, profile as u64));
+                #[allow(clippy::cast_precision_loss)]
+                let b =
+                    (profile as f64 / (rays_per_axis - 1) as f64 * 2.0 - 1.0) * half_angle.tan();
+                let mut out = Vec::new();
+                for j in 0..rays_per_axis {
+                    #[allow(clippy::cast_precision_loss)]
+                    let a = (j as f64 / (rays_per_axis - 1) as f64 * 2.0 - 1.0) * half_angle.tan();
+                    let ray = [
+                        forward[0] + a * u[0] + b * w[0],
+                        forward[1] + a * u[1] + b * w[1],
+                        forward[2] + a * u[2] + b * w[2],
+                    ];
+                    let len = norm(ray);
+                    model.shoot(origin, ray.map(|c| c / len), &mut rng, &mut out);
+                }
+                out
+            })
+            .collect();
+        for (p, label) in profiles.into_iter().flatten() {
+            scan.points.push(p);
+            scan.labels.push(label);
+        }
+    }
+    Ok(scan)
+}
+
+struct Model<'a> {
+    query: &'a MeshQuery,
+    config: &'a ScanConfig,
+    center: [f64; 3],
+    radius: f64,
+    spacing: f64,
+    noise_sigma: f64,
+    lo: [f64; 3],
+    hi: [f64; 3],
+}
+
+impl Model<'_> {
+    fn shoot(
+        &self,
+        origin: [f64; 3],
+        dir: [f64; 3],
+        rng: &mut ChaCha8Rng,
+        out: &mut Vec<([f32; 3], Label)>,
+    ) {
+        let reach = norm(sub(self.center, origin)) + 2.0 * self.radius;
+        let Some(hit) = self.query.cast_ray(origin, dir, reach) else {
+            return;
+        };
+        let cos_incidence = dot(hit.normal, dir).abs().clamp(0.0, 1.0);
+        let incidence = cos_incidence.acos().to_degrees();
+        if incidence > self.config.max_incidence_deg {
+            return;
+        }
+        let share = incidence / self.config.max_incidence_deg;
+        if rng.random::<f64>() < self.config.dropout_at_max * share.powi(4) {
+            return;
+        }
+        let at = |t: f64| {
+            [
+                origin[0] + t * dir[0],
+                origin[1] + t * dir[1],
+                origin[2] + t * dir[2],
+            ]
+        };
+        let sigma = self.noise_sigma / cos_incidence.max(0.3);
+        let noise = Normal::new(0.0, sigma).map_or(0.0, |n| n.sample(rng));
+        out.push((to_f32(at(hit.distance + noise)), Label::Surface));
+        let cfg = self.config;
+        if rng.random::<f64>() < cfg.isolated_rate {
+            let kind = rng.random::<f64>();
+            if kind < 0.4 {
+                let t = hit.distance * rng.random_range(0.3..0.97);
+                out.push((to_f32(at(t)), Label::Air));
+            } else if kind < 0.6 {
+                let offset = self.spacing
+                    * rng.random_range(3.0..10.0)
+                    * if rng.random::<bool>() { 1.0 } else { -1.0 };
+                let p = at(hit.distance);
+                let n = hit.normal;
+                out.push((
+                    to_f32([
+                        p[0] + offset * n[0],
+                        p[1] + offset * n[1],
+                        p[2] + offset * n[2],
+                    ]),
+                    Label::Near,
+                ));
+            } else {
+                let pad = 0.2 * self.radius;
+                let p = [0, 1, 2].map(|a| rng.random_range(self.lo[a] - pad..self.hi[a] + pad));
+                out.push((to_f32(p), Label::Far));
+            }
+        }
+        #[allow(clippy::cast_precision_loss)]
+        let mean_cluster = (cfg.dust_cluster_size.0 + cfg.dust_cluster_size.1) as f64 / 2.0;
+        if rng.random::<f64>() < cfg.dust_rate / mean_cluster {
+            let t = hit.distance * rng.random_range(0.3..0.95);
+            let c = at(t);
+            let size = rng.random_range(
+                cfg.dust_cluster_size.0..=cfg.dust_cluster_size.1.max(cfg.dust_cluster_size.0),
+            );
+            let spread = Normal::new(0.0, self.spacing).ok();
+            for _ in 0..size {
+                let jitter = [0, 1, 2].map(|_| spread.map_or(0.0, |s| s.sample(rng)));
+                out.push((
+                    to_f32([c[0] + jitter[0], c[1] + jitter[1], c[2] + jitter[2]]),
+                    Label::Dust,
+                ));
+            }
+        }
+    }
+}
+
+#[allow(clippy::cast_possible_truncation)]
+fn to_f32(p: [f64; 3]) -> [f32; 3] {
+    p.map(|c| c as f32)
+}
+
+/// `n` unit vectors spread evenly over the sphere.
+pub fn fibonacci_sphere(n: usize) -> Vec<[f64; 3]> {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..n)
+        .map(|i| {
+            #[allow(clippy::cast_precision_loss)]
+            let (i, n) = (i as f64, n as f64);
+            let z = 1.0 - 2.0 * (i + 0.5) / n;
+            let r = (1.0 - z * z).sqrt();
+            let theta = golden * i;
+            [r * theta.cos(), r * theta.sin(), z]
+        })
+        .collect()
+}
+
+/// Two unit vectors completing `forward` to an orthonormal basis.
+fn basis(forward: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+    let helper = if forward[2].abs() < 0.9 {
+        [0.0, 0.0, 1.0]
+    } else {
+        [1.0, 0.0, 0.0]
+    };
+    let u = cross(forward, helper);
+    let lu = norm(u);
+    let u = u.map(|c| c / lu);
+    let w = cross(forward, u);
+    (u, w)
+}
+
+/// A seed for one profile of one view (SplitMix64 of the inputs).
+fn mix(seed: u64, view: u64, profile: u64) -> u64 {
+    let mut z = seed
+        ^ view.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ profile.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cube() -> TriangleMesh {
+        let v = vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [1.0, 0.0, 1.0],
+            [1.0, 1.0, 1.0],
+            [0.0, 1.0, 1.0],
+        ];
+        let t = vec![
+            [0, 2, 1],
+            [0, 3, 2],
+            [4, 5, 6],
+            [4, 6, 7],
+            [0, 1, 5],
+            [0, 5, 4],
+            [1, 2, 6],
+            [1, 6, 5],
+            [2, 3, 7],
+            [2, 7, 6],
+            [3, 0, 4],
+            [3, 4, 7],
+        ];
+        TriangleMesh::try_new(v, t).unwrap()
+    }
+
+    #[test]
+    fn same_seed_same_scan_and_labels_are_sane() {
+        let config = ScanConfig {
+            target_points: 20_000,
+            ..ScanConfig::default()
+        };
+        let a = scan_mesh(&cube(), &config, 42).unwrap();
+        let b = scan_mesh(&cube(), &config, 42).unwrap();
+        assert_eq!(a.points, b.points);
+        let surface: Vec<&[f32; 3]> = a
+            .points
+            .iter()
+            .zip(&a.labels)
+            .filter(|(_, l)| **l == Label::Surface)
+            .map(|(p, _)| p)
+            .collect();
+        assert!(surface.len() > 10_000, "{}", surface.len());
+        // Surface points lie on the cube's faces within a few noise sigmas.
+        let tol = 8.0 * a.noise_sigma / 0.3;
+        for p in surface {
+            let d = p
+                .iter()
+                .map(|&c| f64::from(c).abs().min((f64::from(c) - 1.0).abs()))
+                .fold(f64::INFINITY, f64::min);
+            assert!(d < tol, "{p:?} is {d} from the surface");
+        }
+        let outliers = a.labels.iter().filter(|l| l.is_outlier()).count();
+        assert!(outliers > 100);
+    }
+}

@@ -1,0 +1,1 @@
+//! mobiscan's deterministic control process (filled in by the rt-control issue).

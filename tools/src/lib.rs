@@ -1,0 +1,2 @@
+//! mobiscan's tools: benchmarks, data generators, and (later) the hardware
+//! simulator and the end-to-end demo.
