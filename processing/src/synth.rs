@@ -137,9 +137,10 @@ pub fn scan_mesh(
         0.5 * (lo[2] + hi[2]),
     ];
     let radius = 0.5 * norm(sub(hi, lo));
-    // Each surface element is seen by about two views on average.
+    // With the default views each surface element is seen about 3.2 times
+    // (measured), so that many points per spacing² of area.
     #[allow(clippy::cast_precision_loss)]
-    let spacing = (2.0 * mesh.area() / config.target_points.max(1) as f64).sqrt();
+    let spacing = (3.2 * mesh.area() / config.target_points.max(1) as f64).sqrt();
     let noise_sigma = config.noise_spacings * spacing;
     let distance = config.standoff_radii * radius;
     let half_angle = (1.05 * radius / distance).atan();

@@ -126,9 +126,19 @@ pub fn statistical_outlier_removal<S: Real>(
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<SorOutcome, SorError> {
     validate(points.len(), params)?;
+    let started = std::time::Instant::now();
     let search = NeighbourSearch::build(points)?;
+    let built = started.elapsed();
     let mean_distances = mean_neighbour_distances(&search, params.k, params.mode, progress)?;
-    Ok(classify(mean_distances, params))
+    let searched = started.elapsed();
+    let outcome = classify(mean_distances, params);
+    tracing::debug!(
+        build_s = built.as_secs_f64(),
+        search_s = (searched - built).as_secs_f64(),
+        classify_s = (started.elapsed() - searched).as_secs_f64(),
+        "sor stages"
+    );
+    Ok(outcome)
 }
 
 /// Checks parameters against a cloud of `points` points.

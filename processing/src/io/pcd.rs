@@ -639,7 +639,7 @@ mod tests {
     #[test]
     fn literal_stream_decompresses_to_its_input() {
         let raw: Vec<u8> = (0..1000u32)
-            .map(|i| (i * 2_654_435_761u32 >> 24) as u8)
+            .map(|i| (i.wrapping_mul(2_654_435_761u32) >> 24) as u8)
             .collect();
         let packed = literal_lzf(&raw);
         assert_eq!(lzf::decompress(&packed, raw.len()).unwrap(), raw);

@@ -1,25 +1,28 @@
-//! Morton (Z-order) keys: 21 bits per axis interleaved into a `u64`.
+//! Morton (Z-order) keys: 21 bits per axis interleaved into a `u64`, and the
+//! implicit octree they define.
 //!
 //! Sorting points by their Morton key lays out every octree cell as one
-//! contiguous run, which is what makes block-wise neighbour search cache
-//! friendly: the points of a block, and most of their neighbours, sit next to
-//! each other in memory.
+//! contiguous run of the sorted array, at every level: the cell of level `l`
+//! holding a point is named by the key's top `3·l` bits (its *prefix*). So
+//! the sorted keys *are* an octree, with no pointers: a cell's points are
+//! found by two binary searches, its children by splitting its run.
 //!
 //! ```
-//! use mobiscan_processing::spatial::morton::{MortonFrame, octree_blocks};
+//! use mobiscan_processing::spatial::morton::{MortonFrame, octree_leaves};
 //! let points = [[0.0f32, 0.0, 0.0], [1.0, 1.0, 1.0], [0.1, 0.0, 0.0]];
 //! let frame = MortonFrame::fit(&points).unwrap();
 //! let (keys, order) = frame.sorted_keys(&points);
 //! assert_eq!(order, vec![0, 2, 1]);
-//! let blocks = octree_blocks(&keys, 2);
-//! assert_eq!(blocks.iter().map(|b| b.len()).sum::<usize>(), 3);
+//! let leaves = octree_leaves(&keys, 2);
+//! assert_eq!(leaves.iter().map(|c| c.len()).sum::<usize>(), 3);
 //! ```
 
 use rayon::prelude::*;
 
-/// Bits per axis in a key.
+/// Bits per axis in a key; also the depth of the finest octree level.
 pub const BITS_PER_AXIS: u32 = 21;
-const CELLS_PER_AXIS: f64 = ((1u64 << BITS_PER_AXIS) - 1) as f64;
+/// Cells per axis at the finest level.
+pub const CELLS_PER_AXIS: u64 = 1 << BITS_PER_AXIS;
 
 /// The cube a set of points is quantised into.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,28 +45,45 @@ impl MortonFrame {
             }
         }
         let extent = (0..3).map(|a| high[a] - low[a]).fold(0.0, f64::max);
-        let cells_per_unit = if extent > 0.0 {
-            CELLS_PER_AXIS / extent
-        } else {
-            1.0
-        };
+        #[allow(clippy::cast_precision_loss)]
+        let cells = (CELLS_PER_AXIS - 1) as f64;
+        let cells_per_unit = if extent > 0.0 { cells / extent } else { 1.0 };
         Some(Self {
             low,
             cells_per_unit,
         })
     }
 
+    /// The low corner of the cube.
+    pub fn low(&self) -> [f64; 3] {
+        self.low
+    }
+
+    /// The side of a finest-level cell, in coordinate units.
+    pub fn quantum(&self) -> f64 {
+        1.0 / self.cells_per_unit
+    }
+
+    /// The finest-level cell coordinates of a point.
+    #[inline]
+    pub fn cell<S: Copy + Into<f64>>(&self, p: &[S; 3]) -> [u64; 3] {
+        [0, 1, 2].map(|axis| {
+            let v = (p[axis].into() - self.low[axis]) * self.cells_per_unit;
+            // Clamp: rounding may push the far corner one cell out.
+            #[allow(
+                clippy::cast_possible_truncation,
+                clippy::cast_sign_loss,
+                clippy::cast_precision_loss
+            )]
+            let c = v.clamp(0.0, (CELLS_PER_AXIS - 1) as f64) as u64;
+            c
+        })
+    }
+
     /// The key of one point.
     #[inline]
     pub fn key<S: Copy + Into<f64>>(&self, p: &[S; 3]) -> u64 {
-        let cell = |axis: usize| {
-            let v = (p[axis].into() - self.low[axis]) * self.cells_per_unit;
-            // Clamp: rounding may push the far corner one cell out.
-            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-            let c = v.clamp(0.0, CELLS_PER_AXIS) as u64;
-            c
-        };
-        spread(cell(0)) | spread(cell(1)) << 1 | spread(cell(2)) << 2
+        interleave(self.cell(p))
     }
 
     /// Keys in ascending order and, beside them, the index of the point each
@@ -86,6 +106,37 @@ impl MortonFrame {
         let order = keyed.par_iter().map(|k| k.1).collect();
         (keys, order)
     }
+
+    /// The box of an octree cell, in coordinate units, widened by one
+    /// quantum on every side (so that rounding in [`MortonFrame::cell`]
+    /// never puts a point outside its cell's box).
+    pub fn cell_box(&self, level: u32, coords: [u64; 3]) -> ([f64; 3], [f64; 3]) {
+        let side = cell_side(level);
+        let q = self.quantum();
+        #[allow(clippy::cast_precision_loss)]
+        let lo = [0, 1, 2].map(|a| self.low[a] + (coords[a] * side) as f64 * q - q);
+        #[allow(clippy::cast_precision_loss)]
+        let hi = [0, 1, 2].map(|a| lo[a] + (side as f64 + 2.0) * q);
+        (lo, hi)
+    }
+}
+
+/// Cells per axis of one cell at `level`, counted in finest-level cells.
+#[inline]
+pub fn cell_side(level: u32) -> u64 {
+    1 << (BITS_PER_AXIS - level.min(BITS_PER_AXIS))
+}
+
+/// Interleaves three 21-bit coordinates into a key (x in bit 0).
+#[inline]
+pub fn interleave(c: [u64; 3]) -> u64 {
+    spread(c[0]) | spread(c[1]) << 1 | spread(c[2]) << 2
+}
+
+/// The three coordinates interleaved in `key`.
+#[inline]
+pub fn deinterleave(key: u64) -> [u64; 3] {
+    [compact(key), compact(key >> 1), compact(key >> 2)]
 }
 
 /// Spreads the low 21 bits of `x` so that two zero bits follow each.
@@ -100,43 +151,103 @@ fn spread(mut x: u64) -> u64 {
     x
 }
 
+/// Inverse of [`spread`].
+#[inline]
+fn compact(mut x: u64) -> u64 {
+    x &= 0x1249_2492_4924_9249;
+    x = (x ^ (x >> 2)) & 0x10c3_0c30_c30c_30c3;
+    x = (x ^ (x >> 4)) & 0x100f_00f0_0f00_f00f;
+    x = (x ^ (x >> 8)) & 0x001f_0000_ff00_00ff;
+    x = (x ^ (x >> 16)) & 0x001f_0000_0000_ffff;
+    x = (x ^ (x >> 32)) & 0x1f_ffff;
+    x
+}
+
+/// One cell of the implicit octree: its level, its coordinates at that
+/// level, and the run of sorted positions it holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OctreeCell {
+    /// Depth (0 = the whole cube, [`BITS_PER_AXIS`] = finest).
+    pub level: u32,
+    /// Cell coordinates at this level.
+    pub coords: [u64; 3],
+    /// First sorted position.
+    pub start: usize,
+    /// One past the last sorted position.
+    pub end: usize,
+}
+
+impl OctreeCell {
+    /// Points in the cell.
+    pub fn len(&self) -> usize {
+        self.end - self.start
+    }
+
+    /// Whether the cell holds no points.
+    pub fn is_empty(&self) -> bool {
+        self.end == self.start
+    }
+}
+
+/// The key range `[low, high)` of the cell at `level` with `coords`.
+#[inline]
+pub fn key_range(level: u32, coords: [u64; 3]) -> (u64, u64) {
+    let shift = 3 * (BITS_PER_AXIS - level.min(BITS_PER_AXIS));
+    let prefix = interleave(coords);
+    // Level 0 covers everything; shifting 63 bits is fine in u64.
+    let low = prefix << shift;
+    let high = (prefix + 1) << shift;
+    (low, high)
+}
+
+/// Sorted positions of the points in a cell, found by binary search in
+/// `keys` (which must be sorted).
+#[inline]
+pub fn cell_run(keys: &[u64], level: u32, coords: [u64; 3]) -> (usize, usize) {
+    let (low, high) = key_range(level, coords);
+    let start = keys.partition_point(|&k| k < low);
+    let end = start + keys[start..].partition_point(|&k| k < high);
+    (start, end)
+}
+
 /// Splits sorted `keys` into the leaves of an octree with at most
 /// `max_points` points each (cells at the finest level may hold more when
-/// points coincide). Each block is a range of positions in the sorted order.
-pub fn octree_blocks(keys: &[u64], max_points: usize) -> Vec<std::ops::Range<usize>> {
-    let mut blocks = Vec::with_capacity(keys.len() / max_points.max(1) * 2 + 1);
-    let top_shift = 3 * (BITS_PER_AXIS as i32 - 1);
-    split(
-        keys,
-        0,
-        keys.len(),
-        top_shift,
-        max_points.max(1),
-        &mut blocks,
-    );
-    blocks
+/// points coincide). Leaves come in key order and tile `0..keys.len()`.
+pub fn octree_leaves(keys: &[u64], max_points: usize) -> Vec<OctreeCell> {
+    let mut leaves = Vec::with_capacity(keys.len() / max_points.max(1) * 2 + 1);
+    if !keys.is_empty() {
+        split(keys, 0, keys.len(), 0, max_points.max(1), &mut leaves);
+    }
+    leaves
 }
 
 fn split(
     keys: &[u64],
     start: usize,
     end: usize,
-    shift: i32,
+    level: u32,
     max_points: usize,
-    out: &mut Vec<std::ops::Range<usize>>,
+    out: &mut Vec<OctreeCell>,
 ) {
-    if end <= start {
+    if end - start <= max_points || level == BITS_PER_AXIS {
+        let shift = 3 * (BITS_PER_AXIS - level);
+        let prefix = if shift >= 64 { 0 } else { keys[start] >> shift };
+        out.push(OctreeCell {
+            level,
+            coords: deinterleave(prefix),
+            start,
+            end,
+        });
         return;
     }
-    if end - start <= max_points || shift < 0 {
-        out.push(start..end);
-        return;
-    }
+    let child_shift = 3 * (BITS_PER_AXIS - level - 1);
     let mut child_start = start;
     for digit in 0..8u64 {
-        let child_end =
-            child_start + keys[child_start..end].partition_point(|&k| (k >> shift) & 7 <= digit);
-        split(keys, child_start, child_end, shift - 3, max_points, out);
+        let child_end = child_start
+            + keys[child_start..end].partition_point(|&k| (k >> child_shift) & 7 <= digit);
+        if child_end > child_start {
+            split(keys, child_start, child_end, level + 1, max_points, out);
+        }
         child_start = child_end;
     }
 }
@@ -146,15 +257,17 @@ mod tests {
     use super::*;
 
     #[test]
-    fn spread_interleaves_bits() {
-        assert_eq!(spread(0b1), 0b1);
-        assert_eq!(spread(0b11), 0b1001);
-        assert_eq!(spread(0x1f_ffff).count_ones(), 21);
+    fn spread_and_compact_are_inverse() {
+        for x in [0u64, 1, 2, 3, 12345, 0x1f_ffff] {
+            assert_eq!(compact(spread(x)), x);
+        }
+        let c = [7, 1_000_000, 0x1f_ffff];
+        assert_eq!(deinterleave(interleave(c)), c);
     }
 
     #[test]
-    fn blocks_cover_every_point_once_and_respect_the_cap() {
-        let points: Vec<[f32; 3]> = (0..1000)
+    fn leaves_tile_the_order_and_hold_their_points() {
+        let points: Vec<[f32; 3]> = (0..2000)
             .map(|i| {
                 let t = i as f32 * 0.37;
                 [t.sin(), t.cos(), (t * 0.1).sin()]
@@ -165,15 +278,28 @@ mod tests {
         assert!(keys.windows(2).all(|w| w[0] <= w[1]));
         let mut seen = order.clone();
         seen.sort_unstable();
-        assert_eq!(seen, (0..1000).collect::<Vec<u32>>());
-        let blocks = octree_blocks(&keys, 16);
+        assert_eq!(seen, (0..2000).collect::<Vec<u32>>());
+        let leaves = octree_leaves(&keys, 16);
         let mut next = 0;
-        for block in &blocks {
-            assert_eq!(block.start, next);
-            assert!(block.len() <= 16);
-            next = block.end;
+        for leaf in &leaves {
+            assert_eq!(leaf.start, next);
+            assert!(leaf.len() <= 16);
+            // The binary search finds the same run, and the box holds the points.
+            assert_eq!(
+                cell_run(&keys, leaf.level, leaf.coords),
+                (leaf.start, leaf.end)
+            );
+            let (lo, hi) = frame.cell_box(leaf.level, leaf.coords);
+            for pos in leaf.start..leaf.end {
+                let p = points[order[pos] as usize];
+                for a in 0..3 {
+                    let v = f64::from(p[a]);
+                    assert!(v >= lo[a] && v <= hi[a], "{v} outside {}..{}", lo[a], hi[a]);
+                }
+            }
+            next = leaf.end;
         }
-        assert_eq!(next, 1000);
+        assert_eq!(next, 2000);
     }
 
     #[test]
@@ -181,7 +307,9 @@ mod tests {
         let points = vec![[1.0f64, 2.0, 3.0]; 50];
         let frame = MortonFrame::fit(&points).unwrap();
         let (keys, _) = frame.sorted_keys(&points);
-        let blocks = octree_blocks(&keys, 8);
-        assert_eq!(blocks, vec![0..50]);
+        let leaves = octree_leaves(&keys, 8);
+        assert_eq!(leaves.len(), 1);
+        assert_eq!(leaves[0].level, BITS_PER_AXIS);
+        assert_eq!(leaves[0].len(), 50);
     }
 }
