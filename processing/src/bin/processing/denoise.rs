@@ -1,35 +1,19 @@
-//! `processing`: the command-line front of mobiscan's processing side.
+//! `processing denoise IN OUT`: Statistical Outlier Removal.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use clap::{Args, Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
+use clap::Args;
 use serde_json::json;
 
 use mobiscan_processing::denoise::{self, AutoSorConfig, SorMode, SorParams};
 use mobiscan_processing::io::{self, Encoding, ReadOptions, WriteOptions};
 
-#[derive(Parser, Debug)]
-#[command(
-    name = "processing",
-    version,
-    about = "mobiscan processing: denoise, register, fuse, inspect"
-)]
-struct Cli {
-    #[command(subcommand)]
-    command: Command,
-}
-
-#[derive(Subcommand, Debug)]
-enum Command {
-    /// Statistical Outlier Removal (paper §3.1).
-    Denoise(DenoiseArgs),
-}
+use crate::progress_bar;
 
 #[derive(Args, Debug)]
-struct DenoiseArgs {
+pub(crate) struct DenoiseArgs {
     /// Input cloud (.ply, .pcd, .xyz, .xyzn).
     input: PathBuf,
     /// Output cloud; its extension picks the format.
@@ -60,54 +44,7 @@ struct DenoiseArgs {
     threads: Option<usize>,
 }
 
-fn main() {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("MOBISCAN_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    let cli = Cli::parse();
-    let result = match cli.command {
-        Command::Denoise(args) => denoise_command(&args),
-    };
-    if let Err(error) = result {
-        // One line: the chain of causes, outermost first.
-        let chain: Vec<String> = error.chain().map(ToString::to_string).collect();
-        eprintln!("error: {}", dedupe(&chain).join(": "));
-        std::process::exit(1);
-    }
-}
-
-/// Drops causes already spelled out by the message before them.
-fn dedupe(chain: &[String]) -> Vec<String> {
-    let mut out: Vec<String> = Vec::new();
-    for message in chain {
-        if out
-            .last()
-            .is_none_or(|prev| !prev.contains(message.as_str()))
-        {
-            out.push(message.clone());
-        }
-    }
-    out
-}
-
-fn progress_bar(total: u64, enabled: bool, label: &str) -> ProgressBar {
-    if !enabled || total < 200_000 {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(total);
-    let style = ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} points ({eta})")
-        .map(|s| s.progress_chars("=> "))
-        .unwrap_or_else(|_| ProgressStyle::default_bar());
-    bar.set_style(style);
-    bar.set_prefix(label.to_string());
-    bar
-}
-
-fn denoise_command(args: &DenoiseArgs) -> Result<()> {
+pub(crate) fn run(args: &DenoiseArgs) -> Result<()> {
     if let Some(threads) = args.threads {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
