@@ -262,6 +262,11 @@ impl CloudBuilder {
         self.origin.get_or_insert([0.0; 3]);
     }
 
+    /// Uses `origin` (declared by the file) for every point.
+    pub(crate) fn set_origin(&mut self, origin: [f64; 3]) {
+        self.origin = Some(origin);
+    }
+
     /// The origin chosen so far (`None` before the first finite point).
     pub(crate) fn origin(&self) -> Option<[f64; 3]> {
         self.origin
@@ -270,6 +275,11 @@ impl CloudBuilder {
     /// Adds a point given in `f32` file coordinates (origin must be zero).
     #[inline]
     pub(crate) fn push_f32(&mut self, p: [f32; 3], normal: [f32; 3], intensity: f32) {
+        if self.origin.is_some_and(|o| o != [0.0; 3]) {
+            // The file declared an origin: store offsets from it.
+            self.push_f64(p.map(f64::from), normal, intensity);
+            return;
+        }
         if !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite()) {
             self.dropped_non_finite += 1;
             return;
@@ -372,6 +382,29 @@ pub(crate) fn origin_for(p: [f64; 3]) -> [f64; 3] {
     } else {
         [p[0].round(), p[1].round(), p[2].round()]
     }
+}
+
+/// The comment that records a cloud's local origin, so that mobiscan reads
+/// its own files back bit for bit (other readers see frame coordinates).
+pub(crate) const ORIGIN_TAG: &str = "mobiscan_origin";
+
+/// The comment body recording `cloud`'s origin, if it has one.
+pub(crate) fn origin_comment(cloud: &PointCloud) -> Option<String> {
+    let o = cloud.origin();
+    (o != [0.0; 3]).then(|| format!("{ORIGIN_TAG} {} {} {}", o[0], o[1], o[2]))
+}
+
+/// Parses the body of an origin comment (`mobiscan_origin x y z`).
+pub(crate) fn parse_origin_comment(text: &str) -> Option<[f64; 3]> {
+    let mut words = text.split_whitespace();
+    if words.next()? != ORIGIN_TAG {
+        return None;
+    }
+    let mut o = [0.0; 3];
+    for slot in &mut o {
+        *slot = words.next()?.parse::<f64>().ok().filter(|v| v.is_finite())?;
+    }
+    Some(o)
 }
 
 /// Writes a cloud's point `i` in frame coordinates as text, shortest form

@@ -29,6 +29,7 @@ impl Field {
 }
 
 struct Header {
+    origin: Option<[f64; 3]>,
     fields: Vec<Field>,
     width: u64,
     height: u64,
@@ -70,12 +71,19 @@ fn read_header<R: Read>(src: &mut Source<R>) -> ReadResult<Header> {
     let mut width = None;
     let mut height = None;
     let mut points = None;
+    let mut origin = None;
     loop {
         if !src.read_line(&mut line)? {
             return Err(truncated(src.line(), "header has no DATA line"));
         }
         let trimmed = line.trim();
-        if trimmed.is_empty() || trimmed.starts_with('#') {
+        if let Some(comment) = trimmed.strip_prefix('#') {
+            if let Some(o) = super::parse_origin_comment(comment) {
+                origin = Some(o);
+            }
+            continue;
+        }
+        if trimmed.is_empty() {
             continue;
         }
         let mut words = trimmed.split_whitespace();
@@ -185,6 +193,7 @@ fn read_header<R: Read>(src: &mut Source<R>) -> ReadResult<Header> {
                     ));
                 }
                 return Ok(Header {
+                    origin,
                     fields,
                     width,
                     height,
@@ -249,6 +258,9 @@ pub(crate) fn read<R: Read>(
     let info = read_header(src)?;
     let at = src.line();
     let map = field_map(&info.fields, at)?;
+    if let Some(origin) = info.origin {
+        builder.set_origin(origin);
+    }
     let organized = (info.height > 1).then_some((info.width, info.height));
     let stride: usize = info.fields.iter().map(Field::bytes).sum();
     match info.data {
@@ -347,6 +359,7 @@ fn read_compressed<R: Read>(
         ));
     }
     if raw_len == 0 {
+        prepare(builder, map, 0);
         return Ok(());
     }
     let data_at = src.byte();
@@ -513,6 +526,9 @@ pub(crate) fn write(
         out,
         "# .PCD v0.7 - Point Cloud Data file format (written by mobiscan)"
     )?;
+    if let Some(comment) = super::origin_comment(cloud) {
+        writeln!(out, "# {comment}")?;
+    }
     writeln!(out, "VERSION 0.7")?;
     writeln!(out, "FIELDS {}", names.join(" "))?;
     writeln!(

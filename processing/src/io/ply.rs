@@ -83,6 +83,7 @@ fn scalar_type(name: &str) -> Option<Scalar> {
 struct Header {
     body: Body,
     elements: Vec<Element>,
+    origin: Option<[f64; 3]>,
 }
 
 fn read_header<R: Read>(src: &mut Source<R>) -> ReadResult<Header> {
@@ -95,13 +96,19 @@ fn read_header<R: Read>(src: &mut Source<R>) -> ReadResult<Header> {
     }
     let mut body = None;
     let mut elements: Vec<Element> = Vec::new();
+    let mut origin = None;
     loop {
         if !src.read_line(&mut line)? {
             return Err(truncated(src.line(), "header has no `end_header`"));
         }
         let mut words = line.split_whitespace();
         match words.next() {
-            None | Some("comment" | "obj_info") => {}
+            Some("comment") => {
+                if let Some(o) = super::parse_origin_comment(line.trim_start().trim_start_matches("comment")) {
+                    origin = Some(o);
+                }
+            }
+            None | Some("obj_info") => {}
             Some("format") => {
                 body = Some(match words.next() {
                     Some("ascii") => Body::Ascii,
@@ -175,7 +182,7 @@ fn read_header<R: Read>(src: &mut Source<R>) -> ReadResult<Header> {
         }
     }
     let body = body.ok_or_else(|| header(src.line(), "no `format` line"))?;
-    Ok(Header { body, elements })
+    Ok(Header { body, elements, origin })
 }
 
 /// Where the kept vertex properties are.
@@ -247,6 +254,9 @@ pub(crate) fn read<R: Read>(
         ));
     };
     let map = vertex_map(&header_info.elements[vertex_index], header_line)?;
+    if let Some(origin) = header_info.origin {
+        builder.set_origin(origin);
+    }
     match header_info.body {
         Body::Ascii => read_ascii(src, builder, &header_info.elements[..=vertex_index], &map),
         Body::LittleEndian | Body::BigEndian => read_binary(
@@ -585,6 +595,9 @@ pub(crate) fn write(
     let wide = cloud.origin() != [0.0; 3];
     let coord = if wide { "double" } else { "float" };
     writeln!(out, "ply\nformat {format} 1.0\ncomment written by mobiscan")?;
+    if let Some(comment) = super::origin_comment(cloud) {
+        writeln!(out, "comment {comment}")?;
+    }
     writeln!(out, "element vertex {}", cloud.len())?;
     for axis in ["x", "y", "z"] {
         writeln!(out, "property {coord} {axis}")?;

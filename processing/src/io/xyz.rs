@@ -23,7 +23,15 @@ pub(crate) fn read<R: Read>(
     let mut line = String::new();
     while src.read_line(&mut line)? {
         let trimmed = line.trim();
-        if trimmed.is_empty() || trimmed.starts_with('#') || trimmed.starts_with("//") {
+        if let Some(comment) = trimmed.strip_prefix('#') {
+            if let Some(o) = super::parse_origin_comment(comment)
+                && builder.origin().is_none()
+            {
+                builder.set_origin(o);
+            }
+            continue;
+        }
+        if trimmed.is_empty() || trimmed.starts_with("//") {
             continue;
         }
         let tokens: Vec<&str> = trimmed
