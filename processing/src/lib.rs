@@ -14,3 +14,4 @@ pub mod io;
 pub mod mesh;
 pub mod spatial;
 pub mod synth;
+pub mod geometry; pub mod register;

@@ -1,0 +1,1 @@
+//! Registration (work in progress).
