@@ -223,6 +223,8 @@ struct Scratch<S> {
     runs: Vec<Run>,
     distances: Vec<S>,
     selected: Vec<u64>,
+    /// How many of `selected` the last selection filled.
+    chosen: usize,
     sorted: Vec<S>,
     heap: BinaryHeap<u64>,
     stack: Vec<(OctreeCell, f64)>,
@@ -445,7 +447,7 @@ impl<S: Real> SortedIndex<S> {
             let p = self.point(pos);
             let p64 = p.map(Into::<f64>::into);
             self.select_in_runs(p, p64, k, tau, s);
-            if s.selected.len() < k {
+            if s.chosen < k {
                 // Fewer than k points in the whole block.
                 s.failed.push((pos, f64::INFINITY));
                 tau = None;
@@ -474,15 +476,8 @@ impl<S: Real> SortedIndex<S> {
     /// lets whole runs and most values be skipped; the result is exact
     /// either way.
     #[inline]
-    fn select_in_runs(
-        &self,
-        p: [S; 3],
-        p64: [f64; 3],
-        k: usize,
-        tau: Option<S>,
-        s: &mut Scratch<S>,
-    ) {
-        s.selected.clear();
+    fn select_in_runs(&self, p: [S; 3], p64: [f64; 3], k: usize, tau: Option<S>, s: &mut Scratch<S>) {
+        let mut count = 0;
         if let Some(loose) = tau {
             // Distances to every point of the runs within the loose radius,
             // then the k smallest among those within the tight one, else
@@ -502,41 +497,37 @@ impl<S: Real> SortedIndex<S> {
                     &mut s.distances,
                 );
             }
+            grow(&mut s.selected, s.distances.len());
             let tight = S::from_f64(loose64 * TIGHT_SHARE);
-            keys_at_most(&s.distances, tight, &mut s.selected);
-            if s.selected.len() < k {
-                s.selected.clear();
-                keys_at_most(&s.distances, loose, &mut s.selected);
+            count = keys_at_most(&s.distances, tight, &mut s.selected);
+            if count < k {
+                count = keys_at_most(&s.distances, loose, &mut s.selected);
             }
         }
-        if s.selected.len() < k {
-            s.selected.clear();
+        if count < k {
+            s.distances.clear();
             for run in &s.runs {
-                self.distances_into(p, run, &mut s.distances);
-                s.selected.extend(s.distances.iter().map(|d| d.to_key()));
+                append_distances(
+                    p,
+                    &self.x[run.start..run.end],
+                    &self.y[run.start..run.end],
+                    &self.z[run.start..run.end],
+                    &mut s.distances,
+                );
             }
+            grow(&mut s.selected, s.distances.len());
+            for (slot, d) in s.selected.iter_mut().zip(&s.distances) {
+                *slot = d.to_key();
+            }
+            count = s.distances.len();
         }
-        if s.selected.len() > k {
-            s.selected.select_nth_unstable(k - 1);
-            s.selected.truncate(k);
+        let chosen = &mut s.selected[..count];
+        if count > k {
+            chosen.select_nth_unstable(k - 1);
         }
-        s.selected.sort_unstable();
-    }
-
-    #[inline]
-    fn distances_into(&self, p: [S; 3], run: &Run, out: &mut Vec<S>) {
-        out.clear();
-        let (x, y, z) = (
-            &self.x[run.start..run.end],
-            &self.y[run.start..run.end],
-            &self.z[run.start..run.end],
-        );
-        out.extend(
-            x.iter()
-                .zip(y)
-                .zip(z)
-                .map(|((&x, &y), &z)| squared(p, x, y, z)),
-        );
+        let kept = count.min(k);
+        chosen[..kept].sort_unstable();
+        s.chosen = kept;
     }
 
     fn all_coincide(&self, leaf: &OctreeCell) -> bool {
@@ -628,18 +619,26 @@ fn append_distances<S: Real>(p: [S; 3], x: &[S], y: &[S], z: &[S], out: &mut Vec
     );
 }
 
-/// Appends the keys of the values in `distances` that are at most `tau`
-/// (branch-free compaction).
+/// Writes the keys of the values in `distances` that are at most `tau` to
+/// the front of `out` (which must be at least as long) and returns how
+/// many: branch-free compaction, no clearing of `out`.
 #[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.2"))]
-fn keys_at_most<S: Real>(distances: &[S], tau: S, out: &mut Vec<u64>) {
-    let base = out.len();
-    out.resize(base + distances.len(), 0);
-    let mut count = base;
-    for &d in distances {
-        out[count] = d.to_key();
+fn keys_at_most<S: Real>(distances: &[S], tau: S, out: &mut [u64]) -> usize {
+    let mut count = 0;
+    for (&d, slot) in distances.iter().zip(0..out.len()) {
+        // `slot` bounds `count`, so the index is always in range.
+        out[count.min(slot)] = d.to_key();
         count += usize::from(d <= tau);
     }
-    out.truncate(count);
+    count
+}
+
+/// Makes `buffer` at least `len` long, growing only (no clearing).
+#[inline]
+fn grow(buffer: &mut Vec<u64>, len: usize) {
+    if buffer.len() < len {
+        buffer.resize(len, 0);
+    }
 }
 
 /// The plain engine: one kiddo k-d tree query per point, in Morton order.
