@@ -5,6 +5,11 @@
 //! the frame-naming convention (`world_from_scanner` maps points expressed in
 //! the scanner frame into the world frame).
 //!
+//! Wire codecs used by both ends of a link live here too, each tested
+//! against byte-exact vectors from its standard: [`canopen`] (CiA 301 /
+//! CiA 402), [`arm_protocol`] (COBS + CRC-16/CCITT-FALSE, see
+//! `docs/arm-protocol.md`), [`lidar`] (the scan datagram).
+//!
 //! ```
 //! use mobiscan_shared::data::DataDir;
 //! // Where the real test data lives (MOBISCAN_DATA, default ../shared/data).
@@ -12,4 +17,13 @@
 //! println!("test data at {}", data.root().display());
 //! ```
 
+pub mod arm_protocol;
+pub mod canopen;
+pub mod cobs;
+#[cfg(feature = "config")]
+pub mod config;
+pub mod crc;
 pub mod data;
+pub mod kinematics;
+pub mod lidar;
+pub mod mobile;

@@ -1,0 +1,88 @@
+# mobiscan robot configuration (rt-control and the simulator read it).
+# Units: metres, radians, seconds unless a key says ms. Unknown keys are errors.
+
+cycle:
+  period_ms: 2.0              # control period (500 Hz)
+  late_cycle_stop_ms: 250.0   # one cycle this late -> controlled stop
+  max_extrapolation_cycles: 25  # missing drive feedback bridged before a stop
+  rt_priority: 80             # SCHED_FIFO priority; 0 = do not try
+  cpu: 1                      # pin the cycle thread (omit for no pinning)
+  lock_memory: true           # mlockall(MCL_CURRENT | MCL_FUTURE)
+
+can:
+  backend: sim                # socketcan | sim | candump-replay
+  interface: can0             # socketcan interface
+  sim_socket: /run/mobiscan/can-rt.sock    # sim bus: our end
+  sim_peer: /run/mobiscan/can-sim.sock     # sim bus: the simulator's end
+  # replay_file: bus.log      # candump -L log for candump-replay
+  heartbeat_producer_ms: 50   # written to every node's 0x1017
+  heartbeat_timeout_ms: 200   # consumer timeout
+  sdo_timeout_ms: 50
+  sdo_retries: 2
+  bringup_timeout_ms: 5000
+  estop_node: 16              # E-stop input module, TPDO1 bit 0 = circuit closed
+
+base:
+  kinematics: differential    # differential | mecanum
+  wheel_radius: 0.1
+  track_width: 0.5            # differential only
+  # half_length: 0.3          # mecanum only
+  # half_width: 0.25          # mecanum only
+  wheels:
+    - { name: left, node: 1, role: left }
+    - { name: right, node: 2, role: right, invert: true }
+  encoder_counts_per_rev: 4096
+  gear_ratio: 20.0
+  velocity_mode: csv          # csv | profile-velocity
+  limits:
+    max_linear_speed: 0.8
+    max_angular_speed: 1.0
+    max_linear_accel: 0.8
+    max_angular_accel: 2.0
+    stop_decel: 2.0
+    max_wheel_speed: 15.0     # rad/s at the wheel
+  controller:
+    k_rho: 1.2
+    k_alpha: 4.0
+    k_theta: 3.0
+    position_tolerance: 0.01
+    heading_tolerance: 0.01
+  footprint: { length: 1.0, width: 0.7 }
+
+arm:
+  device: /dev/ttyUSB0
+  baud: 1000000
+  timeout_ms: 40              # no valid state this long -> serial timeout fault
+  ack_timeout_ms: 10          # reliable command resent after this
+  max_retries: 3
+  max_tracking_error: 0.1     # rad, commanded vs measured
+  dh:                         # standard DH: Rz(q+offset) Tz(d) Tx(a) Rx(alpha)
+    - { a: 0.025, alpha: -1.5707963267948966, d: 0.400 }
+    - { a: 0.455, alpha: 0.0, d: 0.0, offset: -1.5707963267948966 }
+    - { a: 0.035, alpha: -1.5707963267948966, d: 0.0 }
+    - { a: 0.0, alpha: 1.5707963267948966, d: 0.420 }
+    - { a: 0.0, alpha: -1.5707963267948966, d: 0.0 }
+    - { a: 0.0, alpha: 0.0, d: 0.080 }
+  limits:
+    min: [-2.9, -2.0, -2.0, -3.0, -2.0, -3.0]
+    max: [2.9, 2.0, 2.6, 3.0, 2.0, 3.0]
+    max_velocity: [2.0, 2.0, 2.0, 3.0, 3.0, 3.0]
+    max_acceleration: [8.0, 8.0, 8.0, 12.0, 12.0, 12.0]
+  cartesian:
+    max_linear_speed: 0.25
+    max_linear_accel: 1.0
+    max_angular_speed: 1.0
+
+lidar:
+  udp_bind: 127.0.0.1:7501
+  base_from_lidar: [0.45, 0.0, 0.0]   # x, y, yaw
+  timeout_ms: 300
+  min_range: 0.05
+
+safety:
+  protective_margin: 0.15     # footprint inflation, m
+  reaction_time: 0.1          # s; field grows by v*t + v^2/(2*stop_decel)
+  warning_margin: 0.5
+  warning_time: 1.0
+  warning_speed_scale: 0.3
+  min_points: 2

@@ -1,0 +1,826 @@
+//! The robot configuration (`config/robot.yaml`), shared by rt-control and
+//! the simulator, validated on load with errors that name the key.
+//!
+//! Unknown keys are errors (a typo must not silently fall back to a
+//! default). Type and missing-key errors carry the key path
+//! (`base.wheels[1].node`) and the YAML line/column; semantic checks name
+//! the key they reject.
+//!
+//! ```
+//! use mobiscan_shared::config::RobotConfig;
+//! let cfg = RobotConfig::from_yaml_str(RobotConfig::EXAMPLE_YAML, "example").unwrap();
+//! assert_eq!(cfg.cycle.period_ms, 2.0);
+//! let err = RobotConfig::from_yaml_str("cycle: {period_ms: fast}", "bad.yaml").unwrap_err();
+//! assert!(err.to_string().contains("cycle.period_ms"));
+//! ```
+
+use serde::Deserialize;
+use std::path::Path;
+
+use crate::kinematics::{Arm, ArmBuildError, DhLink, JointLimits};
+use crate::mobile::BaseKinematics;
+
+/// A configuration that did not load.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{file}: {source}")]
+    Io {
+        /// File name.
+        file: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// YAML syntax, a wrong type, a missing or unknown key.
+    #[error("{file}: key `{key}`: {message}")]
+    Parse {
+        /// File name.
+        file: String,
+        /// Dotted key path.
+        key: String,
+        /// What is wrong (with line/column where known).
+        message: String,
+    },
+    /// A value that parses but is not acceptable.
+    #[error("{file}: key `{key}`: {message}")]
+    Invalid {
+        /// File name.
+        file: String,
+        /// Dotted key path.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl ConfigError {
+    /// The key the error names.
+    pub fn key(&self) -> Option<&str> {
+        match self {
+            Self::Io { .. } => None,
+            Self::Parse { key, .. } | Self::Invalid { key, .. } => Some(key),
+        }
+    }
+}
+
+/// Whole-robot configuration.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    /// Cycle executive.
+    pub cycle: CycleConfig,
+    /// CAN bus and CANopen.
+    pub can: CanConfig,
+    /// Mobile base.
+    pub base: BaseConfig,
+    /// Arm.
+    pub arm: ArmConfig,
+    /// 2D LiDAR.
+    pub lidar: LidarConfig,
+    /// Safety functions.
+    pub safety: SafetyConfig,
+}
+
+/// Cycle executive settings.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CycleConfig {
+    /// Control period, ms (default 2).
+    #[serde(default = "default_period")]
+    pub period_ms: f64,
+    /// A single cycle this late (ms) triggers a controlled stop.
+    #[serde(default = "default_late_stop")]
+    pub late_cycle_stop_ms: f64,
+    /// Cycles of missing drive feedback bridged by extrapolation before a
+    /// controlled stop.
+    #[serde(default = "default_extrapolation")]
+    pub max_extrapolation_cycles: u32,
+    /// SCHED_FIFO priority (1..=99); 0 disables the attempt.
+    #[serde(default = "default_priority")]
+    pub rt_priority: i32,
+    /// CPU to pin the cycle thread to (none: no pinning).
+    #[serde(default)]
+    pub cpu: Option<usize>,
+    /// Try `mlockall`.
+    #[serde(default = "default_true")]
+    pub lock_memory: bool,
+}
+
+/// CAN backend choice.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum CanBackendKind {
+    /// Linux SocketCAN.
+    Socketcan,
+    /// The simulated bus (16-byte can_frame over Unix datagrams).
+    Sim,
+    /// Replay of a `candump -L` log.
+    CandumpReplay,
+}
+
+/// CiA 402 velocity mode.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum VelocityMode {
+    /// Cyclic synchronous velocity (mode 9).
+    Csv,
+    /// Profile velocity (mode 3).
+    ProfileVelocity,
+}
+
+/// CAN and CANopen settings.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CanConfig {
+    /// Which backend carries frames.
+    pub backend: CanBackendKind,
+    /// SocketCAN interface name.
+    #[serde(default = "default_iface")]
+    pub interface: String,
+    /// Simulated bus: our socket path.
+    #[serde(default = "default_sim_local")]
+    pub sim_socket: String,
+    /// Simulated bus: the simulator's socket path.
+    #[serde(default = "default_sim_peer")]
+    pub sim_peer: String,
+    /// candump-replay: the log file.
+    #[serde(default)]
+    pub replay_file: Option<String>,
+    /// Heartbeat producer time written to every node (ms).
+    #[serde(default = "default_hb_producer")]
+    pub heartbeat_producer_ms: u16,
+    /// Heartbeat consumer timeout (ms).
+    #[serde(default = "default_hb_timeout")]
+    pub heartbeat_timeout_ms: u32,
+    /// SDO response timeout (ms).
+    #[serde(default = "default_sdo_timeout")]
+    pub sdo_timeout_ms: u32,
+    /// SDO retries after a timeout.
+    #[serde(default = "default_sdo_retries")]
+    pub sdo_retries: u8,
+    /// Time allowed for bring-up (boot-up to operation enabled), ms.
+    #[serde(default = "default_bringup")]
+    pub bringup_timeout_ms: u32,
+    /// Node id of the E-stop input module (TPDO1 bit 0 = circuit closed).
+    pub estop_node: u8,
+}
+
+/// One wheel drive.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct WheelConfig {
+    /// Human name.
+    pub name: String,
+    /// CANopen node id.
+    pub node: u8,
+    /// Kinematic role.
+    pub role: WheelRole,
+    /// Mounted mirrored: drive velocity sign is flipped.
+    #[serde(default)]
+    pub invert: bool,
+}
+
+/// Wheel role.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum WheelRole {
+    /// Differential left.
+    Left,
+    /// Differential right.
+    Right,
+    /// Mecanum front left.
+    FrontLeft,
+    /// Mecanum front right.
+    FrontRight,
+    /// Mecanum rear left.
+    RearLeft,
+    /// Mecanum rear right.
+    RearRight,
+}
+
+impl WheelRole {
+    /// Index into a wheel-speed array ([`crate::mobile::wheel`]).
+    pub fn index(self) -> usize {
+        match self {
+            Self::Left | Self::FrontLeft => 0,
+            Self::Right | Self::FrontRight => 1,
+            Self::RearLeft => 2,
+            Self::RearRight => 3,
+        }
+    }
+}
+
+/// Base kinematic model name.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum KinematicsKind {
+    /// Differential drive.
+    Differential,
+    /// Mecanum.
+    Mecanum,
+}
+
+/// Mobile base settings.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BaseConfig {
+    /// Model.
+    pub kinematics: KinematicsKind,
+    /// Wheel radius, m.
+    pub wheel_radius: f64,
+    /// Differential: distance between wheel centres, m.
+    #[serde(default)]
+    pub track_width: f64,
+    /// Mecanum: half wheelbase, m.
+    #[serde(default)]
+    pub half_length: f64,
+    /// Mecanum: half track, m.
+    #[serde(default)]
+    pub half_width: f64,
+    /// The drives.
+    pub wheels: Vec<WheelConfig>,
+    /// Encoder increments per motor revolution.
+    pub encoder_counts_per_rev: u32,
+    /// Motor revolutions per wheel revolution.
+    pub gear_ratio: f64,
+    /// CiA 402 velocity mode.
+    #[serde(default = "default_mode")]
+    pub velocity_mode: VelocityMode,
+    /// Motion limits.
+    pub limits: BaseLimits,
+    /// Pose controller gains and tolerances.
+    pub controller: BaseControllerConfig,
+    /// Rectangular footprint centred on the base origin.
+    pub footprint: Footprint,
+}
+
+/// Base motion limits.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BaseLimits {
+    /// m/s.
+    pub max_linear_speed: f64,
+    /// rad/s.
+    pub max_angular_speed: f64,
+    /// m/s².
+    pub max_linear_accel: f64,
+    /// rad/s².
+    pub max_angular_accel: f64,
+    /// Controlled-stop deceleration, m/s² (also used rad/s² for rotation).
+    pub stop_decel: f64,
+    /// Wheel speed limit, rad/s.
+    pub max_wheel_speed: f64,
+}
+
+/// Base pose controller.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BaseControllerConfig {
+    /// Gain on distance to goal (1/s).
+    pub k_rho: f64,
+    /// Gain on heading error to the goal direction (1/s).
+    pub k_alpha: f64,
+    /// Gain on final heading error (1/s).
+    pub k_theta: f64,
+    /// Position tolerance, m.
+    pub position_tolerance: f64,
+    /// Heading tolerance, rad.
+    pub heading_tolerance: f64,
+}
+
+/// Footprint rectangle.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Footprint {
+    /// Along x, m.
+    pub length: f64,
+    /// Along y, m.
+    pub width: f64,
+}
+
+/// One DH row.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DhRow {
+    /// m.
+    pub a: f64,
+    /// rad.
+    pub alpha: f64,
+    /// m.
+    pub d: f64,
+    /// rad.
+    #[serde(default)]
+    pub offset: f64,
+}
+
+/// Arm joint limits.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ArmLimitsConfig {
+    /// rad.
+    pub min: [f64; 6],
+    /// rad.
+    pub max: [f64; 6],
+    /// rad/s.
+    pub max_velocity: [f64; 6],
+    /// rad/s².
+    pub max_acceleration: [f64; 6],
+}
+
+/// Cartesian motion limits.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CartesianLimits {
+    /// m/s.
+    pub max_linear_speed: f64,
+    /// m/s².
+    pub max_linear_accel: f64,
+    /// rad/s.
+    pub max_angular_speed: f64,
+}
+
+/// Arm settings.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ArmConfig {
+    /// Serial device path.
+    pub device: String,
+    /// Baud rate.
+    pub baud: u32,
+    /// No valid state for this long (ms) → serial timeout fault.
+    pub timeout_ms: u32,
+    /// A reliable command unacknowledged for this long (ms) is resent.
+    pub ack_timeout_ms: u32,
+    /// Resends before giving up.
+    pub max_retries: u8,
+    /// DH table, six rows.
+    pub dh: Vec<DhRow>,
+    /// Joint limits.
+    pub limits: ArmLimitsConfig,
+    /// Cartesian limits.
+    pub cartesian: CartesianLimits,
+    /// Largest accepted distance between commanded and measured joints (rad)
+    /// before a tracking fault.
+    #[serde(default = "default_tracking")]
+    pub max_tracking_error: f64,
+}
+
+/// LiDAR settings.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LidarConfig {
+    /// UDP address rt-control binds for scans.
+    pub udp_bind: String,
+    /// LiDAR pose on the base: x, y (m), yaw (rad).
+    pub base_from_lidar: [f64; 3],
+    /// No scan for this long (ms) → fault.
+    pub timeout_ms: u32,
+    /// Returns closer than this are ignored (the robot's own structure), m.
+    #[serde(default = "default_min_range")]
+    pub min_range: f64,
+}
+
+/// Safety settings.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Protective field: footprint inflated by this margin, m.
+    pub protective_margin: f64,
+    /// Reaction time used to stretch the field with speed, s.
+    pub reaction_time: f64,
+    /// Warning field: extra margin beyond the protective field, m.
+    pub warning_margin: f64,
+    /// Warning field: extra look-ahead time, s.
+    pub warning_time: f64,
+    /// Speed scale while something is in the warning field (0..1].
+    pub warning_speed_scale: f64,
+    /// Returns inside a field needed before it triggers (noise rejection).
+    #[serde(default = "default_min_points")]
+    pub min_points: u16,
+}
+
+fn default_period() -> f64 {
+    2.0
+}
+fn default_late_stop() -> f64 {
+    250.0
+}
+fn default_extrapolation() -> u32 {
+    25
+}
+fn default_priority() -> i32 {
+    80
+}
+fn default_true() -> bool {
+    true
+}
+fn default_iface() -> String {
+    "can0".into()
+}
+fn default_sim_local() -> String {
+    "/run/mobiscan/can-rt.sock".into()
+}
+fn default_sim_peer() -> String {
+    "/run/mobiscan/can-sim.sock".into()
+}
+fn default_hb_producer() -> u16 {
+    50
+}
+fn default_hb_timeout() -> u32 {
+    200
+}
+fn default_sdo_timeout() -> u32 {
+    50
+}
+fn default_sdo_retries() -> u8 {
+    2
+}
+fn default_bringup() -> u32 {
+    5000
+}
+fn default_mode() -> VelocityMode {
+    VelocityMode::Csv
+}
+fn default_tracking() -> f64 {
+    0.1
+}
+fn default_min_range() -> f64 {
+    0.05
+}
+fn default_min_points() -> u16 {
+    2
+}
+
+impl RobotConfig {
+    /// The checked-in example (`config/robot.yaml` content at build time).
+    pub const EXAMPLE_YAML: &'static str = include_str!("../../config/robot.yaml");
+
+    /// Loads and validates a file.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the key.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let path = path.as_ref();
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            file: file.clone(),
+            source,
+        })?;
+        Self::from_yaml_str(&text, &file)
+    }
+
+    /// Parses and validates YAML text; `file` names it in errors.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the key.
+    pub fn from_yaml_str(text: &str, file: &str) -> Result<Self, ConfigError> {
+        let mut failed_path: Option<String> = None;
+        let parsed: Result<Self, serde_saphyr::Error> =
+            serde_saphyr::with_deserializer_from_str(text, |de| {
+                match serde_path_to_error::deserialize::<_, Self>(de) {
+                    Ok(v) => Ok(v),
+                    Err(e) => {
+                        failed_path = Some(e.path().to_string());
+                        Err(e.into_inner())
+                    }
+                }
+            });
+        let cfg = parsed.map_err(|e| ConfigError::Parse {
+            file: file.to_string(),
+            key: failed_path
+                .clone()
+                .filter(|p| p != ".")
+                .unwrap_or_else(|| "(document)".into()),
+            message: e
+                .to_string()
+                .lines()
+                .next()
+                .unwrap_or("parse error")
+                .to_string(),
+        })?;
+        cfg.validate(file)?;
+        Ok(cfg)
+    }
+
+    fn validate(&self, file: &str) -> Result<(), ConfigError> {
+        let bad = |key: &str, message: String| ConfigError::Invalid {
+            file: file.to_string(),
+            key: key.to_string(),
+            message,
+        };
+        let positive = |key: &str, v: f64| -> Result<(), ConfigError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must be a positive number, got {v}")))
+            }
+        };
+        let non_negative = |key: &str, v: f64| -> Result<(), ConfigError> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must be a non-negative number, got {v}")))
+            }
+        };
+        let c = &self.cycle;
+        if !(c.period_ms.is_finite() && (0.1..=100.0).contains(&c.period_ms)) {
+            return Err(bad(
+                "cycle.period_ms",
+                format!("must be in 0.1..=100 ms, got {}", c.period_ms),
+            ));
+        }
+        if !(c.late_cycle_stop_ms.is_finite() && c.late_cycle_stop_ms > c.period_ms) {
+            return Err(bad(
+                "cycle.late_cycle_stop_ms",
+                "must exceed cycle.period_ms".into(),
+            ));
+        }
+        if !(0..=99).contains(&c.rt_priority) {
+            return Err(bad(
+                "cycle.rt_priority",
+                format!("must be 0..=99, got {}", c.rt_priority),
+            ));
+        }
+        let can = &self.can;
+        if can.backend == CanBackendKind::CandumpReplay && can.replay_file.is_none() {
+            return Err(bad(
+                "can.replay_file",
+                "required when can.backend is candump-replay".into(),
+            ));
+        }
+        if can.interface.is_empty() || can.interface.len() > 15 {
+            return Err(bad("can.interface", "must be 1..=15 characters".into()));
+        }
+        if can.heartbeat_producer_ms == 0 {
+            return Err(bad("can.heartbeat_producer_ms", "must be > 0".into()));
+        }
+        if can.heartbeat_timeout_ms <= u32::from(can.heartbeat_producer_ms) {
+            return Err(bad(
+                "can.heartbeat_timeout_ms",
+                "must exceed can.heartbeat_producer_ms".into(),
+            ));
+        }
+        if can.sdo_timeout_ms == 0 {
+            return Err(bad("can.sdo_timeout_ms", "must be > 0".into()));
+        }
+        if can.estop_node == 0 || can.estop_node > 127 {
+            return Err(bad(
+                "can.estop_node",
+                format!("node id must be 1..=127, got {}", can.estop_node),
+            ));
+        }
+        let b = &self.base;
+        positive("base.wheel_radius", b.wheel_radius)?;
+        positive("base.gear_ratio", b.gear_ratio)?;
+        if b.encoder_counts_per_rev == 0 {
+            return Err(bad("base.encoder_counts_per_rev", "must be > 0".into()));
+        }
+        let roles: &[WheelRole] = match b.kinematics {
+            KinematicsKind::Differential => {
+                positive("base.track_width", b.track_width)?;
+                &[WheelRole::Left, WheelRole::Right]
+            }
+            KinematicsKind::Mecanum => {
+                positive("base.half_length", b.half_length)?;
+                positive("base.half_width", b.half_width)?;
+                &[
+                    WheelRole::FrontLeft,
+                    WheelRole::FrontRight,
+                    WheelRole::RearLeft,
+                    WheelRole::RearRight,
+                ]
+            }
+        };
+        if b.wheels.is_empty() || b.wheels.len() > 8 {
+            return Err(bad(
+                "base.wheels",
+                format!("1..=8 wheels expected, got {}", b.wheels.len()),
+            ));
+        }
+        let mut seen = [false; 128];
+        seen[usize::from(can.estop_node)] = true;
+        for (i, w) in b.wheels.iter().enumerate() {
+            if w.node == 0 || w.node > 127 {
+                return Err(bad(
+                    &format!("base.wheels[{i}].node"),
+                    format!("node id must be 1..=127, got {}", w.node),
+                ));
+            }
+            if std::mem::replace(&mut seen[usize::from(w.node)], true) {
+                return Err(bad(
+                    &format!("base.wheels[{i}].node"),
+                    format!(
+                        "node id {} used twice (wheels and can.estop_node must differ)",
+                        w.node
+                    ),
+                ));
+            }
+            if !roles.contains(&w.role) {
+                return Err(bad(
+                    &format!("base.wheels[{i}].role"),
+                    format!("{:?} does not fit {:?} kinematics", w.role, b.kinematics),
+                ));
+            }
+        }
+        for r in roles {
+            if !b.wheels.iter().any(|w| w.role == *r) {
+                return Err(bad("base.wheels", format!("no wheel has role {r:?}")));
+            }
+        }
+        let l = &b.limits;
+        positive("base.limits.max_linear_speed", l.max_linear_speed)?;
+        positive("base.limits.max_angular_speed", l.max_angular_speed)?;
+        positive("base.limits.max_linear_accel", l.max_linear_accel)?;
+        positive("base.limits.max_angular_accel", l.max_angular_accel)?;
+        positive("base.limits.stop_decel", l.stop_decel)?;
+        positive("base.limits.max_wheel_speed", l.max_wheel_speed)?;
+        let k = &b.controller;
+        positive("base.controller.k_rho", k.k_rho)?;
+        positive("base.controller.k_alpha", k.k_alpha)?;
+        positive("base.controller.k_theta", k.k_theta)?;
+        positive("base.controller.position_tolerance", k.position_tolerance)?;
+        positive("base.controller.heading_tolerance", k.heading_tolerance)?;
+        positive("base.footprint.length", b.footprint.length)?;
+        positive("base.footprint.width", b.footprint.width)?;
+        let a = &self.arm;
+        if a.device.is_empty() {
+            return Err(bad("arm.device", "must not be empty".into()));
+        }
+        if a.baud == 0 {
+            return Err(bad("arm.baud", "must be > 0".into()));
+        }
+        if a.timeout_ms == 0 {
+            return Err(bad("arm.timeout_ms", "must be > 0".into()));
+        }
+        if a.ack_timeout_ms == 0 || a.ack_timeout_ms >= a.timeout_ms {
+            return Err(bad(
+                "arm.ack_timeout_ms",
+                "must be > 0 and below arm.timeout_ms".into(),
+            ));
+        }
+        if a.dh.len() != 6 {
+            return Err(bad(
+                "arm.dh",
+                format!("six rows expected, got {}", a.dh.len()),
+            ));
+        }
+        positive(
+            "arm.cartesian.max_linear_speed",
+            a.cartesian.max_linear_speed,
+        )?;
+        positive(
+            "arm.cartesian.max_linear_accel",
+            a.cartesian.max_linear_accel,
+        )?;
+        positive(
+            "arm.cartesian.max_angular_speed",
+            a.cartesian.max_angular_speed,
+        )?;
+        positive("arm.max_tracking_error", a.max_tracking_error)?;
+        if let Err(e) = self.arm_model() {
+            let key = match e {
+                ArmBuildError::NonFinite(i) => format!("arm.dh[{i}]"),
+                ArmBuildError::BadLimits(i) => format!("arm.limits (joint {i})"),
+            };
+            return Err(bad(&key, e.to_string()));
+        }
+        let li = &self.lidar;
+        if li.udp_bind.parse::<std::net::SocketAddr>().is_err() {
+            return Err(bad(
+                "lidar.udp_bind",
+                format!("not an address:port: {:?}", li.udp_bind),
+            ));
+        }
+        if !li.base_from_lidar.iter().all(|v| v.is_finite()) {
+            return Err(bad("lidar.base_from_lidar", "must be finite".into()));
+        }
+        if li.timeout_ms == 0 {
+            return Err(bad("lidar.timeout_ms", "must be > 0".into()));
+        }
+        non_negative("lidar.min_range", li.min_range)?;
+        let s = &self.safety;
+        non_negative("safety.protective_margin", s.protective_margin)?;
+        non_negative("safety.reaction_time", s.reaction_time)?;
+        non_negative("safety.warning_margin", s.warning_margin)?;
+        non_negative("safety.warning_time", s.warning_time)?;
+        if !(s.warning_speed_scale > 0.0 && s.warning_speed_scale <= 1.0) {
+            return Err(bad(
+                "safety.warning_speed_scale",
+                "must be in (0, 1]".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The base kinematic model.
+    pub fn base_kinematics(&self) -> BaseKinematics {
+        let b = &self.base;
+        match b.kinematics {
+            KinematicsKind::Differential => BaseKinematics::Differential {
+                wheel_radius: b.wheel_radius,
+                track_width: b.track_width,
+            },
+            KinematicsKind::Mecanum => BaseKinematics::Mecanum {
+                wheel_radius: b.wheel_radius,
+                half_length: b.half_length,
+                half_width: b.half_width,
+            },
+        }
+    }
+
+    /// The arm model.
+    ///
+    /// # Errors
+    /// [`ArmBuildError`] (also reported by validation).
+    pub fn arm_model(&self) -> Result<Arm, ArmBuildError> {
+        let mut links = [DhLink {
+            a: 0.0,
+            alpha: 0.0,
+            d: 0.0,
+            theta_offset: 0.0,
+        }; 6];
+        for (l, r) in links.iter_mut().zip(&self.arm.dh) {
+            *l = DhLink {
+                a: r.a,
+                alpha: r.alpha,
+                d: r.d,
+                theta_offset: r.offset,
+            };
+        }
+        let lim = &self.arm.limits;
+        Arm::builder()
+            .links(links)
+            .limits(JointLimits {
+                min: lim.min,
+                max: lim.max,
+                velocity: lim.max_velocity,
+                acceleration: lim.max_acceleration,
+            })
+            .create()
+    }
+
+    /// Encoder increments per wheel radian.
+    pub fn counts_per_wheel_rad(&self) -> f64 {
+        f64::from(self.base.encoder_counts_per_rev) * self.base.gear_ratio / core::f64::consts::TAU
+    }
+
+    /// Cycle period in nanoseconds.
+    pub fn period_ns(&self) -> u64 {
+        (self.cycle.period_ms * 1e6).round() as u64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn example() -> String {
+        RobotConfig::EXAMPLE_YAML.to_string()
+    }
+
+    #[test]
+    fn example_loads() {
+        let c = RobotConfig::from_yaml_str(&example(), "robot.yaml").unwrap();
+        assert_eq!(c.base.wheels.len(), 2);
+        assert!(c.arm_model().unwrap().has_analytic_ik());
+    }
+
+    #[test]
+    fn wrong_type_names_the_key_and_line() {
+        let text = example().replace("heartbeat_timeout_ms: 200", "heartbeat_timeout_ms: soon");
+        let e = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap_err();
+        let s = e.to_string();
+        assert!(s.contains("can.heartbeat_timeout_ms"), "{s}");
+        assert!(s.contains("line"), "{s}");
+    }
+
+    #[test]
+    fn missing_key_is_named() {
+        let text: String = example()
+            .lines()
+            .filter(|l| !l.trim_start().starts_with("estop_node:"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let e = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap_err();
+        assert!(e.to_string().contains("estop_node"), "{e}");
+    }
+
+    #[test]
+    fn unknown_key_is_an_error() {
+        let text = example().replace("  estop_node: 16", "  estop_nod: 3\n  estop_node: 16");
+        let e = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap_err();
+        assert!(e.to_string().contains("estop_nod"), "{e}");
+    }
+
+    #[test]
+    fn semantic_errors_name_the_key() {
+        let text = example().replace("period_ms: 2.0", "period_ms: -1.0");
+        let e = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap_err();
+        assert_eq!(e.key(), Some("cycle.period_ms"));
+        let text = example().replace("node: 2", "node: 1");
+        let e = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap_err();
+        assert_eq!(e.key(), Some("base.wheels[1].node"), "{e}");
+        let e = RobotConfig::from_yaml_str("[1, 2", "x.yaml").unwrap_err();
+        assert!(matches!(e, ConfigError::Parse { .. }));
+    }
+}
