@@ -44,9 +44,9 @@ pub struct AutoSorConfig {
 
 /// Calibrated by `sor-calibrate` (see the README's SOR table).
 pub const CALIBRATED: AutoSorConfig = AutoSorConfig {
-    k: 16,
-    z: 3.0,
-    min_log_scale: 0.1,
+    k: 10,
+    z: 11.5,
+    min_log_scale: 0.02,
 };
 
 impl Default for AutoSorConfig {

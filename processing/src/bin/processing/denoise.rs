@@ -18,7 +18,7 @@ pub(crate) struct DenoiseArgs {
     input: PathBuf,
     /// Output cloud; its extension picks the format.
     output: PathBuf,
-    /// Number of neighbours (default: 50 in pcl mode, 20 in open3d mode, 16 otherwise).
+    /// Number of neighbours (default: 50 in pcl mode, 20 otherwise; with --auto, the calibrated 10).
     #[arg(long)]
     k: Option<usize>,
     /// Standard-deviation multiple n (default: 1.0 in pcl mode, 2.0 otherwise).
@@ -105,7 +105,7 @@ pub(crate) fn run(args: &DenoiseArgs) -> Result<()> {
         let (default_k, default_ratio) = match mode {
             SorMode::Pcl => (50, 1.0),
             SorMode::Open3d => (20, 2.0),
-            SorMode::Paper => (denoise::auto::CALIBRATED.k, 2.0),
+            SorMode::Paper => (20, 2.0),
         };
         let params = SorParams {
             k: args.k.unwrap_or(default_k),
