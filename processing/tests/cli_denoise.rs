@@ -25,7 +25,12 @@ fn sample(dir: &Path) -> PathBuf {
     )
     .unwrap();
     let path = dir.join("sample.ply");
-    write_cloud(&path, &PointCloud::from_positions(scan.points), &WriteOptions::default()).unwrap();
+    write_cloud(
+        &path,
+        &PointCloud::from_positions(scan.points),
+        &WriteOptions::default(),
+    )
+    .unwrap();
     path
 }
 
@@ -36,13 +41,34 @@ fn json_summary_and_kept_indices_describe_the_output() {
     let output = dir.path().join("clean.pcd");
     let kept = dir.path().join("kept.txt");
     let run = processing()
-        .args(["denoise", input.to_str().unwrap(), output.to_str().unwrap(), "--k", "12", "--std-ratio", "1.5"])
+        .args([
+            "denoise",
+            input.to_str().unwrap(),
+            output.to_str().unwrap(),
+            "--k",
+            "12",
+            "--std-ratio",
+            "1.5",
+        ])
         .args(["--kept-indices", kept.to_str().unwrap(), "--json"])
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
-    for key in ["points_in", "points_out", "k", "std_ratio", "mean", "stddev", "threshold", "seconds"] {
+    for key in [
+        "points_in",
+        "points_out",
+        "k",
+        "std_ratio",
+        "mean",
+        "stddev",
+        "threshold",
+        "seconds",
+    ] {
         assert!(summary.get(key).is_some(), "missing {key} in {summary}");
     }
     assert_eq!(summary["k"], 12);
@@ -51,7 +77,11 @@ fn json_summary_and_kept_indices_describe_the_output() {
     let mean = summary["mean"].as_f64().unwrap();
     let sd = summary["stddev"].as_f64().unwrap();
     assert!((summary["threshold"].as_f64().unwrap() - (mean + 1.5 * sd)).abs() < 1e-12);
-    let indices: Vec<u32> = std::fs::read_to_string(&kept).unwrap().lines().map(|l| l.parse().unwrap()).collect();
+    let indices: Vec<u32> = std::fs::read_to_string(&kept)
+        .unwrap()
+        .lines()
+        .map(|l| l.parse().unwrap())
+        .collect();
     assert_eq!(indices.len() as u64, points_out);
     assert!(indices.windows(2).all(|w| w[0] < w[1]));
     // The output holds exactly the kept points, in order.
@@ -66,10 +96,20 @@ fn auto_reports_the_parameters_it_chose() {
     let input = sample(dir.path());
     let output = dir.path().join("auto.xyz");
     let run = processing()
-        .args(["denoise", input.to_str().unwrap(), output.to_str().unwrap(), "--auto", "--json"])
+        .args([
+            "denoise",
+            input.to_str().unwrap(),
+            output.to_str().unwrap(),
+            "--auto",
+            "--json",
+        ])
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     assert_eq!(summary["auto"], true);
     assert!(summary["std_ratio"].as_f64().unwrap().is_finite());
@@ -97,28 +137,58 @@ fn bad_input_gives_one_line_naming_the_file_and_position() {
     let tiny = dir.path().join("tiny.xyz");
     std::fs::write(&tiny, "0 0 0\n1 0 0\n").unwrap();
     let run = processing()
-        .args(["denoise", tiny.to_str().unwrap(), out.to_str().unwrap(), "--k", "5"])
+        .args([
+            "denoise",
+            tiny.to_str().unwrap(),
+            out.to_str().unwrap(),
+            "--k",
+            "5",
+        ])
         .output()
         .unwrap();
     assert!(!run.status.success());
     let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(stderr.contains("tiny.xyz") && stderr.contains("at least 6"), "{stderr}");
+    assert!(
+        stderr.contains("tiny.xyz") && stderr.contains("at least 6"),
+        "{stderr}"
+    );
 }
 
 fn have(program: &str, args: &[&str]) -> bool {
-    Command::new(program).args(args).output().is_ok_and(|o| o.status.success())
+    Command::new(program)
+        .args(args)
+        .output()
+        .is_ok_and(|o| o.status.success())
 }
 
 fn kept_indices(input: &Path, dir: &Path, mode: &str, k: &str, ratio: &str) -> Vec<u32> {
     let kept = dir.join(format!("kept-{mode}.txt"));
     let out = dir.join(format!("out-{mode}.ply"));
     let run = processing()
-        .args(["denoise", input.to_str().unwrap(), out.to_str().unwrap(), "--mode", mode, "--k", k, "--std-ratio", ratio])
+        .args([
+            "denoise",
+            input.to_str().unwrap(),
+            out.to_str().unwrap(),
+            "--mode",
+            mode,
+            "--k",
+            k,
+            "--std-ratio",
+            ratio,
+        ])
         .args(["--kept-indices", kept.to_str().unwrap()])
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    std::fs::read_to_string(kept).unwrap().lines().map(|l| l.parse().unwrap()).collect()
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    std::fs::read_to_string(kept)
+        .unwrap()
+        .lines()
+        .map(|l| l.parse().unwrap())
+        .collect()
 }
 
 const REAL_SCANS: &[&str] = &[
@@ -139,27 +209,47 @@ fn pcl_mode_reproduces_pcl_outlier_removal_point_for_point() {
     let data = DataDir::locate();
     let dir = tempfile::tempdir().unwrap();
     for file in REAL_SCANS {
-        let Some(path) = data.require(file) else { continue };
+        let Some(path) = data.require(file) else {
+            continue;
+        };
         // PCL reads PCD only: hand it our finite points, bit for bit, as a flat cloud.
         let cloud = read_cloud(&path, &ReadOptions::default()).unwrap().cloud;
         let input = dir.path().join("in.pcd");
         write_cloud(&input, &cloud, &WriteOptions::default()).unwrap();
         let pcl_out = dir.path().join("pcl.pcd");
         let status = Command::new("pcl_outlier_removal")
-            .args([input.to_str().unwrap(), pcl_out.to_str().unwrap(), "-method", "statistical", "-mean_k", "50", "-std_dev_mul", "1.0"])
+            .args([
+                input.to_str().unwrap(),
+                pcl_out.to_str().unwrap(),
+                "-method",
+                "statistical",
+                "-mean_k",
+                "50",
+                "-std_dev_mul",
+                "1.0",
+            ])
             .output()
             .unwrap();
-        assert!(status.status.success(), "pcl_outlier_removal failed on {file}");
+        assert!(
+            status.status.success(),
+            "pcl_outlier_removal failed on {file}"
+        );
         let pcl_kept = read_cloud(&pcl_out, &ReadOptions::default()).unwrap().cloud;
         let ours = kept_indices(&input, dir.path(), "pcl", "50", "1.0");
         let ours_cloud = cloud.select(&ours);
-        assert_eq!(ours_cloud.positions(), pcl_kept.positions(), "{file}: kept sets differ");
+        assert_eq!(
+            ours_cloud.positions(),
+            pcl_kept.positions(),
+            "{file}: kept sets differ"
+        );
     }
 }
 
 #[test]
 fn open3d_mode_reproduces_open3d_point_for_point() {
-    let probe = Command::new("python3").args(["-c", "import open3d"]).output();
+    let probe = Command::new("python3")
+        .args(["-c", "import open3d"])
+        .output();
     if !probe.is_ok_and(|o| o.status.success()) {
         eprintln!("SKIP: Open3D not installed (pip install open3d-cpu)");
         return;
@@ -167,12 +257,25 @@ fn open3d_mode_reproduces_open3d_point_for_point() {
     let data = DataDir::locate();
     let dir = tempfile::tempdir().unwrap();
     for file in REAL_SCANS {
-        let Some(path) = data.require(file) else { continue };
+        let Some(path) = data.require(file) else {
+            continue;
+        };
         let ours = kept_indices(&path, dir.path(), "open3d", "20", "2.0");
         let script = "import sys, open3d as o3d\npc = o3d.io.read_point_cloud(sys.argv[1], remove_nan_points=True, remove_infinite_points=True)\n_, ind = pc.remove_statistical_outlier(20, 2.0)\nprint('\\n'.join(map(str, ind)))\n";
-        let run = Command::new("python3").args(["-c", script, path.to_str().unwrap()]).output().unwrap();
-        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-        let theirs: Vec<u32> = String::from_utf8_lossy(&run.stdout).lines().filter(|l| !l.is_empty()).map(|l| l.trim().parse().unwrap()).collect();
+        let run = Command::new("python3")
+            .args(["-c", script, path.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        let theirs: Vec<u32> = String::from_utf8_lossy(&run.stdout)
+            .lines()
+            .filter(|l| !l.is_empty())
+            .map(|l| l.trim().parse().unwrap())
+            .collect();
         assert_eq!(ours, theirs, "{file}: kept sets differ");
     }
 }

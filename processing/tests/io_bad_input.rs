@@ -5,18 +5,26 @@ use mobiscan_processing::io::{Position, ReadOptions, read_cloud, read_cloud_byte
 
 fn err(name: &str, bytes: &[u8]) -> String {
     match read_cloud_bytes(name, bytes, &ReadOptions::default()) {
-        Ok(loaded) => panic!("{name} read {} points, expected an error", loaded.cloud.len()),
+        Ok(loaded) => panic!(
+            "{name} read {} points, expected an error",
+            loaded.cloud.len()
+        ),
         Err(e) => {
             let text = e.to_string();
             assert!(!text.contains('\n'), "multi-line error: {text}");
-            assert!(text.starts_with(name), "error does not name the file: {text}");
+            assert!(
+                text.starts_with(name),
+                "error does not name the file: {text}"
+            );
             text
         }
     }
 }
 
 fn ply_header(format: &str, count: &str) -> String {
-    format!("ply\nformat {format} 1.0\nelement vertex {count}\nproperty float x\nproperty float y\nproperty float z\nend_header\n")
+    format!(
+        "ply\nformat {format} 1.0\nelement vertex {count}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    )
 }
 
 #[test]
@@ -119,7 +127,9 @@ fn pcd_compressed_with_impossible_sizes_is_refused() {
 
 #[test]
 fn organized_pcd_with_nans_drops_and_counts_them() {
-    let mut text = "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 2\nDATA ascii\n".to_string();
+    let mut text =
+        "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 2\nDATA ascii\n"
+            .to_string();
     text.push_str("0 0 0\nnan nan nan\n1 1 1\n2 inf 2\n");
     let loaded = read_cloud_bytes("org.pcd", text.as_bytes(), &ReadOptions::default()).unwrap();
     assert_eq!(loaded.cloud.len(), 2);

@@ -12,7 +12,11 @@ const FILES: &[(&str, usize, u64)] = &[
     ("pcl_scenes/room_scan1.pcd", 112_586, 0),
     ("pcl_scenes/room_scan2.pcd", 112_624, 0),
     ("pcl_scenes/table_scene_lms400_downsampled.pcd", 41_049, 0),
-    ("pcl_scenes/table_scene_mug_stereo_textured.pcd", 209_280, 307_200 - 209_280),
+    (
+        "pcl_scenes/table_scene_mug_stereo_textured.pcd",
+        209_280,
+        307_200 - 209_280,
+    ),
     ("stanford_bunny_scans/bun000.ply", 40_256, 0),
     ("stanford_bunny_scans/bun045.ply", 40_097, 0),
     ("stanford_bunny_scans/bun090.ply", 30_379, 0),
@@ -35,18 +39,29 @@ fn same_points(a: &PointCloud, b: &PointCloud) -> bool {
 fn every_real_scan_loads_with_the_documented_counts() {
     let data = DataDir::locate();
     for &(file, points, dropped) in FILES {
-        let Some(path) = data.require(file) else { continue };
+        let Some(path) = data.require(file) else {
+            continue;
+        };
         let loaded = read_cloud(&path, &ReadOptions::default()).unwrap();
         assert_eq!(loaded.cloud.len(), points, "{file}");
         assert_eq!(loaded.dropped_non_finite, dropped, "{file}");
-        assert!(loaded.cloud.positions().iter().flatten().all(|c| c.is_finite()));
+        assert!(
+            loaded
+                .cloud
+                .positions()
+                .iter()
+                .flatten()
+                .all(|c| c.is_finite())
+        );
     }
 }
 
 #[test]
 fn organized_clouds_report_their_shape() {
     let data = DataDir::locate();
-    let Some(path) = data.require("pcl_scenes/office1.pcd") else { return };
+    let Some(path) = data.require("pcl_scenes/office1.pcd") else {
+        return;
+    };
     let loaded = read_cloud(&path, &ReadOptions::default()).unwrap();
     assert_eq!(loaded.organized, Some((640, 480)));
 }
@@ -65,17 +80,30 @@ fn every_real_scan_round_trips_through_every_format() {
         ("xyz", Encoding::Ascii),
     ];
     for &(file, _, _) in FILES {
-        let Some(path) = data.require(file) else { continue };
+        let Some(path) = data.require(file) else {
+            continue;
+        };
         let original = read_cloud(&path, &ReadOptions::default()).unwrap().cloud;
         for (ext, encoding) in targets {
             let out = dir.path().join(format!("round.{ext}"));
             write_cloud(&out, &original, &WriteOptions { encoding }).unwrap();
             let back = read_cloud(&out, &ReadOptions::default()).unwrap();
-            assert!(same_points(&original, &back.cloud), "{file} via {ext} {encoding:?}");
+            assert!(
+                same_points(&original, &back.cloud),
+                "{file} via {ext} {encoding:?}"
+            );
             assert_eq!(back.dropped_non_finite, 0);
             if ext != "xyz" {
-                assert_eq!(back.cloud.intensities().is_some(), original.intensities().is_some(), "{file} via {ext}");
-                assert_eq!(back.cloud.intensities(), original.intensities(), "{file} via {ext}");
+                assert_eq!(
+                    back.cloud.intensities().is_some(),
+                    original.intensities().is_some(),
+                    "{file} via {ext}"
+                );
+                assert_eq!(
+                    back.cloud.intensities(),
+                    original.intensities(),
+                    "{file} via {ext}"
+                );
             }
         }
     }

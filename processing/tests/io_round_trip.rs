@@ -13,7 +13,14 @@ fn cloud_strategy() -> impl Strategy<Value = PointCloud> {
         Just(1e-30f32),
         Just(3.4e38f32),
     ];
-    let origin = prop_oneof![Just([0.0f64; 3]), (-1e5f64..1e5, -1e5f64..1e5, -1e5f64..1e5).prop_map(|(a, b, c)| [a.round(), b.round(), c.round()])];
+    let origin = prop_oneof![
+        Just([0.0f64; 3]),
+        (-1e5f64..1e5, -1e5f64..1e5, -1e5f64..1e5).prop_map(|(a, b, c)| [
+            a.round(),
+            b.round(),
+            c.round()
+        ])
+    ];
     (
         origin,
         prop::collection::vec([coord.clone(), coord.clone(), coord], 0..40),
@@ -26,9 +33,13 @@ fn cloud_strategy() -> impl Strategy<Value = PointCloud> {
             let positions: Vec<[f32; 3]> = if origin == [0.0; 3] {
                 positions
             } else {
-                positions.into_iter().map(|p| p.map(|c| c.clamp(-1e3, 1e3))).collect()
+                positions
+                    .into_iter()
+                    .map(|p| p.map(|c| c.clamp(-1e3, 1e3)))
+                    .collect()
             };
-            let normals = with_normals.then(|| (0..n).map(|i| [i as f32 * 0.5, -1.0, 0.25]).collect());
+            let normals =
+                with_normals.then(|| (0..n).map(|i| [i as f32 * 0.5, -1.0, 0.25]).collect());
             let intensities = with_intensity.then(|| (0..n).map(|i| i as f32 * 0.125).collect());
             PointCloud::try_from_parts(origin, positions, normals, intensities).unwrap()
         })
@@ -81,10 +92,11 @@ fn a_failed_write_leaves_the_old_file_alone() {
     let path = dir.path().join("keep.ply");
     std::fs::write(&path, b"previous contents").unwrap();
     // A directory of the same name as the temporary makes creation fail.
-    let blocker = dir.path().join(format!(".keep.ply.tmp-{}", std::process::id()));
+    let blocker = dir
+        .path()
+        .join(format!(".keep.ply.tmp-{}", std::process::id()));
     std::fs::create_dir(&blocker).unwrap();
     let cloud = PointCloud::from_positions(vec![[1.0, 2.0, 3.0]]);
     assert!(write_cloud(&path, &cloud, &WriteOptions::default()).is_err());
     assert_eq!(std::fs::read(&path).unwrap(), b"previous contents");
 }
-

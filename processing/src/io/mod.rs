@@ -402,7 +402,11 @@ pub(crate) fn parse_origin_comment(text: &str) -> Option<[f64; 3]> {
     }
     let mut o = [0.0; 3];
     for slot in &mut o {
-        *slot = words.next()?.parse::<f64>().ok().filter(|v| v.is_finite())?;
+        *slot = words
+            .next()?
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())?;
     }
     Some(o)
 }

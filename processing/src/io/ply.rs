@@ -104,7 +104,9 @@ fn read_header<R: Read>(src: &mut Source<R>) -> ReadResult<Header> {
         let mut words = line.split_whitespace();
         match words.next() {
             Some("comment") => {
-                if let Some(o) = super::parse_origin_comment(line.trim_start().trim_start_matches("comment")) {
+                if let Some(o) =
+                    super::parse_origin_comment(line.trim_start().trim_start_matches("comment"))
+                {
                     origin = Some(o);
                 }
             }
@@ -182,7 +184,11 @@ fn read_header<R: Read>(src: &mut Source<R>) -> ReadResult<Header> {
         }
     }
     let body = body.ok_or_else(|| header(src.line(), "no `format` line"))?;
-    Ok(Header { body, elements, origin })
+    Ok(Header {
+        body,
+        elements,
+        origin,
+    })
 }
 
 /// Where the kept vertex properties are.

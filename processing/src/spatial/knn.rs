@@ -476,7 +476,14 @@ impl<S: Real> SortedIndex<S> {
     /// lets whole runs and most values be skipped; the result is exact
     /// either way.
     #[inline]
-    fn select_in_runs(&self, p: [S; 3], p64: [f64; 3], k: usize, tau: Option<S>, s: &mut Scratch<S>) {
+    fn select_in_runs(
+        &self,
+        p: [S; 3],
+        p64: [f64; 3],
+        k: usize,
+        tau: Option<S>,
+        s: &mut Scratch<S>,
+    ) {
         let mut count = 0;
         if let Some(loose) = tau {
             // Distances to every point of the runs within the loose radius,

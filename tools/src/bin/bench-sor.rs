@@ -63,9 +63,13 @@ struct Run {
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    std::fs::create_dir_all(&args.cache).with_context(|| format!("cannot create {}", args.cache.display()))?;
+    std::fs::create_dir_all(&args.cache)
+        .with_context(|| format!("cannot create {}", args.cache.display()))?;
     let processing = sibling_binary("processing")?;
-    let have_open3d = Command::new("python3").args(["-c", "import open3d"]).output().is_ok_and(|o| o.status.success());
+    let have_open3d = Command::new("python3")
+        .args(["-c", "import open3d"])
+        .output()
+        .is_ok_and(|o| o.status.success());
     let have_pcl = Command::new("pcl_outlier_removal").output().is_ok();
     let have_time = Path::new("/usr/bin/time").exists();
     if !have_open3d {
@@ -83,7 +87,9 @@ fn main() -> Result<()> {
         for file in REAL {
             if let Some(path) = data.try_require(file)? {
                 let cloud = read_cloud(&path, &ReadOptions::default())?.cloud;
-                let name = Path::new(file).file_stem().map_or_else(|| (*file).to_string(), |s| s.to_string_lossy().into_owned());
+                let name = Path::new(file)
+                    .file_stem()
+                    .map_or_else(|| (*file).to_string(), |s| s.to_string_lossy().into_owned());
                 let pcd = args.cache.join(format!("{name}.pcd"));
                 write_cloud(&pcd, &cloud, &WriteOptions::default())?;
                 datasets.push((name, pcd));
@@ -94,8 +100,19 @@ fn main() -> Result<()> {
         let path = args.cache.join(format!("blade_{size}.pcd"));
         if !path.exists() {
             eprintln!("generating {} ...", path.display());
-            let scan = scan_mesh(&turbine_blade(&BladeSpec::default()), &ScanConfig { target_points: size, ..ScanConfig::default() }, 7)?;
-            write_cloud(&path, &PointCloud::from_positions(scan.points), &WriteOptions::default())?;
+            let scan = scan_mesh(
+                &turbine_blade(&BladeSpec::default()),
+                &ScanConfig {
+                    target_points: size,
+                    ..ScanConfig::default()
+                },
+                7,
+            )?;
+            write_cloud(
+                &path,
+                &PointCloud::from_positions(scan.points),
+                &WriteOptions::default(),
+            )?;
         }
         datasets.push((format!("blade {}", human(size)), path));
     }
@@ -103,11 +120,20 @@ fn main() -> Result<()> {
     for (name, path) in &datasets {
         let cloud = read_cloud(path, &ReadOptions::default())?.cloud;
         eprintln!("{name}: {} points", cloud.len());
-        for (peer, mode, k, ratio) in [("open3d", "open3d", 20usize, 2.0f64), ("pcl", "pcl", 50, 1.0)] {
-            let ours = best_of(args.repeats, || run_ours(&processing, path, mode, k, ratio, &cloud, &args.cache))?;
+        for (peer, mode, k, ratio) in [
+            ("open3d", "open3d", 20usize, 2.0f64),
+            ("pcl", "pcl", 50, 1.0),
+        ] {
+            let ours = best_of(args.repeats, || {
+                run_ours(&processing, path, mode, k, ratio, &cloud, &args.cache)
+            })?;
             let theirs = match peer {
-                "open3d" if have_open3d => Some(best_of(args.repeats, || run_open3d(path, k, ratio, &cloud, &args.cache))?),
-                "pcl" if have_pcl => Some(best_of(args.repeats, || run_pcl(path, k, ratio, &args.cache))?),
+                "open3d" if have_open3d => Some(best_of(args.repeats, || {
+                    run_open3d(path, k, ratio, &cloud, &args.cache)
+                })?),
+                "pcl" if have_pcl => Some(best_of(args.repeats, || {
+                    run_pcl(path, k, ratio, &args.cache)
+                })?),
                 _ => None,
             };
             let row = json!({
@@ -129,7 +155,10 @@ fn main() -> Result<()> {
         }
     }
     if args.json {
-        println!("{}", json!({ "threads": rayon::current_num_threads(), "rows": rows }));
+        println!(
+            "{}",
+            json!({ "threads": rayon::current_num_threads(), "rows": rows })
+        );
     } else {
         print_table(&rows);
     }
@@ -137,7 +166,11 @@ fn main() -> Result<()> {
 }
 
 fn human(n: usize) -> String {
-    if n >= 1_000_000 && n % 1_000_000 == 0 { format!("{}M", n / 1_000_000) } else { n.to_string() }
+    if n >= 1_000_000 && n % 1_000_000 == 0 {
+        format!("{}M", n / 1_000_000)
+    } else {
+        n.to_string()
+    }
 }
 
 fn best_of(repeats: usize, mut run: impl FnMut() -> Result<Run>) -> Result<Run> {
@@ -145,8 +178,14 @@ fn best_of(repeats: usize, mut run: impl FnMut() -> Result<Run>) -> Result<Run> 
     for _ in 0..repeats.max(1) {
         let r = run()?;
         best = match best {
-            Some(b) if b.seconds <= r.seconds => Some(Run { peak_mb: b.peak_mb.max(r.peak_mb), ..b }),
-            Some(b) => Some(Run { peak_mb: b.peak_mb.max(r.peak_mb), ..r }),
+            Some(b) if b.seconds <= r.seconds => Some(Run {
+                peak_mb: b.peak_mb.max(r.peak_mb),
+                ..b
+            }),
+            Some(b) => Some(Run {
+                peak_mb: b.peak_mb.max(r.peak_mb),
+                ..r
+            }),
             None => Some(r),
         };
     }
@@ -158,7 +197,10 @@ fn sibling_binary(name: &str) -> Result<PathBuf> {
     let me = std::env::current_exe()?;
     let path = me.with_file_name(name);
     if !path.exists() {
-        bail!("{} not found: build it with `cargo build --release --workspace --bins`", path.display());
+        bail!(
+            "{} not found: build it with `cargo build --release --workspace --bins`",
+            path.display()
+        );
     }
     Ok(path)
 }
@@ -169,7 +211,10 @@ fn measured(mut command: Command, cache: &Path) -> Result<(String, String, f64)>
     let time_out = cache.join("time.txt");
     let mut wrapped = if Path::new("/usr/bin/time").exists() {
         let mut w = Command::new("/usr/bin/time");
-        w.args(["-f", "%M", "-o"]).arg(&time_out).arg(command.get_program()).args(command.get_args());
+        w.args(["-f", "%M", "-o"])
+            .arg(&time_out)
+            .arg(command.get_program())
+            .args(command.get_args());
         w
     } else {
         std::mem::replace(&mut command, Command::new("true"))
@@ -180,41 +225,99 @@ fn measured(mut command: Command, cache: &Path) -> Result<(String, String, f64)>
     if !output.status.success() {
         bail!("{:?} failed: {stderr}", wrapped.get_program());
     }
-    let peak_kb: f64 = std::fs::read_to_string(&time_out).ok().and_then(|t| t.trim().lines().last().and_then(|l| l.trim().parse().ok())).unwrap_or(0.0);
+    let peak_kb: f64 = std::fs::read_to_string(&time_out)
+        .ok()
+        .and_then(|t| t.trim().lines().last().and_then(|l| l.trim().parse().ok()))
+        .unwrap_or(0.0);
     Ok((stdout, stderr, peak_kb / 1024.0))
 }
 
 fn read_indices(path: &Path) -> Result<Vec<u32>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    text.lines().filter(|l| !l.trim().is_empty()).map(|l| l.trim().parse::<u32>().with_context(|| format!("{}: bad index {l:?}", path.display()))).collect()
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            l.trim()
+                .parse::<u32>()
+                .with_context(|| format!("{}: bad index {l:?}", path.display()))
+        })
+        .collect()
 }
 
-fn run_ours(processing: &Path, input: &Path, mode: &str, k: usize, ratio: f64, cloud: &PointCloud, cache: &Path) -> Result<Run> {
+fn run_ours(
+    processing: &Path,
+    input: &Path,
+    mode: &str,
+    k: usize,
+    ratio: f64,
+    cloud: &PointCloud,
+    cache: &Path,
+) -> Result<Run> {
     let kept = cache.join("ours-kept.txt");
     let mut command = Command::new(processing);
-    command.arg("denoise").arg(input).arg(cache.join("ours-out.pcd"));
-    command.args(["--mode", mode, "--k", &k.to_string(), "--std-ratio", &ratio.to_string(), "--json", "--kept-indices"]).arg(&kept);
+    command
+        .arg("denoise")
+        .arg(input)
+        .arg(cache.join("ours-out.pcd"));
+    command
+        .args([
+            "--mode",
+            mode,
+            "--k",
+            &k.to_string(),
+            "--std-ratio",
+            &ratio.to_string(),
+            "--json",
+            "--kept-indices",
+        ])
+        .arg(&kept);
     let (stdout, _, peak_mb) = measured(command, cache)?;
-    let summary: Value = serde_json::from_str(stdout.trim()).context("processing printed no JSON")?;
+    let summary: Value =
+        serde_json::from_str(stdout.trim()).context("processing printed no JSON")?;
     let seconds = summary["seconds"].as_f64().context("no seconds in JSON")?;
-    Ok(Run { seconds, peak_mb, kept: cloud.select(&read_indices(&kept)?).positions().to_vec() })
+    Ok(Run {
+        seconds,
+        peak_mb,
+        kept: cloud.select(&read_indices(&kept)?).positions().to_vec(),
+    })
 }
 
 fn run_open3d(input: &Path, k: usize, ratio: f64, cloud: &PointCloud, cache: &Path) -> Result<Run> {
     let kept = cache.join("open3d-kept.txt");
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("peers").join("open3d_sor.py");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("peers")
+        .join("open3d_sor.py");
     let mut command = Command::new("python3");
-    command.arg(script).arg(input).arg(k.to_string()).arg(ratio.to_string()).arg(&kept).arg("1");
+    command
+        .arg(script)
+        .arg(input)
+        .arg(k.to_string())
+        .arg(ratio.to_string())
+        .arg(&kept)
+        .arg("1");
     let (stdout, _, peak_mb) = measured(command, cache)?;
-    let summary: Value = serde_json::from_str(stdout.trim().lines().last().unwrap_or("")).context("open3d script printed no JSON")?;
+    let summary: Value = serde_json::from_str(stdout.trim().lines().last().unwrap_or(""))
+        .context("open3d script printed no JSON")?;
     let seconds = summary["seconds"].as_f64().context("no seconds")?;
-    Ok(Run { seconds, peak_mb, kept: cloud.select(&read_indices(&kept)?).positions().to_vec() })
+    Ok(Run {
+        seconds,
+        peak_mb,
+        kept: cloud.select(&read_indices(&kept)?).positions().to_vec(),
+    })
 }
 
 fn run_pcl(input: &Path, k: usize, ratio: f64, cache: &Path) -> Result<Run> {
     let out = cache.join("pcl-out.pcd");
     let mut command = Command::new("pcl_outlier_removal");
-    command.arg(input).arg(&out).args(["-method", "statistical", "-mean_k", &k.to_string(), "-std_dev_mul", &ratio.to_string()]);
+    command.arg(input).arg(&out).args([
+        "-method",
+        "statistical",
+        "-mean_k",
+        &k.to_string(),
+        "-std_dev_mul",
+        &ratio.to_string(),
+    ]);
     let (stdout, stderr, peak_mb) = measured(command, cache)?;
     // The tool prints "[done, 1234.5 ms : N points]" after loading and after
     // filtering; the second is the filter.
@@ -224,16 +327,31 @@ fn run_pcl(input: &Path, k: usize, ratio: f64, cache: &Path) -> Result<Run> {
         .skip(1)
         .filter_map(|rest| rest.split(" ms").next()?.trim().parse::<f64>().ok())
         .collect();
-    let ms = times.get(1).copied().context("cannot find PCL's filter time")?;
-    let kept = read_cloud(&out, &ReadOptions::default())?.cloud.positions().to_vec();
-    Ok(Run { seconds: ms / 1000.0, peak_mb, kept })
+    let ms = times
+        .get(1)
+        .copied()
+        .context("cannot find PCL's filter time")?;
+    let kept = read_cloud(&out, &ReadOptions::default())?
+        .cloud
+        .positions()
+        .to_vec();
+    Ok(Run {
+        seconds: ms / 1000.0,
+        peak_mb,
+        kept,
+    })
 }
 
 fn print_table(rows: &[Value]) {
-    println!("| data | points | peer (k, n) | mobiscan s | peer s | speed-up | identical kept set | mobiscan peak MB | peer peak MB |");
+    println!(
+        "| data | points | peer (k, n) | mobiscan s | peer s | speed-up | identical kept set | mobiscan peak MB | peer peak MB |"
+    );
     println!("|---|---:|---|---:|---:|---:|---|---:|---:|");
     for r in rows {
-        let f = |v: &Value, d: usize| v.as_f64().map_or_else(|| "–".to_string(), |x| format!("{x:.d$}"));
+        let f = |v: &Value, d: usize| {
+            v.as_f64()
+                .map_or_else(|| "–".to_string(), |x| format!("{x:.d$}"))
+        };
         println!(
             "| {} | {} | {} ({}, {}) | {} | {} | {} | {} | {} | {} |",
             r["dataset"].as_str().unwrap_or(""),
@@ -244,7 +362,9 @@ fn print_table(rows: &[Value]) {
             f(&r["mobiscan_seconds"], 3),
             f(&r["peer_seconds"], 3),
             f(&r["speedup"], 1).replace('–', "–") + if r["speedup"].is_null() { "" } else { "×" },
-            r["identical"].as_bool().map_or("–", |b| if b { "yes" } else { "NO" }),
+            r["identical"]
+                .as_bool()
+                .map_or("–", |b| if b { "yes" } else { "NO" }),
             f(&r["mobiscan_peak_mb"], 0),
             f(&r["peer_peak_mb"], 0),
         );

@@ -41,15 +41,29 @@ struct Args {
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
     let started = Instant::now();
     let part = turbine_blade(&BladeSpec::default());
     write_stl(args.out.join("part.stl"), &part).context("cannot write the part")?;
-    eprintln!("scanning the built-in blade section ({} triangles) ...", part.triangles().len());
-    let scan = scan_mesh(&part, &ScanConfig { target_points: args.points, ..ScanConfig::default() }, args.seed)?;
+    eprintln!(
+        "scanning the built-in blade section ({} triangles) ...",
+        part.triangles().len()
+    );
+    let scan = scan_mesh(
+        &part,
+        &ScanConfig {
+            target_points: args.points,
+            ..ScanConfig::default()
+        },
+        args.seed,
+    )?;
     let raw = PointCloud::from_positions(scan.points.clone());
     write_cloud(args.out.join("scan.ply"), &raw, &WriteOptions::default())?;
-    eprintln!("denoising {} points with automatic SOR parameters ...", raw.len());
+    eprintln!(
+        "denoising {} points with automatic SOR parameters ...",
+        raw.len()
+    );
     let (choice, outcome) = auto_parameters(raw.positions(), &AutoSorConfig::default(), &|_| {})?;
     let clean = raw.select(&outcome.kept);
     write_cloud(args.out.join("clean.ply"), &clean, &WriteOptions::default())?;
@@ -66,8 +80,10 @@ fn main() -> Result<()> {
         "seconds": started.elapsed().as_secs_f64(),
     });
     let text = serde_json::to_string_pretty(&summary)?;
-    write_atomically(&args.out.join("summary.json"), |out| std::io::Write::write_all(out, text.as_bytes()))
-        .context("cannot write summary.json")?;
+    write_atomically(&args.out.join("summary.json"), |out| {
+        std::io::Write::write_all(out, text.as_bytes())
+    })
+    .context("cannot write summary.json")?;
     eprintln!(
         "kept {} of {} points (k = {}, n = {:.3}); outliers found {:.1} %, surface kept {:.2} %",
         clean.len(),

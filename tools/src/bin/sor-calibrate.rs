@@ -74,17 +74,30 @@ fn main() -> Result<()> {
     let mut parts = Vec::new();
     for (i, file) in PARTS.iter().enumerate() {
         let Some(path) = data.try_require(&format!("cad_models/{file}"))? else {
-            bail!("the calibration needs the STL parts in {}", data.root().display());
+            bail!(
+                "the calibration needs the STL parts in {}",
+                data.root().display()
+            );
         };
         let mesh = load_part(path.to_str().context("non-UTF-8 path")?, Some(1.0))?;
-        let scan = scan_mesh(&mesh, &ScanConfig { target_points: args.points, ..ScanConfig::default() }, args.seed + i as u64)?;
+        let scan = scan_mesh(
+            &mesh,
+            &ScanConfig {
+                target_points: args.points,
+                ..ScanConfig::default()
+            },
+            args.seed + i as u64,
+        )?;
         let labels = scan.outlier_mask();
         let search = NeighbourSearch::build(&scan.points)?;
         let mut grid = Vec::new();
         for &k in KS {
             let d = mean_neighbour_distances(&search, k, SorMode::Paper, &|_| {})?;
             let (median, spread) = mobiscan_processing::denoise::auto::robust_log_spread(&d);
-            eprintln!("  k={k}: median d {:.3e}, 1.4826 MAD of ln d {spread:.4}", median.exp());
+            eprintln!(
+                "  k={k}: median d {:.3e}, 1.4826 MAD of ln d {spread:.4}",
+                median.exp()
+            );
             let row = zs
                 .iter()
                 .map(|&z| {
@@ -96,15 +109,41 @@ fn main() -> Result<()> {
         }
         let pcl = {
             let d = mean_neighbour_distances(&search, 50, SorMode::Pcl, &|_| {})?;
-            score(&classify(d, &SorParams { k: 50, std_ratio: 1.0, mode: SorMode::Pcl }).kept, &labels)
+            score(
+                &classify(
+                    d,
+                    &SorParams {
+                        k: 50,
+                        std_ratio: 1.0,
+                        mode: SorMode::Pcl,
+                    },
+                )
+                .kept,
+                &labels,
+            )
         };
         let points64: Vec<[f64; 3]> = scan.points.iter().map(|p| p.map(f64::from)).collect();
         let open3d = {
             let search64 = NeighbourSearch::build(&points64)?;
             let d = mean_neighbour_distances(&search64, 20, SorMode::Open3d, &|_| {})?;
-            score(&classify(d, &SorParams { k: 20, std_ratio: 2.0, mode: SorMode::Open3d }).kept, &labels)
+            score(
+                &classify(
+                    d,
+                    &SorParams {
+                        k: 20,
+                        std_ratio: 2.0,
+                        mode: SorMode::Open3d,
+                    },
+                )
+                .kept,
+                &labels,
+            )
         };
-        eprintln!("{file}: {} points, {} outliers", scan.points.len(), labels.iter().filter(|&&o| o).count());
+        eprintln!(
+            "{file}: {} points, {} outliers",
+            scan.points.len(),
+            labels.iter().filter(|&&o| o).count()
+        );
         parts.push(Part {
             name: file.trim_end_matches(".stl").to_string(),
             grid,
@@ -117,35 +156,69 @@ fn main() -> Result<()> {
     // Leave one part out: choose on the others, score on it.
     let mut held_out = Vec::new();
     for (h, part) in parts.iter().enumerate() {
-        let training: Vec<&Part> = parts.iter().enumerate().filter(|&(i, _)| i != h).map(|(_, p)| p).collect();
-        let (ki, zi) = best(&training, zs.len(), args.min_preserved).context("no (k, z) keeps enough surface on the training parts")?;
+        let training: Vec<&Part> = parts
+            .iter()
+            .enumerate()
+            .filter(|&(i, _)| i != h)
+            .map(|(_, p)| p)
+            .collect();
+        let (ki, zi) = best(&training, zs.len(), args.min_preserved)
+            .context("no (k, z) keeps enough surface on the training parts")?;
         held_out.push((part, KS[ki], zs[zi], part.grid[ki][zi]));
     }
     let all: Vec<&Part> = parts.iter().collect();
-    let (ki, zi) = best(&all, zs.len(), args.min_preserved).context("no (k, z) keeps enough surface")?;
+    let (ki, zi) =
+        best(&all, zs.len(), args.min_preserved).context("no (k, z) keeps enough surface")?;
     let chosen = (KS[ki], zs[zi]);
     if args.json {
         let rows: Vec<_> = held_out
             .iter()
             .map(|(p, k, z, s)| json!({"part": p.name, "points": p.points, "outliers": p.outliers, "auto": {"k": k, "z": z, "scores": s}, "pcl": p.pcl, "open3d": p.open3d}))
             .collect();
-        println!("{}", json!({"chosen": {"k": chosen.0, "z": chosen.1}, "shipped": CALIBRATED, "held_out": rows}));
+        println!(
+            "{}",
+            json!({"chosen": {"k": chosen.0, "z": chosen.1}, "shipped": CALIBRATED, "held_out": rows})
+        );
         return Ok(());
     }
-    println!("Chosen on all six parts: k = {}, z = {} (shipped constants: k = {}, z = {})\n", chosen.0, chosen.1, CALIBRATED.k, CALIBRATED.z);
-    println!("| part (held out) | points | outliers | method | precision | recall | F1 | surface kept |");
+    println!(
+        "Chosen on all six parts: k = {}, z = {} (shipped constants: k = {}, z = {})\n",
+        chosen.0, chosen.1, CALIBRATED.k, CALIBRATED.z
+    );
+    println!(
+        "| part (held out) | points | outliers | method | precision | recall | F1 | surface kept |"
+    );
     println!("|---|---:|---:|---|---:|---:|---:|---:|");
     let mut sums = [[0.0f64; 4]; 3];
     for (p, k, z, s) in &held_out {
-        for (m, (label, sc)) in [(format!("auto (k={k}, z={z})"), *s), ("PCL (50, 1.0)".into(), p.pcl), ("Open3D (20, 2.0)".into(), p.open3d)].into_iter().enumerate() {
-            println!("| {} | {} | {} | {label} | {:.3} | {:.3} | {:.3} | {:.4} |", p.name, p.points, p.outliers, sc.precision, sc.recall, sc.f1, sc.preserved);
-            for (slot, v) in sums[m].iter_mut().zip([sc.precision, sc.recall, sc.f1, sc.preserved]) {
+        for (m, (label, sc)) in [
+            (format!("auto (k={k}, z={z})"), *s),
+            ("PCL (50, 1.0)".into(), p.pcl),
+            ("Open3D (20, 2.0)".into(), p.open3d),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            println!(
+                "| {} | {} | {} | {label} | {:.3} | {:.3} | {:.3} | {:.4} |",
+                p.name, p.points, p.outliers, sc.precision, sc.recall, sc.f1, sc.preserved
+            );
+            for (slot, v) in sums[m]
+                .iter_mut()
+                .zip([sc.precision, sc.recall, sc.f1, sc.preserved])
+            {
                 *slot += v / held_out.len() as f64;
             }
         }
     }
-    for (label, s) in ["auto (held out)", "PCL (50, 1.0)", "Open3D (20, 2.0)"].iter().zip(sums) {
-        println!("| **mean** | | | {label} | {:.3} | {:.3} | {:.3} | {:.4} |", s[0], s[1], s[2], s[3]);
+    for (label, s) in ["auto (held out)", "PCL (50, 1.0)", "Open3D (20, 2.0)"]
+        .iter()
+        .zip(sums)
+    {
+        println!(
+            "| **mean** | | | {label} | {:.3} | {:.3} | {:.3} | {:.4} |",
+            s[0], s[1], s[2], s[3]
+        );
     }
     Ok(())
 }
@@ -156,7 +229,9 @@ fn best(parts: &[&Part], nz: usize, min_preserved: f64) -> Option<(usize, usize)
     let mut best: Option<((usize, usize), f64)> = None;
     for ki in 0..KS.len() {
         for zi in 0..nz {
-            let ok = parts.iter().all(|p| p.grid[ki][zi].preserved >= min_preserved);
+            let ok = parts
+                .iter()
+                .all(|p| p.grid[ki][zi].preserved >= min_preserved);
             if !ok {
                 continue;
             }
