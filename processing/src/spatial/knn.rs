@@ -203,7 +203,9 @@ const LEAF_POINTS_PER_K: f64 = 1.5;
 /// Search radii, squared, as multiples of the previous point's k-th: the
 /// loose one bounds the runs scanned, the tight share of it is tried first.
 const TAU_LOOSE: f64 = 1.69;
-const TIGHT_SHARE: f64 = 0.75;
+const TIGHT_SHARE: f64 = 0.5;
+/// Each retry widens the squared search radius by this factor.
+const TAU_GROWTH: f64 = 1.25;
 /// Runs of at most this many points are scanned whole by the exact search.
 const EXACT_SCAN_RUN: usize = 32;
 /// A finest-level leaf this large is tested for coincident points first.
@@ -504,11 +506,28 @@ impl<S: Real> SortedIndex<S> {
                     &mut s.distances,
                 );
             }
-            grow(&mut s.selected, s.distances.len());
-            let tight = S::from_f64(loose64 * TIGHT_SHARE);
-            count = keys_at_most(&s.distances, tight, &mut s.selected);
-            if count < k {
-                count = keys_at_most(&s.distances, loose, &mut s.selected);
+            // Find the smallest of a few radii that holds k points by
+            // counting (cheap, vectorised), then gather only those: about k
+            // of a few hundred pass, so a predictable branch beats a
+            // branch-free compaction.
+            let mut radius_sq = loose64 * TIGHT_SHARE;
+            for _ in 0..4 {
+                let tau = S::from_f64(radius_sq.min(loose64));
+                if count_at_most(&s.distances, tau) >= k {
+                    s.selected.clear();
+                    s.selected.extend(
+                        s.distances
+                            .iter()
+                            .filter(|&&d| d <= tau)
+                            .map(|d| d.to_key()),
+                    );
+                    count = s.selected.len();
+                    break;
+                }
+                if radius_sq >= loose64 {
+                    break;
+                }
+                radius_sq *= TAU_GROWTH;
             }
         }
         if count < k {
@@ -626,18 +645,10 @@ fn append_distances<S: Real>(p: [S; 3], x: &[S], y: &[S], z: &[S], out: &mut Vec
     );
 }
 
-/// Writes the keys of the values in `distances` that are at most `tau` to
-/// the front of `out` (which must be at least as long) and returns how
-/// many: branch-free compaction, no clearing of `out`.
+/// How many of `distances` are at most `tau` (vectorised).
 #[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.2"))]
-fn keys_at_most<S: Real>(distances: &[S], tau: S, out: &mut [u64]) -> usize {
-    let mut count = 0;
-    for (&d, slot) in distances.iter().zip(0..out.len()) {
-        // `slot` bounds `count`, so the index is always in range.
-        out[count.min(slot)] = d.to_key();
-        count += usize::from(d <= tau);
-    }
-    count
+fn count_at_most<S: Real>(distances: &[S], tau: S) -> usize {
+    distances.iter().map(|&d| usize::from(d <= tau)).sum()
 }
 
 /// Makes `buffer` at least `len` long, growing only (no clearing).
