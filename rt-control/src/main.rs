@@ -1,5 +1,488 @@
 //! `rt-control`: the deterministic control process.
+//!
+//! ```text
+//! rt-control check-config FILE
+//! rt-control run --config FILE [--step base:X,Y,TH | arm-joints:Q1,..,Q6 | arm-line:X,Y,Z | wait:S]...
+//!                [--goal X,Y,TH]... [--arm-line X,Y,Z]... [--sim-dir DIR] [--lockstep]
+//!                [--lidar-bind ADDR] [--ctl-socket PATH] [--max-seconds S] [--exit-when-done]
+//!                [--trace FILE] [--json]
+//! rt-control replay TRACE [--json]
+//! rt-control ctl SOCKET reset|quit
+//! ```
 
-fn main() -> anyhow::Result<()> {
-    anyhow::bail!("rt-control: the control process is not built yet (see issue 4)")
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use mobiscan_rt_control::alloc_count::CountingAlloc;
+use mobiscan_rt_control::arm::ArmLink;
+use mobiscan_rt_control::arm::serial::SerialLink;
+use mobiscan_rt_control::can::CanBus;
+use mobiscan_rt_control::can::replay::ReplayBus;
+use mobiscan_rt_control::can::sim_bus::SimBus;
+use mobiscan_rt_control::can::socketcan_bus::SocketCanBus;
+use mobiscan_rt_control::clock::MonotonicClock;
+use mobiscan_rt_control::controller::{Controller, CycleOutput, RunOptions, Step};
+use mobiscan_rt_control::executive::{Executive, ExecutiveConfig, RunSummary};
+use mobiscan_rt_control::lockstep::{LockstepClock, LockstepCounters, LockstepLink};
+use mobiscan_rt_control::report::Event;
+use mobiscan_rt_control::rt::{self, RtReport, RtRequest};
+use mobiscan_rt_control::trace::{TraceReader, TraceWriter};
+use mobiscan_shared::config::{CanBackendKind, RobotConfig};
+use mobiscan_shared::mobile::Pose2;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+#[global_allocator]
+static ALLOC: CountingAlloc = CountingAlloc;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "rt-control",
+    about = "mobiscan's deterministic control process for base and arm"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Validate a robot configuration; exit 1 with the key named on error.
+    CheckConfig {
+        /// The YAML file.
+        file: PathBuf,
+    },
+    /// Run the control cycle.
+    Run(RunArgs),
+    /// Re-run a recorded trace and check the outputs are bit-identical.
+    Replay {
+        /// The trace file.
+        trace: PathBuf,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Send a command to a running rt-control's control socket.
+    Ctl {
+        /// The control socket.
+        socket: PathBuf,
+        /// reset | quit
+        command: String,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+struct RunArgs {
+    /// Robot configuration.
+    #[arg(long)]
+    config: PathBuf,
+    /// Mission steps in order: base:X,Y,THETA | arm-joints:Q1,...,Q6 | arm-line:X,Y,Z | wait:SECONDS.
+    #[arg(long = "step")]
+    steps: Vec<String>,
+    /// Base goal X,Y,THETA (world frame), appended after --step.
+    #[arg(long = "goal", allow_hyphen_values = true)]
+    goals: Vec<String>,
+    /// Arm Cartesian line to X,Y,Z (arm base frame, orientation kept), appended after --goal.
+    #[arg(long = "arm-line", allow_hyphen_values = true)]
+    arm_lines: Vec<String>,
+    /// Use the simulator's sockets and pty in DIR (overrides the config's devices).
+    #[arg(long)]
+    sim_dir: Option<PathBuf>,
+    /// Run in lockstep with the simulator (simulated clock; needs --sim-dir).
+    #[arg(long)]
+    lockstep: bool,
+    /// LiDAR UDP bind address (overrides lidar.udp_bind).
+    #[arg(long)]
+    lidar_bind: Option<String>,
+    /// Control socket path (default: DIR/rt-ctl.sock with --sim-dir).
+    #[arg(long)]
+    ctl_socket: Option<PathBuf>,
+    /// End the run after this much (cycle-clock) time.
+    #[arg(long)]
+    max_seconds: Option<f64>,
+    /// End the run when the mission is done or stopped on a fault.
+    #[arg(long)]
+    exit_when_done: bool,
+    /// Record the inputs into this trace file.
+    #[arg(long)]
+    trace: Option<PathBuf>,
+    /// Do not try SCHED_FIFO / mlockall / affinity.
+    #[arg(long)]
+    no_rt: bool,
+    /// Print one JSON summary object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_floats(s: &str, n: usize, what: &str) -> Result<Vec<f64>> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("{what} {s:?}: expected {n} comma-separated numbers"))?;
+    if v.len() != n || v.iter().any(|x| !x.is_finite()) {
+        bail!("{what} {s:?}: expected {n} finite comma-separated numbers");
+    }
+    Ok(v)
+}
+
+fn parse_step(s: &str) -> Result<Step> {
+    let (kind, rest) = s
+        .split_once(':')
+        .with_context(|| format!("step {s:?}: expected KIND:VALUES"))?;
+    Ok(match kind {
+        "base" => {
+            let v = parse_floats(rest, 3, "base step")?;
+            Step::Base(Pose2 {
+                x: v[0],
+                y: v[1],
+                theta: v[2],
+            })
+        }
+        "arm-joints" => {
+            let v = parse_floats(rest, 6, "arm-joints step")?;
+            Step::ArmJoints([v[0], v[1], v[2], v[3], v[4], v[5]])
+        }
+        "arm-line" => {
+            let v = parse_floats(rest, 3, "arm-line step")?;
+            Step::ArmLine([v[0], v[1], v[2]])
+        }
+        "wait" => Step::Wait(parse_floats(rest, 1, "wait step")?[0].max(0.0)),
+        other => bail!("step {s:?}: unknown kind {other:?} (base, arm-joints, arm-line, wait)"),
+    })
+}
+
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+fn main() {
+    init_logging();
+    let cli = Cli::parse();
+    let result = match cli.cmd {
+        Cmd::CheckConfig { file } => check_config(&file),
+        Cmd::Run(args) => run(&args),
+        Cmd::Replay { trace, json } => replay(&trace, json),
+        Cmd::Ctl { socket, command } => ctl(&socket, &command),
+    };
+    if let Err(e) = result {
+        eprintln!("rt-control: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn check_config(file: &Path) -> Result<()> {
+    let cfg = RobotConfig::load(file)?;
+    println!(
+        "{}: ok ({} wheels, {:?} base, {} ms cycle, CAN backend {:?})",
+        file.display(),
+        cfg.base.wheels.len(),
+        cfg.base.kinematics,
+        cfg.cycle.period_ms,
+        cfg.can.backend
+    );
+    Ok(())
+}
+
+fn ctl(socket: &Path, command: &str) -> Result<()> {
+    if !matches!(command, "reset" | "quit") {
+        bail!("unknown command {command:?} (reset, quit)");
+    }
+    let s = std::os::unix::net::UnixDatagram::unbound()?;
+    s.send_to(command.as_bytes(), socket)
+        .with_context(|| format!("cannot reach {}", socket.display()))?;
+    Ok(())
+}
+
+fn spawn_logger() -> (
+    std::sync::mpsc::SyncSender<Event>,
+    std::thread::JoinHandle<()>,
+) {
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Event>(4096);
+    let h = std::thread::Builder::new()
+        .name("rt-log".into())
+        .spawn(move || {
+            for e in rx {
+                match e {
+                    Event::FaultLatched(_) | Event::ResetRefused(_) => tracing::warn!("{e}"),
+                    Event::BadInputFirst(..) => tracing::warn!("{e}"),
+                    _ => tracing::info!("{e}"),
+                }
+            }
+        })
+        .unwrap_or_else(|_| std::thread::spawn(|| {}));
+    (tx, h)
+}
+
+struct Backends {
+    bus: Box<dyn CanBus>,
+    link: Box<dyn ArmLink>,
+}
+
+fn open_backends(cfg: &RobotConfig, args: &RunArgs) -> Result<Backends> {
+    let bus: Box<dyn CanBus> = match (&args.sim_dir, cfg.can.backend) {
+        (Some(dir), _) => {
+            Box::new(SimBus::builder(dir.join("can-rt.sock"), dir.join("can-sim.sock")).create()?)
+        }
+        (None, CanBackendKind::Sim) => {
+            Box::new(SimBus::builder(&cfg.can.sim_socket, &cfg.can.sim_peer).create()?)
+        }
+        (None, CanBackendKind::Socketcan) => {
+            Box::new(SocketCanBus::builder(&cfg.can.interface).create()?)
+        }
+        (None, CanBackendKind::CandumpReplay) => {
+            let file = cfg
+                .can
+                .replay_file
+                .as_deref()
+                .context("can.replay_file is required for candump-replay")?;
+            Box::new(ReplayBus::builder().file(file).create()?)
+        }
+    };
+    let device = match &args.sim_dir {
+        Some(dir) => dir.join("arm.pty").display().to_string(),
+        None => cfg.arm.device.clone(),
+    };
+    let link: Box<dyn ArmLink> = Box::new(SerialLink::builder(&device, cfg.arm.baud).open()?);
+    Ok(Backends { bus, link })
+}
+
+fn summary_json(
+    exec_summary: &RunSummary,
+    c: &Controller,
+    rt_report: &RtReport,
+    period_ns: u64,
+    lockstep: bool,
+) -> serde_json::Value {
+    let r = c.report();
+    let counters: serde_json::Map<String, serde_json::Value> = r
+        .counters
+        .nonzero()
+        .map(|(k, n)| {
+            (
+                serde_json::to_value(k)
+                    .ok()
+                    .and_then(|v| v.as_str().map(String::from))
+                    .unwrap_or_default(),
+                json!(n),
+            )
+        })
+        .collect();
+    let p = c.pose();
+    let stats = c.arm_client().decoder_stats();
+    json!({
+        "phase": c.phase(),
+        "bus_phase": c.bus_phase(),
+        "cycles": exec_summary.cycles,
+        "period_ns": period_ns,
+        "lockstep": lockstep,
+        "steps_done": c.steps_done(),
+        "faults_latched": r.latched().collect::<Vec<_>>(),
+        "fault_history": r.history(),
+        "bad_input": counters,
+        "pose": {"x": p.x, "y": p.y, "theta": p.theta},
+        "arm_joints": c.arm_joints(),
+        "drives": c.drive_states().map(|(n, s)| json!({"node": n, "statusword": s})).collect::<Vec<_>>(),
+        "metrics": c.metrics(),
+        "arm_link": {"frames": stats.frames, "crc_errors": stats.crc_errors, "framing_errors": stats.framing_errors,
+                      "discarded_bytes": stats.discarded_bytes, "acked_commands": c.arm_client().acked(), "retries": c.arm_client().retries()},
+        "timing": exec_summary,
+        "rt": rt_report,
+    })
+}
+
+fn run(args: &RunArgs) -> Result<()> {
+    let cfg_text = std::fs::read_to_string(&args.config)
+        .with_context(|| format!("cannot read {}", args.config.display()))?;
+    let mut cfg = RobotConfig::from_yaml_str(&cfg_text, &args.config.display().to_string())?;
+    if let Some(b) = &args.lidar_bind {
+        cfg.lidar.udp_bind = b.clone();
+    }
+    if args.lockstep && args.sim_dir.is_none() {
+        bail!("--lockstep needs --sim-dir");
+    }
+    let mut opts = RunOptions {
+        exit_when_done: args.exit_when_done,
+        ..RunOptions::default()
+    };
+    let mut push = |s: Step| {
+        opts.steps
+            .push(s)
+            .map_err(|_| anyhow::anyhow!("at most 32 mission steps"))
+    };
+    for s in &args.steps {
+        push(parse_step(s)?)?;
+    }
+    for g in &args.goals {
+        push(parse_step(&format!("base:{g}"))?)?;
+    }
+    for l in &args.arm_lines {
+        push(parse_step(&format!("arm-line:{l}"))?)?;
+    }
+    let period_ns = cfg.period_ns();
+    let max_cycles = args
+        .max_seconds
+        .map(|s| (s * 1e9 / period_ns as f64).ceil() as u64);
+    let controller = Controller::new(&cfg, opts.clone())?;
+    let backends = open_backends(&cfg, args)?;
+    let lidar = std::net::UdpSocket::bind(&cfg.lidar.udp_bind)
+        .with_context(|| format!("cannot bind LiDAR socket {}", cfg.lidar.udp_bind))?;
+    lidar.set_nonblocking(true)?;
+    let ctl_path = args
+        .ctl_socket
+        .clone()
+        .or_else(|| args.sim_dir.as_ref().map(|d| d.join("rt-ctl.sock")));
+    let ctl = match &ctl_path {
+        Some(p) => {
+            let _ = std::fs::remove_file(p);
+            let s = std::os::unix::net::UnixDatagram::bind(p)
+                .with_context(|| format!("cannot bind control socket {}", p.display()))?;
+            s.set_nonblocking(true)?;
+            Some(s)
+        }
+        None => None,
+    };
+    let trace = args
+        .trace
+        .as_ref()
+        .map(|_| TraceWriter::with_capacity(256 << 20, &cfg_text, &opts));
+    let rt_report = if args.no_rt || args.lockstep {
+        RtReport::default()
+    } else {
+        rt::apply(&RtRequest {
+            priority: cfg.cycle.rt_priority,
+            cpu: cfg.cycle.cpu,
+            lock_memory: cfg.cycle.lock_memory,
+        })
+    };
+    for w in rt_report.warnings() {
+        tracing::warn!("{w}");
+    }
+    let (events, logger) = spawn_logger();
+    let ecfg = ExecutiveConfig {
+        period_ns,
+        max_cycles,
+    };
+    let (summary, json_value, trace) = if args.lockstep {
+        let dir = args
+            .sim_dir
+            .as_deref()
+            .context("--lockstep needs --sim-dir")?;
+        let counters = Arc::new(LockstepCounters::default());
+        let clock = LockstepClock::builder(
+            dir.join("lockstep-rt.sock"),
+            dir.join("lockstep-sim.sock"),
+            counters.clone(),
+        )
+        .create()?;
+        let link = LockstepLink::new(backends.link, counters);
+        let mut b = Executive::builder(controller, backends.bus, link, clock)
+            .config(ecfg)
+            .lidar(lidar);
+        if let Some(s) = ctl {
+            b = b.control(s);
+        }
+        if let Some(t) = trace {
+            b = b.trace(t);
+        }
+        let mut exec = b.create();
+        let result = exec.run(&events);
+        exec.clock().quit();
+        let s = result?;
+        let j = summary_json(&s, exec.controller(), &rt_report, period_ns, true);
+        (s, j, exec.take_trace())
+    } else {
+        let mut b = Executive::builder(controller, backends.bus, backends.link, MonotonicClock)
+            .config(ecfg)
+            .lidar(lidar);
+        if let Some(s) = ctl {
+            b = b.control(s);
+        }
+        if let Some(t) = trace {
+            b = b.trace(t);
+        }
+        let mut exec = b.create();
+        let s = exec.run(&events)?;
+        let j = summary_json(&s, exec.controller(), &rt_report, period_ns, false);
+        (s, j, exec.take_trace())
+    };
+    drop(events);
+    let _ = logger.join();
+    if let (Some(path), Some(t)) = (&args.trace, trace) {
+        std::fs::write(path, t.bytes())
+            .with_context(|| format!("cannot write trace {}", path.display()))?;
+    }
+    if let Some(p) = &ctl_path {
+        let _ = std::fs::remove_file(p);
+    }
+    if args.json {
+        println!("{json_value}");
+    } else {
+        eprintln!(
+            "rt-control: {} cycles, phase {:?}, wake latency p50 {:.3} ms p99 {:.3} ms max {:.3} ms, {} overruns, {} allocations in cycle",
+            summary.cycles,
+            json_value["phase"],
+            summary.wake_latency.p50_ns as f64 / 1e6,
+            summary.wake_latency.p99_ns as f64 / 1e6,
+            summary.wake_latency.max_ns as f64 / 1e6,
+            summary.overruns,
+            summary.cycle_allocations
+        );
+    }
+    Ok(())
+}
+
+fn replay(path: &Path, json_out: bool) -> Result<()> {
+    let data = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let reader = TraceReader::parse(data).with_context(|| format!("{}", path.display()))?;
+    let cfg = RobotConfig::from_yaml_str(
+        reader.config_yaml(),
+        &format!("{} (embedded config)", path.display()),
+    )?;
+    let mut c = Controller::new(&cfg, reader.options().clone())?;
+    let mut out = CycleOutput::default();
+    let mut cycles = 0u64;
+    let mut mismatches = 0u64;
+    let mut first_mismatch: Option<u64> = None;
+    let mut chain: u64 = 0xcbf2_9ce4_8422_2325;
+    for rec in reader.cycles() {
+        let rec = rec.with_context(|| format!("{}", path.display()))?;
+        c.step(&rec.input(), &mut out);
+        let _ = c.take_events();
+        let h = out.hash();
+        chain = (chain ^ h).wrapping_mul(0x0000_0100_0000_01B3);
+        if h != rec.out_hash {
+            mismatches += 1;
+            first_mismatch.get_or_insert(rec.cycle);
+        }
+        cycles += 1;
+    }
+    let p = c.pose();
+    let v = json!({
+        "cycles": cycles,
+        "mismatches": mismatches,
+        "first_mismatch_cycle": first_mismatch,
+        "output_chain_hash": format!("{chain:016x}"),
+        "phase": c.phase(),
+        "pose": {"x": p.x, "y": p.y, "theta": p.theta},
+        "faults_latched": c.report().latched().collect::<Vec<_>>(),
+    });
+    if json_out {
+        println!("{v}");
+    } else {
+        eprintln!("replayed {cycles} cycles: {mismatches} output mismatches (chain {chain:016x})");
+    }
+    if mismatches > 0 {
+        bail!(
+            "{}: {mismatches} cycles differ, first at cycle {:?}",
+            path.display(),
+            first_mismatch
+        );
+    }
+    Ok(())
 }

@@ -26,4 +26,5 @@ pub mod crc;
 pub mod data;
 pub mod kinematics;
 pub mod lidar;
+pub mod lockstep;
 pub mod mobile;

@@ -1,0 +1,1210 @@
+//! The deterministic control logic: one [`Controller::step`] per cycle,
+//! from the cycle's inputs (received CAN frames, arm bytes, LiDAR
+//! datagrams, operator commands, the injected time) to its outputs (CAN
+//! frames, arm bytes). It performs no I/O, reads no clock and allocates
+//! nothing, so a recorded run replays to bit-identical outputs.
+//!
+//! Each step: read (decode inputs, update drive/arm/LiDAR state) →
+//! update (monitor faults, odometry, mission, safety stop) → write (RPDOs,
+//! SYNC, the arm frame).
+//!
+//! ```
+//! use mobiscan_rt_control::controller::{Controller, CycleInput, CycleOutput};
+//! use mobiscan_shared::config::RobotConfig;
+//! let cfg = RobotConfig::from_yaml_str(RobotConfig::EXAMPLE_YAML, "example").unwrap();
+//! let mut c = Controller::new(&cfg, Default::default()).unwrap();
+//! let mut out = CycleOutput::default();
+//! c.step(&CycleInput { cycle: 0, now_ns: 0, ..CycleInput::EMPTY }, &mut out);
+//! assert_eq!(out.can[0].data(), &[0x82, 0x00]); // NMT reset communication
+//! ```
+
+#![allow(clippy::needless_range_loop)] // per-joint maths reads best with indices
+
+use crate::arm::client::{ArmClient, ArmClientConfig, ArmTx};
+use crate::base::{PoseController, PoseControllerConfig, TwistShaper, WheelTrack};
+use crate::drive::{Drive402, DriveRequest};
+use crate::master::{BusPhase, Master, MasterConfig, NodeRole, Routed, TxQueue};
+use crate::report::{BadInput, Event, Fault, Report};
+use crate::safety::{FieldCheck, Fields};
+use heapless::Vec as HVec;
+use mobiscan_shared::arm_protocol::{ArmMode, JointTarget, Message, rad_to_urad, urad_to_rad};
+use mobiscan_shared::canopen::{CanFrame, od402, sync};
+use mobiscan_shared::config::{RobotConfig, VelocityMode};
+use mobiscan_shared::kinematics::{Arm, CartesianLine, DOF, JointMove, Joints};
+use mobiscan_shared::lidar::{LidarScan, MAX_DATAGRAM};
+use mobiscan_shared::mobile::{BaseKinematics, Odometry, Pose2, Twist2};
+use nalgebra::{Isometry3, Translation3, Vector3};
+
+/// Most CAN frames taken per cycle.
+pub const MAX_CAN_RX: usize = 64;
+/// Most LiDAR datagrams taken per cycle.
+pub const MAX_LIDAR_RX: usize = 4;
+/// Most arm bytes taken per cycle.
+pub const MAX_ARM_RX: usize = 1024;
+/// Most drives.
+pub const MAX_DRIVES: usize = 8;
+
+/// One received CAN item.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RxCan {
+    /// A valid frame.
+    Frame(CanFrame),
+    /// Bytes that were not a valid frame.
+    Malformed,
+    /// The backend reported a receive error.
+    RecvError,
+}
+
+/// A LiDAR datagram buffer.
+pub type LidarBuf = HVec<u8, MAX_DATAGRAM>;
+
+/// Operator commands (control socket).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Command {
+    /// Clear latched faults if their causes are gone.
+    Reset,
+    /// End the run.
+    Quit,
+    /// A command that did not parse (counted).
+    Invalid,
+}
+
+impl Command {
+    /// Parses a control-socket datagram.
+    pub fn parse(b: &[u8]) -> Self {
+        match core::str::from_utf8(b).map(str::trim) {
+            Ok("reset") => Self::Reset,
+            Ok("quit") => Self::Quit,
+            _ => Self::Invalid,
+        }
+    }
+
+    /// Trace code.
+    pub fn code(self) -> u8 {
+        match self {
+            Self::Reset => 1,
+            Self::Quit => 2,
+            Self::Invalid => 0,
+        }
+    }
+
+    /// From a trace code.
+    pub fn from_code(c: u8) -> Self {
+        match c {
+            1 => Self::Reset,
+            2 => Self::Quit,
+            _ => Self::Invalid,
+        }
+    }
+}
+
+/// Everything one cycle reads.
+#[derive(Debug, Clone, Copy)]
+pub struct CycleInput<'a> {
+    /// Cycle index.
+    pub cycle: u64,
+    /// Injected time, ns.
+    pub now_ns: u64,
+    /// How late the cycle started against its deadline, ns.
+    pub late_ns: u64,
+    /// CAN receptions in order.
+    pub can: &'a [RxCan],
+    /// Arm bytes in order.
+    pub arm: &'a [u8],
+    /// The arm link reported an error this cycle (or the last write was short).
+    pub arm_error: bool,
+    /// CAN frames the previous cycle failed to send.
+    pub can_send_errors: u32,
+    /// LiDAR datagrams in order.
+    pub lidar: &'a [LidarBuf],
+    /// Operator commands.
+    pub commands: &'a [Command],
+}
+
+impl CycleInput<'static> {
+    /// No inputs at time 0.
+    pub const EMPTY: Self = Self {
+        cycle: 0,
+        now_ns: 0,
+        late_ns: 0,
+        can: &[],
+        arm: &[],
+        arm_error: false,
+        can_send_errors: 0,
+        lidar: &[],
+        commands: &[],
+    };
+}
+
+/// Everything one cycle writes.
+#[derive(Debug, Clone, Default)]
+pub struct CycleOutput {
+    /// CAN frames, in send order.
+    pub can: TxQueue,
+    /// Arm bytes.
+    pub arm: ArmTx,
+}
+
+impl CycleOutput {
+    /// FNV-1a 64 over the outputs (frames as Linux `can_frame`s, then arm bytes).
+    pub fn hash(&self) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |b: u8| {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01B3);
+        };
+        for f in &self.can {
+            f.to_linux_bytes().iter().for_each(|b| eat(*b));
+        }
+        eat(0xFF);
+        self.arm.iter().for_each(|b| eat(*b));
+        h
+    }
+}
+
+/// A mission step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Step {
+    /// Drive the base to a world pose.
+    Base(Pose2),
+    /// Joint-space move of the arm.
+    ArmJoints(Joints),
+    /// Cartesian line of the flange to a position in the arm base frame,
+    /// keeping the orientation.
+    ArmLine([f64; 3]),
+    /// Hold for this many seconds.
+    Wait(f64),
+}
+
+/// Run options not in the robot config.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// The mission.
+    pub steps: HVec<Step, 32>,
+    /// Finish the run once the mission is done (or stopped on a fault).
+    pub exit_when_done: bool,
+    /// Initial base pose.
+    pub initial_pose: Pose2,
+}
+
+/// Controller life-cycle phase.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Phase {
+    /// CANopen bring-up.
+    BusBringup,
+    /// CiA 402 enable sequence and arm enable.
+    Enabling,
+    /// Executing the mission.
+    Running,
+    /// Mission complete, holding.
+    Done,
+    /// Controlled stop in progress.
+    Stopping,
+    /// Stopped with latched faults; waiting for a reset.
+    Stopped,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum ArmMotion {
+    Hold,
+    Joint { mv: JointMove, t0: u64 },
+    Line { line: CartesianLine, t0: u64 },
+}
+
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+/// Measured figures for the summary.
+pub struct Metrics {
+    /// Largest distance of the measured flange from the commanded line, m.
+    pub arm_line_max_deviation_m: f64,
+    /// Distance of the measured flange from the line's end when it finished, m.
+    pub arm_line_final_error_m: f64,
+    /// Cartesian lines completed.
+    pub arm_lines_done: u32,
+    /// Base goals reached.
+    pub base_goals_done: u32,
+    /// Base position error (odometry) at the last goal, m.
+    pub base_goal_error_m: f64,
+    /// Cycles from fault detection to standstill, last stop.
+    pub stop_cycles: Option<u64>,
+    /// Cycles a stop may take before `StopOverrun`.
+    pub stop_bound_cycles: u64,
+    /// Largest commanded wheel speed, rad/s.
+    pub max_wheel_cmd_rad_s: f64,
+    /// Cycles that arrived late by more than a period.
+    pub late_cycles: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct StopState {
+    active: bool,
+    started_cycle: u64,
+    done: bool,
+    quick: bool,
+    arm_stop_sent: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Derived {
+    dt: f64,
+    late_stop_ns: u64,
+    max_extrapolation: u32,
+    counts_per_rad: f64,
+    max_wheel_speed: f64,
+    lin_accel: f64,
+    ang_accel: f64,
+    stop_decel: f64,
+    max_linear: f64,
+    max_angular: f64,
+    warning_scale: f64,
+    min_points: u16,
+    lidar_timeout_ns: u64,
+    estop_timeout_ns: u64,
+    max_tracking: f64,
+    cart_v: f64,
+    cart_a: f64,
+    cart_w: f64,
+    estop_node: u8,
+    stop_bound: u64,
+}
+
+/// The controller.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    d: Derived,
+    opts_exit: bool,
+    master: Master,
+    drives: HVec<Drive402, MAX_DRIVES>,
+    roles: HVec<usize, MAX_DRIVES>,
+    tracks: HVec<WheelTrack, MAX_DRIVES>,
+    kin: BaseKinematics,
+    odo: Odometry,
+    shaper: TwistShaper,
+    pose_ctl: PoseController,
+    fields: Fields,
+    scan: LidarScan,
+    last_scan_ns: Option<u64>,
+    field: FieldCheck,
+    estop_ok: bool,
+    estop_ns: Option<u64>,
+    arm_model: Arm,
+    arm: ArmClient,
+    arm_enabled: bool,
+    q_cmd: Joints,
+    v_cmd: Joints,
+    q_meas: Option<Joints>,
+    motion: ArmMotion,
+    steps: HVec<Step, 32>,
+    step_idx: usize,
+    step_started: bool,
+    step_t0: u64,
+    phase: Phase,
+    stop: StopState,
+    done_cycles: u64,
+    finished: bool,
+    report: Report,
+    metrics: Metrics,
+    cycles: u64,
+    wheel_cmd: [f64; MAX_DRIVES],
+}
+
+/// Why a controller could not be built from the configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum CreateError {
+    /// The arm model is invalid.
+    #[error("arm model: {0}")]
+    Arm(#[from] mobiscan_shared::kinematics::ArmBuildError),
+    /// More drives than supported.
+    #[error("at most {MAX_DRIVES} drives are supported")]
+    TooManyDrives,
+}
+
+fn ns(ms: f64) -> u64 {
+    (ms * 1e6).max(0.0) as u64
+}
+
+impl Controller {
+    /// Builds the controller from a validated configuration.
+    ///
+    /// # Errors
+    /// [`CreateError`].
+    pub fn new(cfg: &RobotConfig, opts: RunOptions) -> Result<Self, CreateError> {
+        let arm_model = cfg.arm_model()?;
+        if cfg.base.wheels.len() > MAX_DRIVES {
+            return Err(CreateError::TooManyDrives);
+        }
+        let mut nodes = HVec::new();
+        let mut drives = HVec::new();
+        let mut roles = HVec::new();
+        let mut tracks = HVec::new();
+        for w in &cfg.base.wheels {
+            let _ = nodes.push((w.node, NodeRole::Drive));
+            let _ = drives.push(Drive402::new(w.node, w.invert));
+            let _ = roles.push(w.role.index());
+            let _ = tracks.push(WheelTrack::default());
+        }
+        let _ = nodes.push((cfg.can.estop_node, NodeRole::EStop));
+        let counts_per_rad = cfg.counts_per_wheel_rad();
+        let l = &cfg.base.limits;
+        let mcfg = MasterConfig {
+            nodes,
+            heartbeat_producer_ms: cfg.can.heartbeat_producer_ms,
+            heartbeat_timeout_ns: ns(f64::from(cfg.can.heartbeat_timeout_ms)),
+            sdo_timeout_ns: ns(f64::from(cfg.can.sdo_timeout_ms)),
+            sdo_retries: cfg.can.sdo_retries,
+            bringup_timeout_ns: ns(f64::from(cfg.can.bringup_timeout_ms)),
+            mode: match cfg.base.velocity_mode {
+                VelocityMode::Csv => od402::MODE_CSV,
+                VelocityMode::ProfileVelocity => od402::MODE_PROFILE_VELOCITY,
+            },
+            profile_accel: (l.max_linear_accel / cfg.base.wheel_radius * counts_per_rad) as u32,
+        };
+        let dt = cfg.cycle.period_ms * 1e-3;
+        let kin = cfg.base_kinematics();
+        let c = &cfg.base.controller;
+        let stop_bound =
+            ((l.max_linear_speed / l.stop_decel).max(l.max_angular_speed / l.stop_decel) / dt)
+                .ceil() as u64
+                + (0.5 / dt).ceil() as u64;
+        let d = Derived {
+            dt,
+            late_stop_ns: ns(cfg.cycle.late_cycle_stop_ms),
+            max_extrapolation: cfg.cycle.max_extrapolation_cycles,
+            counts_per_rad,
+            max_wheel_speed: l.max_wheel_speed,
+            lin_accel: l.max_linear_accel,
+            ang_accel: l.max_angular_accel,
+            stop_decel: l.stop_decel,
+            max_linear: l.max_linear_speed,
+            max_angular: l.max_angular_speed,
+            warning_scale: cfg.safety.warning_speed_scale,
+            min_points: cfg.safety.min_points.max(1),
+            lidar_timeout_ns: ns(f64::from(cfg.lidar.timeout_ms)),
+            estop_timeout_ns: ns(f64::from(cfg.can.heartbeat_timeout_ms)),
+            max_tracking: cfg.arm.max_tracking_error,
+            cart_v: cfg.arm.cartesian.max_linear_speed,
+            cart_a: cfg.arm.cartesian.max_linear_accel,
+            cart_w: cfg.arm.cartesian.max_angular_speed,
+            estop_node: cfg.can.estop_node,
+            stop_bound,
+        };
+        let pose_ctl = PoseController::new(
+            PoseControllerConfig {
+                k_rho: c.k_rho,
+                k_alpha: c.k_alpha,
+                k_theta: c.k_theta,
+                position_tolerance: c.position_tolerance,
+                heading_tolerance: c.heading_tolerance,
+                max_linear: l.max_linear_speed,
+                max_angular: l.max_angular_speed,
+                max_linear_accel: l.max_linear_accel,
+                max_angular_accel: l.max_angular_accel,
+            },
+            kin.holonomic(),
+        );
+        let s = &cfg.safety;
+        let fields = Fields {
+            half_length: cfg.base.footprint.length / 2.0,
+            half_width: cfg.base.footprint.width / 2.0,
+            protective_margin: s.protective_margin,
+            reaction_time: s.reaction_time,
+            stop_decel: l.stop_decel,
+            warning_margin: s.warning_margin,
+            warning_time: s.warning_time,
+            min_range: cfg.lidar.min_range,
+            base_from_lidar: cfg.lidar.base_from_lidar,
+        };
+        let arm = ArmClient::new(ArmClientConfig {
+            timeout_ns: ns(f64::from(cfg.arm.timeout_ms)),
+            ack_timeout_ns: ns(f64::from(cfg.arm.ack_timeout_ms)),
+            max_retries: cfg.arm.max_retries,
+        });
+        Ok(Self {
+            d,
+            opts_exit: opts.exit_when_done,
+            master: Master::new(mcfg),
+            drives,
+            roles,
+            tracks,
+            kin,
+            odo: Odometry::new(kin, opts.initial_pose),
+            shaper: TwistShaper::default(),
+            pose_ctl,
+            fields,
+            scan: LidarScan::empty(),
+            last_scan_ns: None,
+            field: FieldCheck::default(),
+            estop_ok: false,
+            estop_ns: None,
+            arm_model,
+            arm,
+            arm_enabled: false,
+            q_cmd: [0.0; DOF],
+            v_cmd: [0.0; DOF],
+            q_meas: None,
+            motion: ArmMotion::Hold,
+            steps: opts.steps,
+            step_idx: 0,
+            step_started: false,
+            step_t0: 0,
+            phase: Phase::BusBringup,
+            stop: StopState::default(),
+            done_cycles: 0,
+            finished: false,
+            report: Report::new(),
+            metrics: Metrics {
+                stop_bound_cycles: stop_bound,
+                ..Metrics::default()
+            },
+            cycles: 0,
+            wheel_cmd: [0.0; MAX_DRIVES],
+        })
+    }
+
+    /// Whether the run should end.
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+
+    /// Current phase.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// Faults, counters, events.
+    pub fn report(&self) -> &Report {
+        &self.report
+    }
+
+    /// Takes this cycle's events (for the logger).
+    pub fn take_events(&mut self) -> HVec<Event, 32> {
+        self.report.take_events()
+    }
+
+    /// Odometry estimate of `world_from_base`.
+    pub fn pose(&self) -> Pose2 {
+        self.odo.pose()
+    }
+
+    /// Measured arm joints.
+    pub fn arm_joints(&self) -> Option<Joints> {
+        self.q_meas
+    }
+
+    /// Figures for the summary.
+    pub fn metrics(&self) -> &Metrics {
+        &self.metrics
+    }
+
+    /// CANopen bring-up phase.
+    pub fn bus_phase(&self) -> BusPhase {
+        self.master.phase()
+    }
+
+    /// Drive states (node, statusword).
+    pub fn drive_states(&self) -> impl Iterator<Item = (u8, Option<u16>)> + '_ {
+        self.drives.iter().map(|d| (d.node(), d.statusword()))
+    }
+
+    /// Arm client (for statistics).
+    pub fn arm_client(&self) -> &ArmClient {
+        &self.arm
+    }
+
+    /// Mission steps completed.
+    pub fn steps_done(&self) -> usize {
+        self.step_idx
+    }
+
+    /// Runs one cycle.
+    pub fn step(&mut self, inp: &CycleInput<'_>, out: &mut CycleOutput) {
+        out.can.clear();
+        out.arm.clear();
+        let now = inp.now_ns;
+        let cycle = inp.cycle;
+        self.cycles = cycle + 1;
+        let mut reset = false;
+        for c in inp.commands {
+            match c {
+                Command::Reset => reset = true,
+                Command::Quit => self.finished = true,
+                Command::Invalid => self.report.bad_input(BadInput::BadCommand, 0),
+            }
+        }
+        // ---- read
+        if inp.late_ns > (self.d.dt * 1e9) as u64 {
+            self.metrics.late_cycles += 1;
+        }
+        if inp.late_ns > self.d.late_stop_ns {
+            self.report
+                .latch(Fault::LateCycle, cycle, (inp.late_ns / 1_000_000) as u32);
+        }
+        let mut tx = TxQueue::new();
+        for rx in inp.can {
+            match rx {
+                RxCan::Malformed => self.report.bad_input(BadInput::MalformedCanFrame, 0),
+                RxCan::RecvError => self.report.bad_input(BadInput::CanRecvError, 0),
+                RxCan::Frame(f) => {
+                    if let Routed::Tpdo { pdo, node } =
+                        self.master
+                            .on_frame(f, now, cycle, &mut tx, &mut self.report)
+                    {
+                        self.on_tpdo(pdo, node, f, now);
+                    }
+                }
+            }
+        }
+        for _ in 0..inp.can_send_errors.min(64) {
+            self.report.bad_input(BadInput::CanSendError, 0);
+        }
+        if inp.arm_error {
+            self.report.bad_input(BadInput::SerialIo, 0);
+        }
+        self.arm.on_bytes(inp.arm, now, cycle, &mut self.report);
+        if let Some(s) = self.arm.state() {
+            let mut q = [0.0; DOF];
+            for (qi, u) in q.iter_mut().zip(&s.position_urad) {
+                *qi = urad_to_rad(*u);
+            }
+            self.q_meas = Some(q);
+        }
+        for d in inp.lidar {
+            match self.scan.decode_into(d) {
+                Ok(()) => {
+                    self.last_scan_ns = Some(now);
+                    let v = self.shaper.current();
+                    let moving = self.phase_moves_base();
+                    let (vx, vy) = if moving { (v.vx, v.vy) } else { (0.0, 0.0) };
+                    self.field = self.fields.check(&self.scan, vx, vy);
+                    if moving && self.field.protective >= self.d.min_points {
+                        self.report.latch(
+                            Fault::ProtectiveField,
+                            cycle,
+                            u32::from(self.field.protective),
+                        );
+                    }
+                }
+                Err(_) => self.report.bad_input(BadInput::BadLidar, d.len() as u32),
+            }
+        }
+        self.master.poll(now, cycle, &mut tx, &mut self.report);
+        // ---- update
+        self.monitor(now, cycle);
+        self.update_odometry();
+        if reset {
+            self.try_reset(now);
+        }
+        if self.report.any_fault() && !self.stop.active {
+            self.begin_stop(cycle);
+        }
+        let target = self.advance(now, cycle);
+        // ---- write
+        self.write_outputs(&target, now, cycle, &mut tx, out);
+        for f in tx {
+            if out.can.push(f).is_err() {
+                self.report.bad_input(BadInput::CanSendError, f.id);
+            }
+        }
+    }
+
+    fn phase_moves_base(&self) -> bool {
+        matches!(self.phase, Phase::Running | Phase::Stopping)
+    }
+
+    fn on_tpdo(&mut self, pdo: u8, node: u8, f: &CanFrame, now: u64) {
+        if node == self.d.estop_node {
+            if pdo == 0 && f.len >= 1 {
+                self.estop_ok = f.bytes[0] & 0x01 != 0;
+                self.estop_ns = Some(now);
+            } else {
+                self.report.bad_input(BadInput::BadCanPayload, f.id);
+            }
+            return;
+        }
+        let Some(d) = self.drives.iter_mut().find(|d| d.node() == node) else {
+            self.report.bad_input(BadInput::UnexpectedNode, f.id);
+            return;
+        };
+        let r = match pdo {
+            0 => d.on_tpdo1(f.data(), now),
+            1 => d.on_tpdo2(f.data()),
+            _ => {
+                self.report.bad_input(BadInput::IgnoredCan, f.id);
+                return;
+            }
+        };
+        if r.is_err() {
+            self.report.bad_input(BadInput::BadCanPayload, f.id);
+        }
+    }
+
+    fn monitor(&mut self, now: u64, cycle: u64) {
+        let operational = self.master.operational();
+        for d in &self.drives {
+            if d.faulted() && operational {
+                self.report
+                    .latch(Fault::DriveFault, cycle, u32::from(d.node()) << 16);
+            }
+        }
+        if operational && self.phase != Phase::BusBringup {
+            let stale = self
+                .estop_ns
+                .is_none_or(|t| now.saturating_sub(t) > self.d.estop_timeout_ns);
+            if !self.estop_ok || stale {
+                self.report.latch(Fault::EStop, cycle, u32::from(stale));
+            }
+        }
+        self.arm.check_timeout(now, cycle, &mut self.report);
+        if !matches!(self.phase, Phase::BusBringup) {
+            let base = self.last_scan_ns.unwrap_or(self.step_t0.min(now));
+            if self.last_scan_ns.is_none() && self.phase == Phase::Enabling {
+                // Waiting for the first scan is part of enabling.
+            } else if now.saturating_sub(base) > self.d.lidar_timeout_ns {
+                self.report.latch(Fault::LidarTimeout, cycle, 0);
+            }
+        }
+        if self.arm_enabled
+            && matches!(self.phase, Phase::Running | Phase::Done)
+            && let Some(q) = self.q_meas
+        {
+            let err = q
+                .iter()
+                .zip(&self.q_cmd)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            if err > self.d.max_tracking {
+                self.report
+                    .latch(Fault::TrackingError, cycle, (err * 1e6) as u32);
+            }
+        }
+    }
+
+    fn update_odometry(&mut self) {
+        if !self.master.operational() {
+            return;
+        }
+        let mut delta = [0.0f64; 4];
+        let mut per_role = [0u32; 4];
+        let cycle = self.cycles.saturating_sub(1);
+        for i in 0..self.drives.len() {
+            let fresh = self.drives[i].take_fresh();
+            let sample = fresh.then(|| {
+                (
+                    self.drives[i].position(),
+                    f64::from(self.drives[i].velocity()),
+                )
+            });
+            let (d, missing) = self.tracks[i].update(sample, self.d.counts_per_rad, self.d.dt);
+            if missing > self.d.max_extrapolation {
+                self.report.latch(
+                    Fault::StaleFeedback,
+                    cycle,
+                    u32::from(self.drives[i].node()),
+                );
+            }
+            let r = self.roles[i];
+            delta[r] += d;
+            per_role[r] += 1;
+        }
+        for r in 0..4 {
+            if per_role[r] > 1 {
+                delta[r] /= f64::from(per_role[r]);
+            }
+        }
+        self.odo.update(&delta);
+    }
+
+    fn begin_stop(&mut self, cycle: u64) {
+        self.stop = StopState {
+            active: true,
+            started_cycle: cycle,
+            done: false,
+            quick: self.report.is_latched(Fault::EStop),
+            arm_stop_sent: false,
+        };
+        self.motion = ArmMotion::Hold;
+        self.v_cmd = [0.0; DOF];
+        self.phase = Phase::Stopping;
+        self.report
+            .event(Event::Milestone("controlled stop started", cycle as u32));
+    }
+
+    fn try_reset(&mut self, now: u64) {
+        if !self.report.any_fault() {
+            return;
+        }
+        if !self.stop.done {
+            self.report
+                .event(Event::Milestone("reset ignored: stop still in progress", 0));
+            return;
+        }
+        let refuse = if !self.estop_ok
+            || self
+                .estop_ns
+                .is_none_or(|t| now.saturating_sub(t) > self.d.estop_timeout_ns)
+        {
+            Some(Fault::EStop)
+        } else if !self.master.all_healthy(now) {
+            Some(Fault::HeartbeatLost)
+        } else if self.arm.timed_out() || self.arm.state_time().is_none() {
+            Some(Fault::SerialTimeout)
+        } else if self
+            .last_scan_ns
+            .is_none_or(|t| now.saturating_sub(t) > self.d.lidar_timeout_ns)
+        {
+            Some(Fault::LidarTimeout)
+        } else if self.field.protective >= self.d.min_points {
+            Some(Fault::ProtectiveField)
+        } else {
+            None
+        };
+        if let Some(f) = refuse {
+            self.report.event(Event::ResetRefused(f));
+            return;
+        }
+        self.report.clear_faults();
+        self.master.rearm(now);
+        self.stop = StopState::default();
+        self.shaper.reset();
+        self.arm_enabled = false;
+        self.step_started = false;
+        self.phase = if self.master.operational() {
+            Phase::Enabling
+        } else {
+            Phase::BusBringup
+        };
+        if self.arm.state().is_some_and(|s| s.mode == ArmMode::Fault) {
+            self.arm.request(Message::ResetFault);
+        }
+    }
+
+    fn all_standstill(&self) -> bool {
+        let lost = |node: u8| self.master.node_lost(node);
+        self.shaper.at_rest()
+            && self
+                .drives
+                .iter()
+                .zip(&self.tracks)
+                .all(|(d, t)| lost(d.node()) || d.faulted() || t.speed().abs() < 0.05)
+    }
+
+    /// Mission/phase logic; returns the base twist target.
+    fn advance(&mut self, now: u64, cycle: u64) -> Twist2 {
+        match self.phase {
+            Phase::BusBringup => {
+                if self.master.operational() {
+                    self.phase = Phase::Enabling;
+                    self.step_t0 = now;
+                    self.report
+                        .event(Event::Milestone("enabling drives and arm", 0));
+                }
+                Twist2::default()
+            }
+            Phase::Enabling => {
+                self.enable_arm();
+                let drives_on = self.drives.iter().all(Drive402::enabled);
+                if drives_on && self.arm_enabled && self.last_scan_ns.is_some() {
+                    self.phase = Phase::Running;
+                    self.report.event(Event::Milestone(
+                        "running mission, steps",
+                        self.steps.len() as u32,
+                    ));
+                }
+                Twist2::default()
+            }
+            Phase::Running => self.run_mission(now, cycle),
+            Phase::Done => {
+                self.done_cycles += 1;
+                if self.opts_exit && self.done_cycles > 50 {
+                    self.finished = true;
+                }
+                Twist2::default()
+            }
+            Phase::Stopping => {
+                if !self.stop.arm_stop_sent && !self.arm.timed_out() {
+                    self.arm.request(Message::Stop);
+                    self.stop.arm_stop_sent = true;
+                }
+                if self.stop.quick {
+                    self.shaper.reset();
+                }
+                let elapsed = cycle - self.stop.started_cycle;
+                if self.all_standstill() && !self.arm.command_pending() {
+                    self.finish_stop(cycle);
+                } else if elapsed > self.d.stop_bound {
+                    self.report.latch(Fault::StopOverrun, cycle, elapsed as u32);
+                    self.shaper.reset();
+                    self.finish_stop(cycle);
+                }
+                Twist2::default()
+            }
+            Phase::Stopped => {
+                self.done_cycles += 1;
+                if self.opts_exit && self.done_cycles > 50 {
+                    self.finished = true;
+                }
+                Twist2::default()
+            }
+        }
+    }
+
+    fn finish_stop(&mut self, cycle: u64) {
+        self.stop.done = true;
+        self.arm_enabled = false;
+        let n = cycle - self.stop.started_cycle;
+        self.metrics.stop_cycles = Some(n);
+        self.report.event(Event::StopComplete(n));
+        self.phase = Phase::Stopped;
+        self.done_cycles = 0;
+    }
+
+    fn enable_arm(&mut self) {
+        if self.arm_enabled || self.arm.command_pending() {
+            return;
+        }
+        let Some(s) = self.arm.state() else { return };
+        match s.mode {
+            ArmMode::Enabled => {
+                if let Some(q) = self.q_meas {
+                    self.q_cmd = q;
+                    self.v_cmd = [0.0; DOF];
+                    self.arm_enabled = true;
+                    self.motion = ArmMotion::Hold;
+                }
+            }
+            ArmMode::Disabled | ArmMode::Stopping => self.arm.request(Message::Enable),
+            ArmMode::Fault => {}
+        }
+    }
+
+    fn run_mission(&mut self, now: u64, cycle: u64) -> Twist2 {
+        let Some(step) = self.steps.get(self.step_idx).copied() else {
+            self.phase = Phase::Done;
+            self.done_cycles = 0;
+            self.report
+                .event(Event::Milestone("mission complete", self.step_idx as u32));
+            return Twist2::default();
+        };
+        if !self.step_started {
+            self.step_started = true;
+            self.step_t0 = now;
+            self.report.event(Event::StepStarted(self.step_idx as u8));
+            match step {
+                Step::ArmJoints(q) => {
+                    match JointMove::try_new(&self.q_cmd, &q, self.arm_model.limits()) {
+                        Some(mv) if self.arm_model.limits().contains(&q) => {
+                            self.motion = ArmMotion::Joint { mv, t0: now }
+                        }
+                        _ => {
+                            self.report
+                                .latch(Fault::IkFailure, cycle, self.step_idx as u32);
+                            return Twist2::default();
+                        }
+                    }
+                }
+                Step::ArmLine(p) => {
+                    let start = self.arm_model.base_from_flange(&self.q_cmd);
+                    let end = Isometry3::from_parts(
+                        Translation3::from(Vector3::new(p[0], p[1], p[2])),
+                        start.rotation,
+                    );
+                    match CartesianLine::try_new(
+                        &start,
+                        &end,
+                        self.d.cart_v,
+                        self.d.cart_a,
+                        self.d.cart_w,
+                    ) {
+                        Some(line) => {
+                            self.motion = ArmMotion::Line { line, t0: now };
+                            self.metrics.arm_line_max_deviation_m = 0.0;
+                        }
+                        None => {
+                            self.report
+                                .latch(Fault::IkFailure, cycle, self.step_idx as u32);
+                            return Twist2::default();
+                        }
+                    }
+                }
+                Step::Base(_) | Step::Wait(_) => {}
+            }
+        }
+        let t = (now - self.step_t0) as f64 * 1e-9;
+        let (twist, done) = match step {
+            Step::Base(goal) => {
+                let (tw, at_goal) = self.pose_ctl.command(&self.odo.pose(), &goal);
+                let done = at_goal && self.shaper.at_rest();
+                if done {
+                    let p = self.odo.pose();
+                    self.metrics.base_goal_error_m = (p.x - goal.x).hypot(p.y - goal.y);
+                    self.metrics.base_goals_done += 1;
+                }
+                (tw, done)
+            }
+            Step::Wait(s) => (Twist2::default(), t >= s),
+            Step::ArmJoints(_) | Step::ArmLine(_) => (Twist2::default(), self.arm_motion_done(now)),
+        };
+        if done {
+            self.report.event(Event::StepDone(self.step_idx as u8));
+            self.step_idx += 1;
+            self.step_started = false;
+        }
+        let scale = if self.field.warning >= self.d.min_points {
+            self.d.warning_scale
+        } else {
+            1.0
+        };
+        Twist2 {
+            vx: (twist.vx * scale).clamp(-self.d.max_linear, self.d.max_linear),
+            vy: (twist.vy * scale).clamp(-self.d.max_linear, self.d.max_linear),
+            wz: (twist.wz * scale).clamp(-self.d.max_angular, self.d.max_angular),
+        }
+    }
+
+    fn arm_motion_done(&mut self, now: u64) -> bool {
+        let (t0, duration) = match self.motion {
+            ArmMotion::Hold => return true,
+            ArmMotion::Joint { mv, t0 } => (t0, mv.duration()),
+            ArmMotion::Line { line, t0 } => (t0, line.duration()),
+        };
+        let t = (now - t0) as f64 * 1e-9;
+        if t < duration {
+            return false;
+        }
+        let settled = self
+            .q_meas
+            .is_some_and(|q| q.iter().zip(&self.q_cmd).all(|(a, b)| (a - b).abs() < 2e-4));
+        if settled || t > duration + 1.0 {
+            if let ArmMotion::Line { line, .. } = self.motion {
+                if let Some(q) = self.q_meas {
+                    let p = self.arm_model.base_from_flange(&q).translation.vector;
+                    self.metrics.arm_line_final_error_m =
+                        (p - line.end().translation.vector).norm();
+                }
+                self.metrics.arm_lines_done += 1;
+            }
+            self.motion = ArmMotion::Hold;
+            self.v_cmd = [0.0; DOF];
+            return true;
+        }
+        false
+    }
+
+    /// Advances the arm set-point for this cycle.
+    fn arm_setpoint(&mut self, now: u64, cycle: u64) {
+        let dt = self.d.dt;
+        let next = match self.motion {
+            ArmMotion::Hold => {
+                self.v_cmd = [0.0; DOF];
+                return;
+            }
+            ArmMotion::Joint { mv, t0 } => {
+                let (q, v) = mv.sample((now - t0) as f64 * 1e-9);
+                self.q_cmd = q;
+                self.v_cmd = v;
+                return;
+            }
+            ArmMotion::Line { line, t0 } => {
+                let pose = line.sample((now - t0) as f64 * 1e-9);
+                if let Some(q) = self.q_meas {
+                    let p = self.arm_model.base_from_flange(&q).translation.vector;
+                    let dev = line.distance_to_path(&p);
+                    if dev > self.metrics.arm_line_max_deviation_m {
+                        self.metrics.arm_line_max_deviation_m = dev;
+                    }
+                }
+                self.arm_model.ik(&pose, &self.q_cmd)
+            }
+        };
+        match next {
+            Ok(q) => {
+                let lim = self.arm_model.limits();
+                let jump = (0..DOF)
+                    .any(|i| (q[i] - self.q_cmd[i]).abs() > lim.velocity[i] * dt * 1.5 + 1e-9);
+                if jump {
+                    self.report.latch(Fault::IkFailure, cycle, 1);
+                    self.motion = ArmMotion::Hold;
+                    self.v_cmd = [0.0; DOF];
+                    return;
+                }
+                for i in 0..DOF {
+                    self.v_cmd[i] = (q[i] - self.q_cmd[i]) / dt;
+                }
+                self.q_cmd = q;
+            }
+            Err(_) => {
+                self.report.latch(Fault::IkFailure, cycle, 2);
+                self.motion = ArmMotion::Hold;
+                self.v_cmd = [0.0; DOF];
+            }
+        }
+    }
+
+    fn write_outputs(
+        &mut self,
+        target: &Twist2,
+        now: u64,
+        cycle: u64,
+        tx: &mut TxQueue,
+        out: &mut CycleOutput,
+    ) {
+        // Base: shape the twist, then wheel speeds.
+        let stopping = self.phase == Phase::Stopping || self.phase == Phase::Stopped;
+        let shaped = if stopping {
+            self.shaper.step(
+                &Twist2::default(),
+                self.d.stop_decel,
+                self.d.stop_decel,
+                self.d.dt,
+            )
+        } else if self.phase == Phase::Running {
+            self.shaper
+                .step(target, self.d.lin_accel, self.d.ang_accel, self.d.dt)
+        } else {
+            self.shaper.reset();
+            Twist2::default()
+        };
+        let mut w = self.kin.wheel_speeds(&shaped);
+        let peak = w.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        if peak > self.d.max_wheel_speed {
+            let s = self.d.max_wheel_speed / peak;
+            w.iter_mut().for_each(|v| *v *= s);
+        }
+        if peak.is_finite() && peak > self.metrics.max_wheel_cmd_rad_s {
+            self.metrics.max_wheel_cmd_rad_s = peak.min(self.d.max_wheel_speed);
+        }
+        let request = if self.stop.quick {
+            DriveRequest::QuickStop
+        } else if self.stop.done || self.phase == Phase::BusBringup {
+            DriveRequest::Off
+        } else if self.report.is_latched(Fault::EStop) {
+            DriveRequest::QuickStop
+        } else {
+            DriveRequest::Enable
+        };
+        if self.master.operational() {
+            for i in 0..self.drives.len() {
+                let r = if self.drives[i].faulted() && self.report.any_fault() {
+                    DriveRequest::Off
+                } else {
+                    request
+                };
+                let cw = self.drives[i].controlword(r);
+                let rad_s = if self.drives[i].enabled() && r == DriveRequest::Enable {
+                    w[self.roles[i]]
+                } else {
+                    0.0
+                };
+                self.wheel_cmd[i] = rad_s;
+                let counts = rad_s * self.d.counts_per_rad;
+                let counts = if counts.is_finite() {
+                    counts.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+                } else {
+                    self.report
+                        .latch(Fault::BadCommand, cycle, u32::from(self.drives[i].node()));
+                    0
+                };
+                let _ = out.can.push(self.drives[i].rpdo1(cw, counts));
+            }
+        }
+        for f in tx.iter() {
+            let _ = out.can.push(*f);
+        }
+        tx.clear();
+        let _ = out.can.push(sync());
+        // Arm.
+        let stream = self.arm_enabled
+            && matches!(self.phase, Phase::Running | Phase::Done)
+            && !self.report.any_fault();
+        let target = if stream {
+            self.arm_setpoint(now, cycle);
+            let mut t = JointTarget::default();
+            let mut ok = true;
+            for i in 0..DOF {
+                match (rad_to_urad(self.q_cmd[i]), rad_to_urad(self.v_cmd[i])) {
+                    (Some(p), Some(v)) => {
+                        t.position_urad[i] = p;
+                        t.velocity_urad_s[i] = v;
+                    }
+                    _ => ok = false,
+                }
+            }
+            if ok {
+                Some(t)
+            } else {
+                self.report.latch(Fault::BadCommand, cycle, 0x100);
+                None
+            }
+        } else {
+            None
+        };
+        self.arm
+            .emit(now, target.as_ref(), &mut out.arm, &mut self.report, cycle);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> RobotConfig {
+        RobotConfig::from_yaml_str(RobotConfig::EXAMPLE_YAML, "example").unwrap()
+    }
+
+    #[test]
+    fn bad_inputs_are_counted_and_never_move_anything() {
+        let mut c = Controller::new(&cfg(), RunOptions::default()).unwrap();
+        let mut out = CycleOutput::default();
+        let junk = [
+            RxCan::Malformed,
+            RxCan::RecvError,
+            RxCan::Frame(CanFrame::new(0x72A, [0x05, 0, 0, 0, 0, 0, 0, 0], 1)), // heartbeat from unknown node 42
+            RxCan::Frame(CanFrame::new(0x181, [0; 8], 3)), // TPDO before operational
+            RxCan::Frame(CanFrame::new(0x581, [0xFF; 8], 8)), // stray SDO response
+        ];
+        let garbage = [0x55u8, 0x00, 0x13, 0x37, 0x00, 0xAA];
+        let mut bad_lidar = LidarBuf::new();
+        bad_lidar.extend_from_slice(b"MSL1garbage").unwrap();
+        let lidar = [bad_lidar];
+        let cmds = [Command::Invalid];
+        for cycle in 0..10u64 {
+            let inp = CycleInput {
+                cycle,
+                now_ns: cycle * 2_000_000,
+                late_ns: 0,
+                can: &junk,
+                arm: &garbage,
+                arm_error: false,
+                can_send_errors: 0,
+                lidar: &lidar,
+                commands: &cmds,
+            };
+            c.step(&inp, &mut out);
+            // No RPDO (0x200..0x27F) is ever sent before bring-up.
+            assert!(out.can.iter().all(|f| !(0x200..0x280).contains(&f.id)));
+        }
+        let r = c.report();
+        for k in [
+            BadInput::MalformedCanFrame,
+            BadInput::CanRecvError,
+            BadInput::UnexpectedNode,
+            BadInput::IgnoredCan,
+            BadInput::BadLidar,
+            BadInput::BadCommand,
+            BadInput::SerialFraming,
+        ] {
+            assert!(r.counters.get(k) >= 10, "{k:?}: {}", r.counters.get(k));
+        }
+        assert_eq!(c.phase(), Phase::BusBringup);
+    }
+
+    #[test]
+    fn command_parsing() {
+        assert_eq!(Command::parse(b"reset\n"), Command::Reset);
+        assert_eq!(Command::parse(b"quit"), Command::Quit);
+        assert_eq!(Command::parse(&[0xFF, 0xFE]), Command::Invalid);
+        for c in [Command::Reset, Command::Quit, Command::Invalid] {
+            assert_eq!(Command::from_code(c.code()), c);
+        }
+    }
+}

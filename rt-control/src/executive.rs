@@ -1,0 +1,320 @@
+//! The cycle executive: sleeps to absolute deadlines on the injected
+//! [`Clock`], runs read → update → write, counts overruns (cycles that
+//! start a period or more late; missed deadlines are skipped, not
+//! replayed in a burst), keeps wake-up latency and execution-time
+//! histograms, accounts allocations inside the cycle, records the trace
+//! and hands events to a logger thread through a bounded channel.
+//!
+//! ```
+//! use mobiscan_rt_control::arm::MemoryLink;
+//! use mobiscan_rt_control::can::replay::ReplayBus;
+//! use mobiscan_rt_control::clock::SimClock;
+//! use mobiscan_rt_control::controller::{Controller, RunOptions};
+//! use mobiscan_rt_control::executive::{Executive, ExecutiveConfig};
+//! use mobiscan_shared::config::RobotConfig;
+//! let cfg = RobotConfig::from_yaml_str(RobotConfig::EXAMPLE_YAML, "example").unwrap();
+//! let controller = Controller::new(&cfg, RunOptions::default()).unwrap();
+//! let bus = ReplayBus::builder().create().unwrap();
+//! let mut exec = Executive::builder(controller, bus, MemoryLink::default(), SimClock::new(0))
+//!     .config(ExecutiveConfig { period_ns: 2_000_000, max_cycles: Some(100), ..ExecutiveConfig::default() })
+//!     .create();
+//! let (tx, _rx) = std::sync::mpsc::sync_channel(1024);
+//! let summary = exec.run(&tx).unwrap();
+//! assert_eq!(summary.cycles, 100);
+//! assert_eq!(summary.overruns, 0);
+//! ```
+
+use crate::alloc_count::{CycleScope, cycle_allocations};
+use crate::arm::{ArmLink, LinkError};
+use crate::can::{CanBus, RecvError};
+use crate::clock::{Clock, SleepError};
+use crate::controller::{
+    Command, Controller, CycleInput, CycleOutput, LidarBuf, MAX_ARM_RX, MAX_CAN_RX, MAX_LIDAR_RX,
+    RxCan,
+};
+use crate::report::Event;
+use crate::stats::{Histogram, Summary};
+use crate::trace::TraceWriter;
+use heapless::Vec as HVec;
+use std::net::UdpSocket;
+use std::os::unix::net::UnixDatagram;
+use std::sync::mpsc::SyncSender;
+
+/// Executive settings.
+#[derive(Debug, Clone, Copy)]
+pub struct ExecutiveConfig {
+    /// Cycle period, ns.
+    pub period_ns: u64,
+    /// Stop after this many cycles.
+    pub max_cycles: Option<u64>,
+}
+
+impl Default for ExecutiveConfig {
+    fn default() -> Self {
+        Self {
+            period_ns: 2_000_000,
+            max_cycles: None,
+        }
+    }
+}
+
+/// Figures from a run.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct RunSummary {
+    /// Cycles executed.
+    pub cycles: u64,
+    /// Wake-up latency (actual start − deadline).
+    pub wake_latency: Summary,
+    /// Time from wake-up to the end of the write phase.
+    pub exec_time: Summary,
+    /// Cycles that started a full period or more late.
+    pub overruns: u64,
+    /// Deadlines skipped because of late cycles.
+    pub skipped_deadlines: u64,
+    /// Heap allocations inside the cycle (needs the counting allocator).
+    pub cycle_allocations: u64,
+    /// Events dropped because the logger fell behind.
+    pub dropped_events: u64,
+    /// The trace buffer filled up.
+    pub trace_truncated: bool,
+}
+
+/// Builder for [`Executive`].
+#[derive(Debug)]
+pub struct ExecutiveBuilder<B, L, C> {
+    exec: Executive<B, L, C>,
+}
+
+impl<B: CanBus, L: ArmLink, C: Clock> ExecutiveBuilder<B, L, C> {
+    /// Timing settings.
+    pub fn config(mut self, cfg: ExecutiveConfig) -> Self {
+        self.exec.cfg = cfg;
+        self
+    }
+
+    /// LiDAR datagrams arrive on this (non-blocking) socket.
+    pub fn lidar(mut self, sock: UdpSocket) -> Self {
+        self.exec.lidar = Some(sock);
+        self
+    }
+
+    /// Operator commands arrive on this (non-blocking) socket.
+    pub fn control(mut self, sock: UnixDatagram) -> Self {
+        self.exec.ctl = Some(sock);
+        self
+    }
+
+    /// Records a trace into this writer.
+    pub fn trace(mut self, t: TraceWriter) -> Self {
+        self.exec.trace = Some(t);
+        self
+    }
+
+    /// The executive.
+    pub fn create(self) -> Executive<B, L, C> {
+        self.exec
+    }
+}
+
+/// The cycle executive.
+#[derive(Debug)]
+pub struct Executive<B, L, C> {
+    controller: Controller,
+    bus: B,
+    link: L,
+    clock: C,
+    lidar: Option<UdpSocket>,
+    ctl: Option<UnixDatagram>,
+    trace: Option<TraceWriter>,
+    cfg: ExecutiveConfig,
+}
+
+/// Why the run ended abnormally.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The clock failed (e.g. the lockstep peer vanished).
+    #[error("clock: {0}")]
+    Clock(#[from] SleepError),
+}
+
+impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
+    /// Starts a builder.
+    pub fn builder(controller: Controller, bus: B, link: L, clock: C) -> ExecutiveBuilder<B, L, C> {
+        ExecutiveBuilder {
+            exec: Self {
+                controller,
+                bus,
+                link,
+                clock,
+                lidar: None,
+                ctl: None,
+                trace: None,
+                cfg: ExecutiveConfig::default(),
+            },
+        }
+    }
+
+    /// The controller (for the final summary).
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
+    /// The clock.
+    pub fn clock(&self) -> &C {
+        &self.clock
+    }
+
+    /// Takes the recorded trace.
+    pub fn take_trace(&mut self) -> Option<TraceWriter> {
+        self.trace.take()
+    }
+
+    /// Runs until the controller finishes or `max_cycles`.
+    ///
+    /// # Errors
+    /// [`RunError`] when the clock fails.
+    pub fn run(&mut self, events: &SyncSender<Event>) -> Result<RunSummary, RunError> {
+        let period = self.cfg.period_ns.max(1);
+        let mut wake = Histogram::new();
+        let mut exec = Histogram::new();
+        let mut overruns = 0u64;
+        let mut skipped = 0u64;
+        let mut dropped = 0u64;
+        let allocs_before = cycle_allocations();
+        let mut can_rx: HVec<RxCan, MAX_CAN_RX> = HVec::new();
+        let mut arm_rx = [0u8; MAX_ARM_RX];
+        let mut lidar_rx: HVec<LidarBuf, MAX_LIDAR_RX> = HVec::new();
+        let mut cmds: HVec<Command, 4> = HVec::new();
+        let mut out = CycleOutput::default();
+        let mut send_errors = 0u32;
+        let mut arm_short = false;
+        let mut next = self.clock.now();
+        let mut cycle = 0u64;
+        loop {
+            if cycle > 0 {
+                self.clock.sleep_until(next)?;
+            }
+            let woke = self.clock.now();
+            let late = woke.saturating_sub(next);
+            wake.record(late);
+            if late >= period {
+                overruns += 1;
+                let missed = late / period;
+                skipped += missed;
+                next += missed * period;
+            }
+            {
+                let _scope = CycleScope::enter();
+                // ---- read
+                self.bus.begin_cycle(woke);
+                can_rx.clear();
+                while !can_rx.is_full() {
+                    match self.bus.recv() {
+                        Ok(Some(f)) => {
+                            let _ = can_rx.push(RxCan::Frame(f));
+                        }
+                        Ok(None) => break,
+                        Err(RecvError::Malformed(_)) => {
+                            let _ = can_rx.push(RxCan::Malformed);
+                        }
+                        Err(RecvError::Io(_)) => {
+                            let _ = can_rx.push(RxCan::RecvError);
+                            break;
+                        }
+                    }
+                }
+                let mut arm_len = 0usize;
+                let mut arm_error = core::mem::take(&mut arm_short);
+                while arm_len < arm_rx.len() {
+                    match self.link.read(&mut arm_rx[arm_len..]) {
+                        Ok(0) => break,
+                        Ok(n) => arm_len += n,
+                        Err(LinkError::Disconnected | LinkError::Io(_)) => {
+                            arm_error = true;
+                            break;
+                        }
+                    }
+                }
+                lidar_rx.clear();
+                if let Some(sock) = &self.lidar {
+                    let mut buf = [0u8; mobiscan_shared::lidar::MAX_DATAGRAM + 1];
+                    while !lidar_rx.is_full() {
+                        match sock.recv(&mut buf) {
+                            Ok(n) => {
+                                let mut d = LidarBuf::new();
+                                // Oversized datagrams become an invalid (empty) one.
+                                let _ = d.extend_from_slice(&buf[..n.min(d.capacity())]);
+                                if n > d.capacity() {
+                                    d.clear();
+                                }
+                                let _ = lidar_rx.push(d);
+                            }
+                            Err(_) => break,
+                        }
+                    }
+                }
+                cmds.clear();
+                if let Some(sock) = &self.ctl {
+                    let mut buf = [0u8; 64];
+                    while !cmds.is_full() {
+                        match sock.recv(&mut buf) {
+                            Ok(n) => {
+                                let _ = cmds.push(Command::parse(&buf[..n]));
+                            }
+                            Err(_) => break,
+                        }
+                    }
+                }
+                let input = CycleInput {
+                    cycle,
+                    now_ns: woke,
+                    late_ns: late,
+                    can: &can_rx,
+                    arm: &arm_rx[..arm_len],
+                    arm_error,
+                    can_send_errors: core::mem::take(&mut send_errors),
+                    lidar: &lidar_rx,
+                    commands: &cmds,
+                };
+                // ---- update
+                self.controller.step(&input, &mut out);
+                // ---- write
+                for f in &out.can {
+                    if self.bus.send(f).is_err() {
+                        send_errors += 1;
+                    }
+                }
+                if !out.arm.is_empty() {
+                    match self.link.write(&out.arm) {
+                        Ok(n) if n == out.arm.len() => {}
+                        _ => arm_short = true,
+                    }
+                }
+                if let Some(t) = &mut self.trace {
+                    t.record(&input, out.hash());
+                }
+            }
+            exec.record(self.clock.now().saturating_sub(woke));
+            for e in self.controller.take_events() {
+                if events.try_send(e).is_err() {
+                    dropped += 1;
+                }
+            }
+            cycle += 1;
+            if self.controller.finished() || self.cfg.max_cycles.is_some_and(|m| cycle >= m) {
+                break;
+            }
+            next += period;
+        }
+        Ok(RunSummary {
+            cycles: cycle,
+            wake_latency: wake.summary(),
+            exec_time: exec.summary(),
+            overruns,
+            skipped_deadlines: skipped,
+            cycle_allocations: cycle_allocations() - allocs_before,
+            dropped_events: dropped + self.controller.report().dropped_events(),
+            trace_truncated: self.trace.as_ref().is_some_and(TraceWriter::truncated),
+        })
+    }
+}

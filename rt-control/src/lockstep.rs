@@ -1,0 +1,207 @@
+//! Lockstep with the simulator: a [`Clock`] whose `sleep_until` asks the
+//! simulator to advance its world to the deadline (see
+//! `mobiscan_shared::lockstep`), and an [`ArmLink`] wrapper that counts
+//! bytes so that both ends see every pty byte of a tick before going on.
+//! Test mode only: here the read phase may wait (bounded) for bytes the
+//! simulator has already written.
+//!
+//! ```no_run
+//! use mobiscan_rt_control::lockstep::{LockstepClock, LockstepCounters};
+//! use std::sync::Arc;
+//! let counters = Arc::new(LockstepCounters::default());
+//! let clock = LockstepClock::builder("/tmp/sim/lockstep-rt.sock", "/tmp/sim/lockstep-sim.sock", counters).create().unwrap();
+//! ```
+
+use crate::arm::{ArmLink, LinkError};
+use crate::clock::{Clock, SleepError};
+use mobiscan_shared::lockstep::{LEN, LockstepMsg};
+use std::os::unix::net::UnixDatagram;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+/// Byte counters shared by the clock and the link wrapper.
+#[derive(Debug, Default)]
+pub struct LockstepCounters {
+    host_tx: AtomicU64,
+    sim_tx: AtomicU64,
+}
+
+/// Builder for [`LockstepClock`].
+#[derive(Debug)]
+pub struct LockstepClockBuilder {
+    local: PathBuf,
+    peer: PathBuf,
+    counters: Arc<LockstepCounters>,
+    timeout: Duration,
+}
+
+impl LockstepClockBuilder {
+    /// How long to wait for the simulator per tick (default 10 s).
+    pub fn timeout(mut self, t: Duration) -> Self {
+        self.timeout = t;
+        self
+    }
+
+    /// Binds the local socket.
+    ///
+    /// # Errors
+    /// Socket errors.
+    pub fn create(self) -> std::io::Result<LockstepClock> {
+        if self.local.exists() {
+            std::fs::remove_file(&self.local)?;
+        }
+        let sock = UnixDatagram::bind(&self.local)?;
+        sock.set_read_timeout(Some(Duration::from_millis(100)))?;
+        Ok(LockstepClock {
+            sock,
+            local: self.local,
+            peer: self.peer,
+            counters: self.counters,
+            now: 0,
+            cycle: 0,
+            timeout: self.timeout,
+        })
+    }
+}
+
+/// The lockstep clock (starts at 0 ns).
+#[derive(Debug)]
+pub struct LockstepClock {
+    sock: UnixDatagram,
+    local: PathBuf,
+    peer: PathBuf,
+    counters: Arc<LockstepCounters>,
+    now: u64,
+    cycle: u64,
+    timeout: Duration,
+}
+
+impl LockstepClock {
+    /// Starts a builder.
+    pub fn builder(
+        local: impl Into<PathBuf>,
+        peer: impl Into<PathBuf>,
+        counters: Arc<LockstepCounters>,
+    ) -> LockstepClockBuilder {
+        LockstepClockBuilder {
+            local: local.into(),
+            peer: peer.into(),
+            counters,
+            timeout: Duration::from_secs(10),
+        }
+    }
+
+    /// Tells the simulator the run is over.
+    pub fn quit(&self) {
+        let _ = self.sock.send_to(&LockstepMsg::Quit.encode(), &self.peer);
+    }
+}
+
+impl Drop for LockstepClock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.local);
+    }
+}
+
+impl Clock for LockstepClock {
+    fn now(&self) -> u64 {
+        self.now
+    }
+
+    fn sleep_until(&mut self, deadline_ns: u64) -> Result<(), SleepError> {
+        let target = deadline_ns.max(self.now);
+        let tick = LockstepMsg::Tick {
+            cycle: self.cycle,
+            now_ns: target,
+            host_arm_tx: self.counters.host_tx.load(Ordering::Relaxed),
+        };
+        let start = Instant::now();
+        let mut sent = false;
+        while !sent {
+            match self.sock.send_to(&tick.encode(), &self.peer) {
+                Ok(_) => sent = true,
+                Err(e) if start.elapsed() < self.timeout => {
+                    let _ = e;
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                Err(e) => return Err(SleepError::Lockstep(format!("cannot reach simulator: {e}"))),
+            }
+        }
+        let mut buf = [0u8; LEN + 1];
+        loop {
+            if start.elapsed() > self.timeout {
+                return Err(SleepError::Lockstep(format!(
+                    "no answer to tick {} within {:?}",
+                    self.cycle, self.timeout
+                )));
+            }
+            match self.sock.recv(&mut buf) {
+                Ok(n) => {
+                    if let Some(LockstepMsg::TickDone {
+                        cycle, sim_arm_tx, ..
+                    }) = LockstepMsg::decode(&buf[..n])
+                        && cycle == self.cycle
+                    {
+                        self.counters.sim_tx.store(sim_arm_tx, Ordering::Relaxed);
+                        break;
+                    }
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
+                Err(e) => return Err(SleepError::Lockstep(e.to_string())),
+            }
+        }
+        self.cycle += 1;
+        self.now = target;
+        Ok(())
+    }
+}
+
+/// Counts arm bytes; reads wait (bounded) for bytes the simulator reported.
+#[derive(Debug)]
+pub struct LockstepLink<L> {
+    inner: L,
+    counters: Arc<LockstepCounters>,
+    rx_total: u64,
+    wait: Duration,
+}
+
+impl<L: ArmLink> LockstepLink<L> {
+    /// Wraps a link.
+    pub fn new(inner: L, counters: Arc<LockstepCounters>) -> Self {
+        Self {
+            inner,
+            counters,
+            rx_total: 0,
+            wait: Duration::from_secs(2),
+        }
+    }
+}
+
+impl<L: ArmLink> ArmLink for LockstepLink<L> {
+    fn read(&mut self, buf: &mut [u8]) -> Result<usize, LinkError> {
+        let start = Instant::now();
+        loop {
+            let n = self.inner.read(buf)?;
+            self.rx_total += n as u64;
+            if n > 0
+                || self.rx_total >= self.counters.sim_tx.load(Ordering::Relaxed)
+                || start.elapsed() > self.wait
+            {
+                return Ok(n);
+            }
+            std::thread::sleep(Duration::from_micros(50));
+        }
+    }
+
+    fn write(&mut self, bytes: &[u8]) -> Result<usize, LinkError> {
+        let n = self.inner.write(bytes)?;
+        self.counters.host_tx.fetch_add(n as u64, Ordering::Relaxed);
+        Ok(n)
+    }
+}
