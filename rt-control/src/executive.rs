@@ -65,7 +65,7 @@ pub struct RunSummary {
     pub cycles: u64,
     /// Wake-up latency (actual start − deadline).
     pub wake_latency: Summary,
-    /// Time from wake-up to the end of the write phase.
+    /// Wall-clock time from wake-up to the end of the write phase.
     pub exec_time: Summary,
     /// Cycles that started a full period or more late.
     pub overruns: u64,
@@ -188,6 +188,9 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
         let mut out = CycleOutput::default();
         let mut send_errors = 0u32;
         let mut arm_short = false;
+        // Execution time is measured on the wall clock (observation only;
+        // the controller never sees it), so it is meaningful in lockstep too.
+        let wall = crate::clock::MonotonicClock;
         let mut next = self.clock.now();
         let mut cycle = 0u64;
         loop {
@@ -195,6 +198,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 self.clock.sleep_until(next)?;
             }
             let woke = self.clock.now();
+            let wall_start = wall.now();
             let late = woke.saturating_sub(next);
             wake.record(late);
             if late >= period {
@@ -294,7 +298,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                     t.record(&input, out.hash());
                 }
             }
-            exec.record(self.clock.now().saturating_sub(woke));
+            exec.record(wall.now().saturating_sub(wall_start));
             for e in self.controller.take_events() {
                 if events.try_send(e).is_err() {
                     dropped += 1;

@@ -33,3 +33,4 @@ pub mod parts {
         Ok(mesh)
     }
 }
+pub mod sim;

@@ -1,0 +1,185 @@
+//! `sim`: mobiscan's hardware simulator (a separate process).
+//!
+//! ```text
+//! sim run --config config/robot.yaml --dir DIR [--lockstep] [--lidar-port P]
+//!         [--fault-at SECONDS:COMMAND]... [--obstacle X,Y,R]... [--start X,Y,THETA]
+//!         [--arm-start Q1,..,Q6] [--max-seconds S] [--candump FILE]
+//! sim ctl DIR COMMAND     (drive-fault N | heartbeat-loss N | heartbeat-restore N | serial-unplug |
+//!                          serial-replug | serial-garbage | obstacle X Y R | estop-press |
+//!                          estop-release | quit)
+//! ```
+//! At exit the ground-truth summary is printed as one JSON object on
+//! stdout and written to DIR/sim-summary.json.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use mobiscan_shared::config::RobotConfig;
+use mobiscan_shared::mobile::Pose2;
+use mobiscan_tools::sim::world::Obstacle;
+use mobiscan_tools::sim::{FaultCommand, Sim, SimOptions, parse_fault_at};
+use std::path::PathBuf;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "sim",
+    about = "mobiscan hardware simulator: CiA 402 drives, arm controller, LiDAR cell, faults"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Run the simulator.
+    Run {
+        /// Robot configuration (node ids, wheels, arm limits, LiDAR mount).
+        #[arg(long)]
+        config: PathBuf,
+        /// Run directory for sockets, the pty link and the summary.
+        #[arg(long)]
+        dir: PathBuf,
+        /// Advance only on rt-control's lockstep ticks.
+        #[arg(long)]
+        lockstep: bool,
+        /// UDP port for LiDAR scans (default: the config's lidar.udp_bind port).
+        #[arg(long)]
+        lidar_port: Option<u16>,
+        /// Scheduled fault: SECONDS:COMMAND (sim time).
+        #[arg(long = "fault-at")]
+        faults: Vec<String>,
+        /// Obstacle X,Y,R present from the start.
+        #[arg(long = "obstacle", allow_hyphen_values = true)]
+        obstacles: Vec<String>,
+        /// Initial base pose X,Y,THETA.
+        #[arg(long, allow_hyphen_values = true)]
+        start: Option<String>,
+        /// Initial arm joints.
+        #[arg(long, allow_hyphen_values = true)]
+        arm_start: Option<String>,
+        /// End after this much sim time.
+        #[arg(long)]
+        max_seconds: Option<f64>,
+        /// Log the bus in candump -L format.
+        #[arg(long)]
+        candump: Option<PathBuf>,
+        /// Noise seed.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+    },
+    /// Send a command to a running simulator.
+    Ctl {
+        /// Its run directory.
+        dir: PathBuf,
+        /// The command words.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        command: Vec<String>,
+    },
+}
+
+fn floats(s: &str, n: usize, what: &str) -> Result<Vec<f64>> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("{what} {s:?}"))?;
+    if v.len() != n || v.iter().any(|x| !x.is_finite()) {
+        bail!("{what} {s:?}: expected {n} finite numbers");
+    }
+    Ok(v)
+}
+
+fn main() {
+    if let Err(e) = real_main() {
+        eprintln!("sim: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> Result<()> {
+    match Cli::parse().cmd {
+        Cmd::Ctl { dir, command } => {
+            let text = command.join(" ");
+            FaultCommand::parse(&text)?;
+            let s = std::os::unix::net::UnixDatagram::unbound()?;
+            s.send_to(text.as_bytes(), dir.join("sim-ctl.sock"))
+                .with_context(|| format!("no simulator in {}", dir.display()))?;
+            Ok(())
+        }
+        Cmd::Run {
+            config,
+            dir,
+            lockstep,
+            lidar_port,
+            faults,
+            obstacles,
+            start,
+            arm_start,
+            max_seconds,
+            candump,
+            seed,
+        } => {
+            let cfg = RobotConfig::load(&config)?;
+            let port = match lidar_port {
+                Some(p) => p,
+                None => cfg
+                    .lidar
+                    .udp_bind
+                    .parse::<std::net::SocketAddr>()
+                    .map(|a| a.port())
+                    .context("lidar.udp_bind")?,
+            };
+            let faults = faults
+                .iter()
+                .map(|f| parse_fault_at(f))
+                .collect::<Result<Vec<_>>>()?;
+            let obstacles = obstacles
+                .iter()
+                .map(|o| {
+                    floats(o, 3, "--obstacle").map(|v| Obstacle {
+                        x: v[0],
+                        y: v[1],
+                        r: v[2].abs(),
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let start = match start {
+                Some(s) => {
+                    let v = floats(&s, 3, "--start")?;
+                    Pose2 {
+                        x: v[0],
+                        y: v[1],
+                        theta: v[2],
+                    }
+                }
+                None => Pose2::default(),
+            };
+            let arm_start = match arm_start {
+                Some(s) => {
+                    let v = floats(&s, 6, "--arm-start")?;
+                    [v[0], v[1], v[2], v[3], v[4], v[5]]
+                }
+                None => [0.0, -0.3, 0.5, 0.0, 0.6, 0.0],
+            };
+            let opts = SimOptions {
+                dir: dir.clone(),
+                lockstep,
+                lidar_port: port,
+                faults,
+                obstacles,
+                start,
+                arm_start,
+                max_seconds,
+                candump,
+                lidar_period_ns: 100_000_000,
+                seed,
+            };
+            let mut sim = Sim::create(cfg, opts)?;
+            let summary = sim.run()?;
+            let text = summary.to_string();
+            std::fs::write(dir.join("sim-summary.json"), &text)?;
+            println!("{text}");
+            Ok(())
+        }
+    }
+}
