@@ -14,4 +14,6 @@ pub mod io;
 pub mod mesh;
 pub mod spatial;
 pub mod synth;
-pub mod geometry; pub mod register;
+pub mod geometry;
+pub mod inspect;
+pub mod register;

@@ -82,6 +82,11 @@ pub struct ScanConfig {
     pub dust_rate: f64,
     /// Points per dust cluster (inclusive range).
     pub dust_cluster_size: (usize, usize),
+    /// Range noise σ in model units, overriding `noise_spacings`.
+    pub noise_sigma: Option<f64>,
+    /// Scan only the first this many of the `views` directions (a partial
+    /// scan); all when `None`.
+    pub views_used: Option<usize>,
 }
 
 impl Default for ScanConfig {
@@ -96,6 +101,8 @@ impl Default for ScanConfig {
             isolated_rate: 0.01,
             dust_rate: 0.01,
             dust_cluster_size: (3, 8),
+            noise_sigma: None,
+            views_used: None,
         }
     }
 }
@@ -130,24 +137,19 @@ pub fn scan_mesh(
     seed: u64,
 ) -> Result<SyntheticScan, MeshError> {
     let query = mesh.to_query()?;
+    let plan = ScanPlan::new(mesh, config);
+    let ScanPlan {
+        center,
+        radius,
+        spacing,
+        half_angle,
+        rays_per_axis,
+        ..
+    } = plan;
     let (lo, hi) = mesh.bounds();
-    let center = [
-        0.5 * (lo[0] + hi[0]),
-        0.5 * (lo[1] + hi[1]),
-        0.5 * (lo[2] + hi[2]),
-    ];
-    let radius = 0.5 * norm(sub(hi, lo));
-    // With the default views each surface element is seen about 3.2 times
-    // (measured), so that many points per spacing² of area.
-    #[allow(clippy::cast_precision_loss)]
-    let spacing = (3.2 * mesh.area() / config.target_points.max(1) as f64).sqrt();
-    let noise_sigma = config.noise_spacings * spacing;
-    let distance = config.standoff_radii * radius;
-    let half_angle = (1.05 * radius / distance).atan();
-    let step = spacing / distance;
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-    let rays_per_axis = ((2.0 * half_angle.tan() / step).ceil() as usize).max(2);
-    let views = fibonacci_sphere(config.views.max(1));
+    let noise_sigma = config
+        .noise_sigma
+        .unwrap_or(config.noise_spacings * spacing);
     let model = Model {
         query: &query,
         config,
@@ -163,13 +165,8 @@ pub fn scan_mesh(
         noise_sigma,
         ..SyntheticScan::default()
     };
-    for (v, dir) in views.iter().enumerate() {
-        let origin = [
-            center[0] + distance * dir[0],
-            center[1] + distance * dir[1],
-            center[2] + distance * dir[2],
-        ];
-        let forward = dir.map(|c| -c);
+    for (v, view) in plan.views.iter().enumerate() {
+        let (origin, forward) = (view.origin, view.forward);
         let (u, w) = basis(forward);
         let profiles: Vec<Vec<([f32; 3], Label)>> = (0..rays_per_axis)
             .into_par_iter()
@@ -199,6 +196,109 @@ pub fn scan_mesh(
         }
     }
     Ok(scan)
+}
+
+/// One viewpoint of a synthetic scan.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScanView {
+    /// Scanner position.
+    pub origin: [f64; 3],
+    /// Unit direction of the fan's centre ray.
+    pub forward: [f64; 3],
+}
+
+/// The geometry of a synthetic scan: where the views are and how the fans
+/// are sampled. [`scan_mesh`] follows it; tests use it to know what the
+/// scanner could see.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanPlan {
+    /// Centre of the part's bounding box.
+    pub center: [f64; 3],
+    /// Half the bounding-box diagonal.
+    pub radius: f64,
+    /// Point spacing on the surface at the stand-off.
+    pub spacing: f64,
+    /// Half-angle of each fan (both directions).
+    pub half_angle: f64,
+    /// Rays per fan axis.
+    pub rays_per_axis: usize,
+    /// The views scanned.
+    pub views: Vec<ScanView>,
+}
+
+impl ScanPlan {
+    /// The plan [`scan_mesh`] uses for `mesh` and `config`.
+    pub fn new(mesh: &TriangleMesh, config: &ScanConfig) -> Self {
+        let (lo, hi) = mesh.bounds();
+        let center = [
+            0.5 * (lo[0] + hi[0]),
+            0.5 * (lo[1] + hi[1]),
+            0.5 * (lo[2] + hi[2]),
+        ];
+        let radius = 0.5 * norm(sub(hi, lo));
+        // With the default views each surface element is seen about 3.2 times
+        // (measured), so that many points per spacing² of area.
+        #[allow(clippy::cast_precision_loss)]
+        let spacing = (3.2 * mesh.area() / config.target_points.max(1) as f64).sqrt();
+        let distance = config.standoff_radii * radius;
+        let half_angle = (1.05 * radius / distance).atan();
+        let step = spacing / distance;
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let rays_per_axis = ((2.0 * half_angle.tan() / step).ceil() as usize).max(2);
+        let all = fibonacci_sphere(config.views.max(1));
+        let used = config.views_used.unwrap_or(all.len()).min(all.len());
+        let views = all[..used]
+            .iter()
+            .map(|dir| ScanView {
+                origin: [
+                    center[0] + distance * dir[0],
+                    center[1] + distance * dir[1],
+                    center[2] + distance * dir[2],
+                ],
+                forward: dir.map(|c| -c),
+            })
+            .collect();
+        Self {
+            center,
+            radius,
+            spacing,
+            half_angle,
+            rays_per_axis,
+            views,
+        }
+    }
+
+    /// Whether some view of the plan sees surface point `p` of the mesh
+    /// behind `query`: inside a fan, not hidden by other surface, within the
+    /// maximum incidence. (Dropouts near the maximum incidence are random
+    /// and not modelled here.)
+    pub fn sees(&self, query: &MeshQuery, p: [f64; 3], max_incidence_deg: f64) -> bool {
+        let limit = self.half_angle.tan();
+        self.views.iter().any(|view| {
+            let to = sub(p, view.origin);
+            let along = dot(to, view.forward);
+            if along <= 0.0 {
+                return false;
+            }
+            let (u, w) = basis(view.forward);
+            if (dot(to, u) / along).abs() > limit || (dot(to, w) / along).abs() > limit {
+                return false;
+            }
+            let range = norm(to);
+            let dir = to.map(|c| c / range);
+            query
+                .cast_ray(view.origin, dir, range * 1.001)
+                .is_some_and(|hit| {
+                    let incidence = dot(hit.normal, dir)
+                        .abs()
+                        .clamp(0.0, 1.0)
+                        .acos()
+                        .to_degrees();
+                    (hit.distance - range).abs() <= 1e-6 * self.radius + 1e-9
+                        && incidence <= max_incidence_deg
+                })
+        })
+    }
 }
 
 struct Model<'a> {

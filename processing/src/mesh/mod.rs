@@ -17,6 +17,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+mod obj;
 pub mod shapes;
 mod stl;
 
@@ -26,6 +27,7 @@ use parry3d_f64::math::Vector;
 use parry3d_f64::query::{Ray, RayCast};
 use parry3d_f64::shape::TriMesh;
 
+pub use obj::{read_obj, read_obj_bytes};
 pub use stl::{ReadMeshError, read_stl, read_stl_bytes, write_stl};
 
 /// An indexed triangle mesh.
@@ -147,12 +149,20 @@ impl TriangleMesh {
         }
     }
 
-    /// Reads a mesh, choosing the format by extension (`.stl`).
+    /// Reads a mesh, choosing the format by extension (`.obj`, else STL).
     ///
     /// # Errors
-    /// As [`read_stl`].
+    /// As [`read_stl`] and [`read_obj`].
     pub fn read(path: impl AsRef<Path>) -> Result<Self, ReadMeshError> {
-        read_stl(path)
+        let path = path.as_ref();
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("obj"))
+        {
+            read_obj(path)
+        } else {
+            read_stl(path)
+        }
     }
 
     /// Builds the query structure (bounding-volume hierarchy).

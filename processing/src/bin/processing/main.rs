@@ -4,6 +4,7 @@
 //! (one line naming the file and position, exit status 1) and progress bars.
 
 mod denoise;
+mod inspect;
 
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -23,6 +24,8 @@ struct Cli {
 enum Command {
     /// Statistical Outlier Removal (paper §3.1).
     Denoise(denoise::DenoiseArgs),
+    /// Compare a measured cloud with its design model and write the report.
+    Inspect(inspect::InspectArgs),
 }
 
 fn main() {
@@ -36,6 +39,7 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Denoise(args) => denoise::run(&args),
+        Command::Inspect(args) => inspect::run(&args),
     };
     if let Err(error) = result {
         // One line: the chain of causes, outermost first.
