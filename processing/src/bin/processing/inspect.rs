@@ -19,7 +19,7 @@ pub(crate) struct InspectArgs {
     /// Design model (.stl or .obj).
     cad: PathBuf,
     /// Tolerance, ± millimetres.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     tolerance: f64,
     /// Length unit of both files.
     #[arg(long, default_value = "m", value_parser = ["m", "mm"])]
