@@ -185,6 +185,8 @@ pub struct RunOptions {
     pub exit_when_done: bool,
     /// Initial base pose.
     pub initial_pose: Pose2,
+    /// Operator commands scripted at times (ns since the first cycle).
+    pub scripted: HVec<(u64, Command), 8>,
 }
 
 /// Controller life-cycle phase.
@@ -306,6 +308,9 @@ pub struct Controller {
     metrics: Metrics,
     cycles: u64,
     wheel_cmd: [f64; MAX_DRIVES],
+    scripted: HVec<(u64, Command), 8>,
+    next_scripted: usize,
+    t0: Option<u64>,
 }
 
 /// Why a controller could not be built from the configuration.
@@ -458,6 +463,13 @@ impl Controller {
             },
             cycles: 0,
             wheel_cmd: [0.0; MAX_DRIVES],
+            scripted: {
+                let mut v = opts.scripted;
+                v.sort_unstable_by_key(|(t, _)| *t);
+                v
+            },
+            next_scripted: 0,
+            t0: None,
         })
     }
 
@@ -524,7 +536,16 @@ impl Controller {
         let cycle = inp.cycle;
         self.cycles = cycle + 1;
         let mut reset = false;
-        for c in inp.commands {
+        let t0 = *self.t0.get_or_insert(now);
+        let mut scripted: HVec<Command, 8> = HVec::new();
+        while let Some((t, c)) = self.scripted.get(self.next_scripted) {
+            if now.saturating_sub(t0) < *t {
+                break;
+            }
+            let _ = scripted.push(*c);
+            self.next_scripted += 1;
+        }
+        for c in inp.commands.iter().chain(scripted.iter()) {
             match c {
                 Command::Reset => reset = true,
                 Command::Quit => self.finished = true,
@@ -840,7 +861,8 @@ impl Controller {
             }
             Phase::Stopped => {
                 self.done_cycles += 1;
-                if self.opts_exit && self.done_cycles > 50 {
+                let scripted_pending = self.next_scripted < self.scripted.len();
+                if self.opts_exit && self.done_cycles > 50 && !scripted_pending {
                     self.finished = true;
                 }
                 Twist2::default()

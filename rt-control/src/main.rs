@@ -19,7 +19,7 @@ use mobiscan_rt_control::can::CanBus;
 use mobiscan_rt_control::can::replay::ReplayBus;
 use mobiscan_rt_control::can::sim_bus::SimBus;
 use mobiscan_rt_control::can::socketcan_bus::SocketCanBus;
-use mobiscan_rt_control::clock::MonotonicClock;
+use mobiscan_rt_control::clock::{Clock, MonotonicClock, SimClock};
 use mobiscan_rt_control::controller::{Controller, CycleOutput, RunOptions, Step};
 use mobiscan_rt_control::executive::{Executive, ExecutiveConfig, RunSummary};
 use mobiscan_rt_control::lockstep::{LockstepClock, LockstepCounters, LockstepLink};
@@ -106,6 +106,15 @@ struct RunArgs {
     /// Record the inputs into this trace file.
     #[arg(long)]
     trace: Option<PathBuf>,
+    /// Scripted operator reset at this time (s since start; repeatable).
+    #[arg(long = "reset-at")]
+    reset_at: Vec<f64>,
+    /// Free-running simulated clock (no sleeping; for candump-replay).
+    #[arg(long)]
+    sim_clock: bool,
+    /// No arm link (an idle in-memory link; the arm never enables).
+    #[arg(long)]
+    no_arm: bool,
     /// Do not try SCHED_FIFO / mlockall / affinity.
     #[arg(long)]
     no_rt: bool,
@@ -248,7 +257,11 @@ fn open_backends(cfg: &RobotConfig, args: &RunArgs) -> Result<Backends> {
         Some(dir) => dir.join("arm.pty").display().to_string(),
         None => cfg.arm.device.clone(),
     };
-    let link: Box<dyn ArmLink> = Box::new(SerialLink::builder(&device, cfg.arm.baud).open()?);
+    let link: Box<dyn ArmLink> = if args.no_arm {
+        Box::new(mobiscan_rt_control::arm::MemoryLink::default())
+    } else {
+        Box::new(SerialLink::builder(&device, cfg.arm.baud).open()?)
+    };
     Ok(Backends { bus, link })
 }
 
@@ -296,6 +309,47 @@ fn summary_json(
     })
 }
 
+struct Parts {
+    controller: Controller,
+    lidar: std::net::UdpSocket,
+    ctl: Option<std::os::unix::net::UnixDatagram>,
+    trace: Option<TraceWriter>,
+    ecfg: ExecutiveConfig,
+}
+
+fn execute<B: CanBus, L: ArmLink, C: Clock>(
+    parts: Parts,
+    bus: B,
+    link: L,
+    clock: C,
+    events: &std::sync::mpsc::SyncSender<Event>,
+    rt_report: &RtReport,
+    on_end: impl FnOnce(&C),
+) -> Result<(RunSummary, serde_json::Value, Option<TraceWriter>)> {
+    let lockstep = std::any::type_name::<C>().contains("Lockstep");
+    let mut b = Executive::builder(parts.controller, bus, link, clock)
+        .config(parts.ecfg)
+        .lidar(parts.lidar);
+    if let Some(s) = parts.ctl {
+        b = b.control(s);
+    }
+    if let Some(t) = parts.trace {
+        b = b.trace(t);
+    }
+    let mut exec = b.create();
+    let result = exec.run(events);
+    on_end(exec.clock());
+    let s = result?;
+    let j = summary_json(
+        &s,
+        exec.controller(),
+        rt_report,
+        parts.ecfg.period_ns,
+        lockstep,
+    );
+    Ok((s, j, exec.take_trace()))
+}
+
 fn run(args: &RunArgs) -> Result<()> {
     let cfg_text = std::fs::read_to_string(&args.config)
         .with_context(|| format!("cannot read {}", args.config.display()))?;
@@ -324,6 +378,17 @@ fn run(args: &RunArgs) -> Result<()> {
     for l in &args.arm_lines {
         push(parse_step(&format!("arm-line:{l}"))?)?;
     }
+    for t in &args.reset_at {
+        if !(t.is_finite() && *t >= 0.0) {
+            bail!("--reset-at {t}: expected seconds >= 0");
+        }
+        opts.scripted
+            .push((
+                (t * 1e9) as u64,
+                mobiscan_rt_control::controller::Command::Reset,
+            ))
+            .map_err(|_| anyhow::anyhow!("at most 8 --reset-at"))?;
+    }
     let period_ns = cfg.period_ns();
     let max_cycles = args
         .max_seconds
@@ -351,7 +416,10 @@ fn run(args: &RunArgs) -> Result<()> {
         .trace
         .as_ref()
         .map(|_| TraceWriter::with_capacity(256 << 20, &cfg_text, &opts));
-    let rt_report = if args.no_rt || args.lockstep {
+    if args.sim_clock && max_cycles.is_none() && !args.exit_when_done {
+        bail!("--sim-clock runs as fast as it can: give --max-seconds or --exit-when-done");
+    }
+    let rt_report = if args.no_rt || args.lockstep || args.sim_clock {
         RtReport::default()
     } else {
         rt::apply(&RtRequest {
@@ -381,35 +449,50 @@ fn run(args: &RunArgs) -> Result<()> {
         )
         .create()?;
         let link = LockstepLink::new(backends.link, counters);
-        let mut b = Executive::builder(controller, backends.bus, link, clock)
-            .config(ecfg)
-            .lidar(lidar);
-        if let Some(s) = ctl {
-            b = b.control(s);
-        }
-        if let Some(t) = trace {
-            b = b.trace(t);
-        }
-        let mut exec = b.create();
-        let result = exec.run(&events);
-        exec.clock().quit();
-        let s = result?;
-        let j = summary_json(&s, exec.controller(), &rt_report, period_ns, true);
-        (s, j, exec.take_trace())
+        let parts = Parts {
+            controller,
+            lidar,
+            ctl,
+            trace,
+            ecfg,
+        };
+        execute(parts, backends.bus, link, clock, &events, &rt_report, |c| {
+            c.quit();
+        })?
+    } else if args.sim_clock {
+        let parts = Parts {
+            controller,
+            lidar,
+            ctl,
+            trace,
+            ecfg,
+        };
+        execute(
+            parts,
+            backends.bus,
+            backends.link,
+            SimClock::new(0),
+            &events,
+            &rt_report,
+            |_| {},
+        )?
     } else {
-        let mut b = Executive::builder(controller, backends.bus, backends.link, MonotonicClock)
-            .config(ecfg)
-            .lidar(lidar);
-        if let Some(s) = ctl {
-            b = b.control(s);
-        }
-        if let Some(t) = trace {
-            b = b.trace(t);
-        }
-        let mut exec = b.create();
-        let s = exec.run(&events)?;
-        let j = summary_json(&s, exec.controller(), &rt_report, period_ns, false);
-        (s, j, exec.take_trace())
+        let parts = Parts {
+            controller,
+            lidar,
+            ctl,
+            trace,
+            ecfg,
+        };
+        execute(
+            parts,
+            backends.bus,
+            backends.link,
+            MonotonicClock,
+            &events,
+            &rt_report,
+            |_| {},
+        )?
     };
     drop(events);
     let _ = logger.join();

@@ -39,6 +39,11 @@ fn encode_options(o: &RunOptions, out: &mut Vec<u8>) {
     for v in [o.initial_pose.x, o.initial_pose.y, o.initial_pose.theta] {
         out.extend_from_slice(&v.to_le_bytes());
     }
+    out.push(o.scripted.len() as u8);
+    for (t, c) in &o.scripted {
+        out.extend_from_slice(&t.to_le_bytes());
+        out.push(c.code());
+    }
     out.push(o.steps.len() as u8);
     for s in &o.steps {
         let (tag, vals): (u8, [f64; 6]) = match *s {
@@ -267,6 +272,11 @@ impl TraceReader {
             y: c.f64()?,
             theta: c.f64()?,
         };
+        let ns = c.u8()?;
+        for _ in 0..ns {
+            let t = c.u64()?;
+            o.scripted.push((t, Command::from_code(c.u8()?))).ok()?;
+        }
         let n = c.u8()?;
         for _ in 0..n {
             let tag = c.u8()?;
@@ -378,6 +388,7 @@ mod tests {
     fn round_trip_and_truncation() {
         let mut opts = RunOptions::default();
         opts.steps.push(Step::ArmLine([0.1, 0.2, 0.3])).unwrap();
+        opts.scripted.push((5, Command::Reset)).unwrap();
         opts.steps
             .push(Step::Base(Pose2 {
                 x: 1.0,
@@ -408,6 +419,7 @@ mod tests {
         let r = TraceReader::parse(w.bytes().to_vec()).unwrap();
         assert_eq!(r.config_yaml(), "yaml");
         assert_eq!(r.options().steps, opts.steps);
+        assert_eq!(r.options().scripted, opts.scripted);
         let c: Vec<_> = r.cycles().collect::<Result<_, _>>().unwrap();
         assert_eq!(c.len(), 1);
         assert_eq!(c[0].can, can.to_vec());

@@ -1,16 +1,20 @@
 //! `candump -L` log replay. Frames that the master itself would send
 //! (NMT, SYNC, RPDOs, SDO requests) are skipped; the rest are delivered in
-//! log order once the cycle clock has passed their log time relative to
-//! the first cycle. Frames the master sends are kept for inspection.
+//! log order at the first cycle whose time is later than their log time
+//! (relative to the first frame and the first cycle): a frame logged while
+//! a cycle ran is read by the next cycle, as it was on the live bus.
+//! Frames the master sends are kept for inspection.
 //!
 //! ```
 //! use mobiscan_rt_control::can::{CanBus, replay::ReplayBus};
 //! let log = "(100.000000) can0 701#00\n(100.010000) can0 181#37020000\n(100.010000) can0 000#0100\n";
 //! let mut bus = ReplayBus::builder().text(log, "inline").create().unwrap();
 //! bus.begin_cycle(0);
+//! assert!(bus.recv().unwrap().is_none()); // logged during cycle 0: read by cycle 1
+//! bus.begin_cycle(2_000_000);
 //! assert_eq!(bus.recv().unwrap().map(|f| f.id), Some(0x701));
-//! assert!(bus.recv().unwrap().is_none()); // 0x181 is due 10 ms later
-//! bus.begin_cycle(10_000_000);
+//! assert!(bus.recv().unwrap().is_none()); // 0x181 is due after 10 ms
+//! bus.begin_cycle(12_000_000);
 //! assert_eq!(bus.recv().unwrap().map(|f| f.id), Some(0x181));
 //! assert!(bus.recv().unwrap().is_none()); // the NMT frame is the master's own
 //! ```
@@ -136,7 +140,7 @@ impl CanBus for ReplayBus {
             return Ok(None);
         };
         let due_ns = start + (t_us - self.t0_us) * 1000;
-        if due_ns <= self.now_ns {
+        if due_ns < self.now_ns {
             self.next += 1;
             Ok(Some(f))
         } else {

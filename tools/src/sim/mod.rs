@@ -615,10 +615,7 @@ impl Sim {
                     Some(self.now_ns as f64 * 1e-9 - self.truth.last_fault_s.unwrap_or(0.0));
             }
             if !still {
-                if let Some(l) = self.truth.last_fault_s {
-                    let _ = l;
-                    self.truth.standstill_after_fault_s = None;
-                }
+                self.truth.standstill_after_fault_s = None;
             }
             let fp = &self.cfg.base.footprint;
             if let Some(c) =
@@ -762,6 +759,7 @@ impl Sim {
     }
 
     fn run_realtime(&mut self) {
+        let _ = self.lockstep.set_nonblocking(true);
         let start = Instant::now();
         let mut last_activity = Instant::now();
         let mut buf = [0u8; 64];
@@ -769,10 +767,10 @@ impl Sim {
             std::thread::sleep(Duration::from_micros(500));
             let t = start.elapsed().as_nanos() as u64;
             self.tick(t, 0);
-            if let Ok(n) = self.lockstep.recv(&mut buf) {
-                if LockstepMsg::decode(&buf[..n]) == Some(LockstepMsg::Quit) {
-                    self.quit = true;
-                }
+            if let Ok(n) = self.lockstep.recv(&mut buf)
+                && LockstepMsg::decode(&buf[..n]) == Some(LockstepMsg::Quit)
+            {
+                self.quit = true;
             }
             if self.truth.syncs > 0 {
                 last_activity = Instant::now();

@@ -810,11 +810,11 @@ impl SimDrive {
             if p.cob & od301::PDO_INVALID != 0 || p.count == 0 || p.trans == 0 || p.trans > 240 {
                 continue;
             }
-            if self.sync_count % u32::from(p.trans) == 0 {
-                if let Some(f) = self.pack(&p) {
-                    out.push(f);
-                    self.stats.tpdos += 1;
-                }
+            if self.sync_count.is_multiple_of(u32::from(p.trans))
+                && let Some(f) = self.pack(&p)
+            {
+                out.push(f);
+                self.stats.tpdos += 1;
             }
         }
     }

@@ -1,0 +1,581 @@
+//! rt-control against the simulator, as two real processes in lockstep (the
+//! simulated clock advances only when both have finished a cycle, so these
+//! tests do not depend on wall-clock timing), plus one free-running run.
+//!
+//! Needs the `sim` and `rt-control` binaries of the same profile
+//! (`cargo build --release --workspace --bins`).
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin(name: &str) -> PathBuf {
+    let p = mobiscan_tests::binary(name);
+    assert!(
+        p.exists(),
+        "{} missing: run `cargo build --release --workspace --bins` first",
+        p.display()
+    );
+    p
+}
+
+fn config() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("config")
+        .join("robot.yaml")
+}
+
+fn free_udp_port() -> u16 {
+    let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    s.local_addr().unwrap().port()
+}
+
+struct Run {
+    rt: Value,
+    sim: Value,
+    rt_stderr: String,
+    dir: tempfile::TempDir,
+}
+
+/// Starts `sim run --lockstep` with `sim_args`, waits for it, runs
+/// `rt-control run --lockstep` with `rt_args`, and returns both summaries.
+fn run_pair(sim_args: &[&str], rt_args: &[&str], lockstep: bool) -> Run {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_udp_port().to_string();
+    let mut sim_cmd = Command::new(bin("sim"));
+    sim_cmd
+        .args(["run", "--config"])
+        .arg(config())
+        .arg("--dir")
+        .arg(dir.path())
+        .args(["--lidar-port", &port])
+        .args(sim_args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    if lockstep {
+        sim_cmd.arg("--lockstep");
+    }
+    let sim = sim_cmd.spawn().unwrap();
+    let t0 = Instant::now();
+    while !dir.path().join("sim-ready").exists() {
+        assert!(t0.elapsed() < Duration::from_secs(20), "sim did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let lidar = format!("127.0.0.1:{port}");
+    let mut rt_cmd = Command::new(bin("rt-control"));
+    rt_cmd
+        .args(["run", "--config"])
+        .arg(config())
+        .arg("--sim-dir")
+        .arg(dir.path())
+        .args([
+            "--lidar-bind",
+            &lidar,
+            "--exit-when-done",
+            "--json",
+            "--no-rt",
+        ])
+        .args(rt_args);
+    if lockstep {
+        rt_cmd.arg("--lockstep");
+    }
+    let rt = rt_cmd.output().unwrap();
+    let rt_stderr = String::from_utf8_lossy(&rt.stderr).into_owned();
+    if !lockstep {
+        let _ = Command::new(bin("sim"))
+            .arg("ctl")
+            .arg(dir.path())
+            .arg("quit")
+            .status();
+    }
+    let sim_out = sim.wait_with_output().unwrap();
+    assert!(rt.status.success(), "rt-control failed: {rt_stderr}");
+    assert!(
+        sim_out.status.success(),
+        "sim failed: {}",
+        String::from_utf8_lossy(&sim_out.stderr)
+    );
+    let rt: Value = serde_json::from_slice(&rt.stdout)
+        .unwrap_or_else(|e| panic!("rt-control JSON: {e}\n{rt_stderr}"));
+    let sim: Value = serde_json::from_slice(&sim_out.stdout).unwrap();
+    Run {
+        rt,
+        sim,
+        rt_stderr,
+        dir,
+    }
+}
+
+fn faults(rt: &Value) -> Vec<String> {
+    rt["fault_history"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["fault"].as_str().unwrap().to_string())
+        .collect()
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+}
+
+/// Every run: no allocation in the cycle, nothing dropped.
+fn common_checks(r: &Run) {
+    assert_eq!(
+        r.rt["timing"]["cycle_allocations"], 0,
+        "allocations in the cycle"
+    );
+    assert_eq!(r.rt["timing"]["dropped_events"], 0);
+    assert_eq!(r.rt["timing"]["overruns"], 0, "lockstep never overruns");
+}
+
+fn visited_in_order(seq: &[Value], want: &[&str]) -> bool {
+    let mut it = seq.iter().map(|v| v.as_str().unwrap_or(""));
+    want.iter().all(|w| it.any(|s| s == *w))
+}
+
+#[test]
+fn rt_drives_come_up_and_base_reaches_goal() {
+    let dump = tempfile::NamedTempFile::new().unwrap();
+    let dump_path = dump.path().display().to_string();
+    let r = run_pair(
+        &["--candump", &dump_path],
+        &["--goal", "2.0,0.5,0.5", "--max-seconds", "30"],
+        true,
+    );
+    common_checks(&r);
+    assert_eq!(r.rt["phase"], "done", "{}", r.rt_stderr);
+    assert!(faults(&r.rt).is_empty(), "{:?}", faults(&r.rt));
+    // NMT and CiA 402 bring-up, as seen by the simulated drives.
+    for d in r.sim["drives"].as_array().unwrap() {
+        let nmt = d["nmt_visited"].as_array().unwrap();
+        assert!(
+            visited_in_order(nmt, &["BootUp", "PreOperational", "Operational"]),
+            "{d}"
+        );
+        if d["kind"] == "Drive" {
+            let states = d["visited"].as_array().unwrap();
+            assert!(
+                visited_in_order(
+                    states,
+                    &[
+                        "SwitchOnDisabled",
+                        "ReadyToSwitchOn",
+                        "SwitchedOn",
+                        "OperationEnabled"
+                    ]
+                ),
+                "{d}"
+            );
+            assert_eq!(d["mode"], 9, "CSV mode set over SDO");
+            assert!(
+                f(&d["stats"]["sdo_requests"]) >= 20.0,
+                "PDO mapping over SDO: {d}"
+            );
+            assert_eq!(d["stats"]["sdo_aborts"], 0);
+            assert_eq!(
+                d["stats"]["rpdo_length_errors"], 0,
+                "RPDO matches the mapping"
+            );
+        }
+    }
+    assert!(
+        r.rt_stderr.contains("mobiscan-sim-drive-1"),
+        "device name read by segmented SDO upload"
+    );
+    // Ground truth: the base is at the goal, at rest.
+    let p = &r.sim["truth"]["base_pose"];
+    let (x, y, th) = (f(&p[0]), f(&p[1]), f(&p[2]));
+    assert!((x - 2.0).hypot(y - 0.5) < 0.02, "base at ({x}, {y})");
+    assert!((th - 0.5).abs() < 0.02, "heading {th}");
+    assert!(f(&r.sim["truth"]["base_final_speed"]) < 1e-3);
+    assert!(
+        f(&r.sim["truth"]["base_max_speed"]) <= 0.8 + 1e-3,
+        "speed limit"
+    );
+    // The bus log is valid candump -L.
+    let log = std::fs::read_to_string(dump.path()).unwrap();
+    let first = log.lines().next().unwrap();
+    assert!(
+        first.starts_with('(') && first.contains(" vcan0 "),
+        "{first}"
+    );
+}
+
+#[test]
+fn rt_arm_follows_cartesian_lines() {
+    let r = run_pair(
+        &[],
+        &[
+            "--arm-line",
+            "0.5,0.15,0.55",
+            "--arm-line",
+            "0.42,-0.12,0.66",
+            "--max-seconds",
+            "30",
+        ],
+        true,
+    );
+    common_checks(&r);
+    assert_eq!(r.rt["phase"], "done", "{}", r.rt_stderr);
+    assert!(faults(&r.rt).is_empty(), "{:?}", faults(&r.rt));
+    let m = &r.rt["metrics"];
+    assert_eq!(m["arm_lines_done"], 2);
+    assert!(
+        f(&m["arm_line_max_deviation_m"]) < 1e-3,
+        "deviation {}",
+        m["arm_line_max_deviation_m"]
+    );
+    assert!(
+        f(&m["arm_line_final_error_m"]) < 5e-4,
+        "final error {}",
+        m["arm_line_final_error_m"]
+    );
+    // Independent check: the simulator's FK of its own joints.
+    let fl = &r.sim["arm"]["flange"];
+    let (x, y, z) = (f(&fl[0]), f(&fl[1]), f(&fl[2]));
+    assert!(
+        ((x - 0.42).powi(2) + (y + 0.12).powi(2) + (z - 0.66).powi(2)).sqrt() < 1e-3,
+        "flange at ({x}, {y}, {z})"
+    );
+    assert!(f(&r.sim["arm"]["stats"]["targets"]) > 100.0);
+    assert_eq!(r.sim["arm"]["stats"]["naks"], 0);
+}
+
+/// A fault injected while the base drives at full speed must end in a
+/// latched fault and a controlled stop within the stop bound.
+fn fault_case(fault: &str, expect: &str) -> Run {
+    let at = format!("1.5:{fault}");
+    let r = run_pair(
+        &["--fault-at", &at],
+        &["--goal", "6.0,0,0", "--max-seconds", "20"],
+        true,
+    );
+    common_checks(&r);
+    let fl = faults(&r.rt);
+    assert!(
+        fl.iter().any(|k| k == expect),
+        "{fault}: expected {expect}, got {fl:?}\n{}",
+        r.rt_stderr
+    );
+    assert_eq!(r.rt["phase"], "stopped", "{fault}");
+    let stop = r.rt["metrics"]["stop_cycles"]
+        .as_u64()
+        .expect("stop completed");
+    let bound = r.rt["metrics"]["stop_bound_cycles"].as_u64().unwrap();
+    assert!(stop <= bound, "{fault}: stop took {stop} cycles > {bound}");
+    assert!(!fl.iter().any(|k| k == "stop-overrun"), "{fault}: {fl:?}");
+    let t = &r.sim["truth"];
+    assert!(
+        f(&t["base_final_speed"]) < 1e-3,
+        "{fault}: still moving: {t}"
+    );
+    let still = f(&t["standstill_after_fault_s"]);
+    assert!(still < 1.0, "{fault}: standstill {still} s after the fault");
+    assert!(f(&t["moved_after_fault_m"]) < 0.45, "{fault}: {t}");
+    for d in r.sim["drives"].as_array().unwrap() {
+        assert_ne!(
+            d["state"], "OperationEnabled",
+            "{fault}: drive left enabled: {d}"
+        );
+    }
+    r
+}
+
+#[test]
+fn rt_drive_fault_stops_safely() {
+    let r = fault_case("drive-fault 2", "drive-fault");
+    assert!(
+        r.rt_stderr.contains("EMCY from node 2: error code 0x2310"),
+        "{}",
+        r.rt_stderr
+    );
+}
+
+#[test]
+fn rt_heartbeat_loss_stops_safely() {
+    let r = fault_case("heartbeat-loss 1", "heartbeat-lost");
+    // Feedback stops first: bounded extrapolation, then the stop.
+    assert!(faults(&r.rt).iter().any(|k| k == "stale-feedback"));
+}
+
+#[test]
+fn rt_serial_unplug_stops_safely() {
+    let r = fault_case("serial-unplug", "serial-timeout");
+    assert_eq!(r.sim["arm"]["unplugged"], true);
+}
+
+#[test]
+fn rt_estop_stops_safely_and_needs_a_reset() {
+    let r = fault_case("estop-press", "e-stop");
+    assert_eq!(r.sim["estop_closed"], false);
+    // Released and reset: refused while pressed, accepted after release, mission completes.
+    let r = run_pair(
+        &[
+            "--fault-at",
+            "1.0:estop-press",
+            "--fault-at",
+            "2.0:estop-release",
+        ],
+        &[
+            "--goal",
+            "2.0,0,0",
+            "--max-seconds",
+            "20",
+            "--reset-at",
+            "1.8",
+            "--reset-at",
+            "2.5",
+        ],
+        true,
+    );
+    common_checks(&r);
+    assert!(
+        r.rt_stderr
+            .contains("reset refused: cause of EStop persists"),
+        "{}",
+        r.rt_stderr
+    );
+    assert!(r.rt_stderr.contains("faults cleared by reset"));
+    assert_eq!(r.rt["phase"], "done");
+    assert_eq!(faults(&r.rt), vec!["e-stop".to_string()]);
+    let p = &r.sim["truth"]["base_pose"];
+    assert!((f(&p[0]) - 2.0).abs() < 0.02);
+}
+
+#[test]
+fn rt_obstacle_stops_the_base() {
+    let r = run_pair(
+        &["--fault-at", "1.0:obstacle 3.6 0.0 0.3"],
+        &["--goal", "6.0,0,0", "--max-seconds", "20"],
+        true,
+    );
+    common_checks(&r);
+    let fl = faults(&r.rt);
+    assert!(fl.iter().any(|k| k == "protective-field"), "{fl:?}");
+    assert_eq!(r.rt["phase"], "stopped");
+    let t = &r.sim["truth"];
+    let clearance = f(&t["min_obstacle_clearance_m"]);
+    assert!(
+        clearance > 0.05,
+        "came within {clearance} m of the obstacle"
+    );
+    assert!(f(&t["base_final_speed"]) < 1e-3);
+    // The warning field slowed the base before the protective field stopped it.
+    let x = f(&t["base_pose"][0]);
+    assert!(
+        x < 3.3 - 0.5,
+        "front edge past the obstacle surface: x = {x}"
+    );
+}
+
+#[test]
+fn rt_serial_garbage_is_survived() {
+    let r = run_pair(
+        &[
+            "--fault-at",
+            "0.6:serial-garbage",
+            "--fault-at",
+            "1.2:serial-garbage",
+        ],
+        &[
+            "--step",
+            "wait:0.5",
+            "--arm-line",
+            "0.5,0.1,0.6",
+            "--max-seconds",
+            "20",
+        ],
+        true,
+    );
+    common_checks(&r);
+    assert!(faults(&r.rt).is_empty(), "{:?}", faults(&r.rt));
+    assert_eq!(r.rt["phase"], "done");
+    let link = &r.rt["arm_link"];
+    assert!(
+        f(&link["crc_errors"]) + f(&link["framing_errors"]) >= 2.0,
+        "{link}"
+    );
+    assert!(
+        r.rt["bad_input"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .any(|k| k.starts_with("serial")),
+        "{}",
+        r.rt["bad_input"]
+    );
+    assert!(f(&r.rt["metrics"]["arm_line_max_deviation_m"]) < 1e-3);
+}
+
+#[test]
+fn rt_recorded_run_replays_bit_identical() {
+    let trace = tempfile::NamedTempFile::new().unwrap();
+    let tp = trace.path().display().to_string();
+    let r = run_pair(
+        &["--fault-at", "1.0:serial-garbage"],
+        &[
+            "--goal",
+            "1.0,0.3,0.3",
+            "--arm-line",
+            "0.5,0.1,0.6",
+            "--max-seconds",
+            "20",
+            "--trace",
+            &tp,
+        ],
+        true,
+    );
+    common_checks(&r);
+    let replay = |path: &str| -> Value {
+        let o = Command::new(bin("rt-control"))
+            .args(["replay", path, "--json"])
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "replay failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let a = replay(&tp);
+    let b = replay(&tp);
+    assert_eq!(a["mismatches"], 0, "{a}");
+    assert_eq!(a["cycles"], r.rt["cycles"]);
+    assert_eq!(a["output_chain_hash"], b["output_chain_hash"]);
+    // The replayed controller ends exactly where the live one did.
+    assert_eq!(a["pose"], r.rt["pose"]);
+    // A corrupted trace is reported, not a panic.
+    let mut bytes = std::fs::read(trace.path()).unwrap();
+    let n = bytes.len();
+    bytes.truncate(n - 5);
+    let cut = r.dir.path().join("cut.trace");
+    std::fs::write(&cut, bytes).unwrap();
+    let o = Command::new(bin("rt-control"))
+        .arg("replay")
+        .arg(&cut)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("malformed at byte"));
+}
+
+#[test]
+fn rt_candump_log_replays_through_the_master() {
+    // Record a bus log in lockstep, then feed it to the candump-replay
+    // backend on a simulated clock: the master sees the same answers at the
+    // same cycles and brings the bus up from the log alone.
+    let dump = tempfile::NamedTempFile::new().unwrap();
+    let dp = dump.path().display().to_string();
+    let _ = run_pair(
+        &["--candump", &dp],
+        &["--goal", "0.3,0,0", "--max-seconds", "10"],
+        true,
+    );
+    let cfg_text = std::fs::read_to_string(config()).unwrap();
+    let cfg_text = cfg_text.replace(
+        "backend: sim ",
+        &format!("backend: candump-replay\n  replay_file: {dp}\n  # was: sim "),
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("replay.yaml");
+    std::fs::write(&cfg, cfg_text).unwrap();
+    let port = free_udp_port().to_string();
+    let o = Command::new(bin("rt-control"))
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .args([
+            "--sim-clock",
+            "--no-arm",
+            "--no-rt",
+            "--json",
+            "--max-seconds",
+            "1",
+            "--lidar-bind",
+            &format!("127.0.0.1:{port}"),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["bus_phase"], "operational", "{err}");
+    let bad = v["bad_input"].as_object().unwrap();
+    assert!(
+        !bad.contains_key("malformed-can-frame") && !bad.contains_key("unexpected-node"),
+        "{bad:?}"
+    );
+    assert!(err.contains("mobiscan-sim-drive-2"), "{err}");
+}
+
+#[test]
+fn rt_config_errors_name_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(config()).unwrap();
+    let cases = [
+        (
+            text.replace("heartbeat_timeout_ms: 200", "heartbeat_timeout_ms: soon"),
+            "can.heartbeat_timeout_ms",
+        ),
+        (
+            text.lines()
+                .filter(|l| !l.contains("wheel_radius"))
+                .collect::<Vec<_>>()
+                .join("\n"),
+            "wheel_radius",
+        ),
+        (text.replace("node: 2,", "node: 16,"), "base.wheels[1].node"),
+        (
+            text.replace("period_ms: 2.0", "period_ms: 0.0"),
+            "cycle.period_ms",
+        ),
+    ];
+    let ok = Command::new(bin("rt-control"))
+        .arg("check-config")
+        .arg(config())
+        .output()
+        .unwrap();
+    assert!(ok.status.success());
+    for (i, (body, key)) in cases.iter().enumerate() {
+        let p = dir.path().join(format!("bad{i}.yaml"));
+        std::fs::write(&p, body).unwrap();
+        let o = Command::new(bin("rt-control"))
+            .arg("check-config")
+            .arg(&p)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "case {i} accepted");
+        assert!(err.contains(key), "case {i}: {err}");
+        assert!(!err.contains("panicked"));
+        assert_eq!(err.lines().count(), 1, "one-line message: {err}");
+    }
+}
+
+#[test]
+fn rt_free_running_against_realtime_sim() {
+    // Real clocks on both sides (generous: only the outcome is checked).
+    let r = run_pair(&[], &["--goal", "0.5,0,0", "--max-seconds", "12"], false);
+    assert_eq!(r.rt["bus_phase"], "operational", "{}", r.rt_stderr);
+    assert_eq!(r.rt["timing"]["cycle_allocations"], 0);
+    assert_eq!(r.sim["drives_ever_enabled"], 2, "{}", r.sim);
+    let timing = &r.rt["timing"]["wake_latency"];
+    assert!(f(&timing["count"]) > 100.0, "{timing}");
+    if r.rt["phase"] == "done" {
+        assert!((f(&r.sim["truth"]["base_pose"][0]) - 0.5).abs() < 0.03);
+    } else {
+        // A badly overloaded machine may trip the late-cycle stop; that is
+        // the designed safe behaviour, not a test failure.
+        eprintln!(
+            "free-running run ended {}: {:?}",
+            r.rt["phase"],
+            faults(&r.rt)
+        );
+        assert_eq!(r.rt["phase"], "stopped");
+    }
+}
