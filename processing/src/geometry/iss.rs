@@ -26,8 +26,9 @@
 
 use rayon::prelude::*;
 
-use super::search::{IndexError, PointIndex};
-use super::{Moments, diff, eigen_sym3};
+use super::grid::{Grid, GridError};
+use super::search::IndexError;
+use super::{Moments, diff, smallest_eigen_sym3};
 
 /// ISS parameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -64,6 +65,9 @@ pub enum IssError {
     /// The points could not be indexed.
     #[error(transparent)]
     Index(#[from] IndexError),
+    /// The points could not be bucketed.
+    #[error(transparent)]
+    Grid(#[from] GridError),
     /// A radius is not a positive finite number.
     #[error("ISS radius {0} is not a positive finite number")]
     BadRadius(f64),
@@ -74,23 +78,17 @@ pub enum IssError {
 /// # Errors
 /// Empty or non-finite input, or a bad radius.
 pub fn keypoints(points: &[[f32; 3]], config: &IssConfig) -> Result<Vec<u32>, IssError> {
-    let index = PointIndex::build(points)?;
-    keypoints_with(&index, config)
-}
-
-/// As [`keypoints`], reusing an index.
-///
-/// # Errors
-/// A bad radius.
-pub fn keypoints_with(index: &PointIndex<'_>, config: &IssConfig) -> Result<Vec<u32>, IssError> {
     for r in [config.salient_radius, config.non_max_radius] {
         if !(r > 0.0 && r.is_finite()) {
             return Err(IssError::BadRadius(r));
         }
     }
-    let points = index.points();
-    #[allow(clippy::cast_possible_truncation)]
-    let (salient, non_max) = (config.salient_radius as f32, config.non_max_radius as f32);
+    if points.is_empty() {
+        return Err(IssError::Index(IndexError::Empty));
+    }
+    let grid = Grid::build(points, config.salient_radius.max(config.non_max_radius))?;
+    let index = &grid;
+    let (salient, non_max) = (config.salient_radius, config.non_max_radius);
     let third: Vec<f64> = points
         .par_iter()
         .map_init(Vec::new, |near, p| {
@@ -102,13 +100,15 @@ pub fn keypoints_with(index: &PointIndex<'_>, config: &IssConfig) -> Result<Vec<
             for &j in near.iter() {
                 m.add(diff(points[j as usize], *p));
             }
-            let (l, _) = eigen_sym3(m.covariance());
+            let (l, _) = smallest_eigen_sym3(m.covariance());
             if l[0] > 0.0
                 && l[1] > 0.0
                 && l[1] / l[0] < config.gamma_21
                 && l[2] / l[1] < config.gamma_32
             {
-                l[2].max(0.0)
+                // Rounding leaves a flat patch a λ3 of order 1e-17 λ1: that
+                // is no curvature.
+                if l[2] > 1e-10 * l[0] { l[2] } else { 0.0 }
             } else {
                 0.0
             }

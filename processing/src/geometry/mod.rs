@@ -10,6 +10,8 @@
 //!
 //! - [`search`]: a k-d tree over positions (kiddo) with the three queries
 //!   the algorithms need (nearest, k nearest, within a radius).
+//! - [`grid`]: a uniform hash grid for fixed-radius neighbourhoods (faster
+//!   than the tree when every query has the same radius).
 //! - [`resolution`]: the typical point spacing of a cloud, from which every
 //!   radius in registration is derived.
 //! - [`voxel`]: voxel-grid downsampling (centroid per occupied voxel).
@@ -38,6 +40,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod grid;
 pub mod iss;
 pub mod normals;
 pub mod resolution;
@@ -112,6 +115,62 @@ pub(crate) fn eigen_sym3(m: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
     let v1 = col(order[1]);
     let v2 = cross3(v0, v1);
     (values, [v0, v1, v2])
+}
+
+/// Eigenvalues (descending) of a symmetric 3x3 matrix and the unit
+/// eigenvector of the smallest, in closed form (the trigonometric solution
+/// of the characteristic cubic, then the largest cross product of two rows
+/// of `A − λ3 I`). About ten times faster than an iterative solver; falls
+/// back to one when the smallest eigenvalue is not separated.
+pub(crate) fn smallest_eigen_sym3(m: [[f64; 3]; 3]) -> ([f64; 3], [f64; 3]) {
+    let scale = m.iter().flatten().fold(0.0f64, |acc, v| acc.max(v.abs()));
+    if !(scale > 0.0) || !scale.is_finite() {
+        return ([0.0; 3], [0.0, 0.0, 1.0]);
+    }
+    let a = m.map(|r| r.map(|v| v / scale));
+    let p1 = a[0][1] * a[0][1] + a[0][2] * a[0][2] + a[1][2] * a[1][2];
+    let q = (a[0][0] + a[1][1] + a[2][2]) / 3.0;
+    let p2 = (a[0][0] - q).powi(2) + (a[1][1] - q).powi(2) + (a[2][2] - q).powi(2) + 2.0 * p1;
+    let p = (p2 / 6.0).sqrt();
+    if !(p > 1e-12) {
+        // A multiple of the identity: every direction is an eigenvector.
+        return ([q * scale; 3], [0.0, 0.0, 1.0]);
+    }
+    let b = |i: usize, j: usize| (a[i][j] - if i == j { q } else { 0.0 }) / p;
+    let det = b(0, 0) * (b(1, 1) * b(2, 2) - b(1, 2) * b(2, 1))
+        - b(0, 1) * (b(1, 0) * b(2, 2) - b(1, 2) * b(2, 0))
+        + b(0, 2) * (b(1, 0) * b(2, 1) - b(1, 1) * b(2, 0));
+    let r = (det / 2.0).clamp(-1.0, 1.0);
+    let phi = r.acos() / 3.0;
+    let l1 = q + 2.0 * p * phi.cos();
+    let l3 = q + 2.0 * p * (phi + 2.0 * std::f64::consts::PI / 3.0).cos();
+    let l2 = 3.0 * q - l1 - l3;
+    let values = [l1 * scale, l2 * scale, l3 * scale];
+    // Separation of the smallest eigenvalue decides whether rows of
+    // A − λ3 I span a plane whose normal is the eigenvector.
+    if l2 - l3 > 1e-6 * (l1 - l3).max(1e-300) {
+        let rows = [
+            [a[0][0] - l3, a[0][1], a[0][2]],
+            [a[1][0], a[1][1] - l3, a[1][2]],
+            [a[2][0], a[2][1], a[2][2] - l3],
+        ];
+        let candidates = [
+            cross3(rows[0], rows[1]),
+            cross3(rows[0], rows[2]),
+            cross3(rows[1], rows[2]),
+        ];
+        let best = candidates
+            .iter()
+            .copied()
+            .max_by(|x, y| dot3(*x, *x).total_cmp(&dot3(*y, *y)))
+            .unwrap_or([0.0, 0.0, 1.0]);
+        let n = norm3(best);
+        if n > 1e-150 {
+            return (values, best.map(|v| v / n));
+        }
+    }
+    let (values, vectors) = eigen_sym3(m);
+    (values, vectors[2])
 }
 
 /// Covariance accumulator (sums in `f64` about a reference point, which

@@ -49,8 +49,9 @@ use std::collections::BinaryHeap;
 
 use rayon::prelude::*;
 
+use super::grid::{Grid, GridError};
 use super::search::{IndexError, PointIndex};
-use super::{Moments, diff, dot3, eigen_sym3, to_f64};
+use super::{Moments, diff, dot3, smallest_eigen_sym3, to_f64};
 
 /// Normal estimation parameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -89,6 +90,9 @@ pub enum NormalError {
     /// The points could not be indexed.
     #[error(transparent)]
     Index(#[from] IndexError),
+    /// The points could not be bucketed.
+    #[error(transparent)]
+    Grid(#[from] GridError),
     /// `k` below 3.
     #[error("normals need at least 3 neighbours, k = {0}")]
     TooFewNeighbours(usize),
@@ -109,9 +113,97 @@ pub enum NormalError {
 ///
 /// # Errors
 /// Empty or non-finite input, or `k < 3`.
+///
+/// With a radius the neighbourhoods come from a [`Grid`] of that cell size
+/// (faster), else from a k-d tree.
 pub fn estimate(points: &[[f32; 3]], config: &NormalConfig) -> Result<NormalEstimate, NormalError> {
-    let index = PointIndex::build(points)?;
-    estimate_with(&index, config)
+    if config.k < 3 {
+        return Err(NormalError::TooFewNeighbours(config.k));
+    }
+    match config.radius {
+        Some(r) if r > 0.0 && r.is_finite() => {
+            if points.is_empty() {
+                return Err(NormalError::Index(IndexError::Empty));
+            }
+            let grid = Grid::build(points, r)?;
+            let per_point: Vec<([f32; 3], f32)> = points
+                .par_iter()
+                .map_init(
+                    || (Vec::new(), Vec::new()),
+                    |(near, scratch), p| {
+                        grid.within_nearest(p, r, config.k, near, scratch);
+                        normal_of(points, p, near)
+                    },
+                )
+                .collect();
+            Ok(collect(per_point))
+        }
+        _ => {
+            let index = PointIndex::build(points)?;
+            estimate_with(&index, config)
+        }
+    }
+}
+
+/// As [`estimate`] with a radius, also returning each point's `keep`
+/// nearest neighbours (itself excluded, nearest first, padded with the
+/// point itself), flattened `keep` per point: the neighbour graph ICP walks.
+///
+/// # Errors
+/// As [`estimate`]; also when no radius is given.
+pub fn estimate_with_neighbours(
+    points: &[[f32; 3]],
+    config: &NormalConfig,
+    keep: usize,
+) -> Result<(NormalEstimate, Vec<u32>), NormalError> {
+    if config.k < 3 {
+        return Err(NormalError::TooFewNeighbours(config.k));
+    }
+    let Some(r) = config.radius.filter(|r| *r > 0.0 && r.is_finite()) else {
+        return Err(NormalError::TooFewNeighbours(0));
+    };
+    if points.is_empty() {
+        return Err(NormalError::Index(IndexError::Empty));
+    }
+    let grid = Grid::build(points, r)?;
+    let per_point: Vec<(([f32; 3], f32), Vec<u32>)> = points
+        .par_iter()
+        .enumerate()
+        .map_init(
+            || (Vec::new(), Vec::new()),
+            |(near, scratch), (i, p)| {
+                grid.within_nearest(p, r, config.k.max(keep + 1), near, scratch);
+                #[allow(clippy::cast_possible_truncation)]
+                let own = i as u32;
+                let mut graph: Vec<u32> = near
+                    .iter()
+                    .copied()
+                    .filter(|&j| j != own)
+                    .take(keep)
+                    .collect();
+                graph.resize(keep, own);
+                near.truncate(config.k);
+                (normal_of(points, p, near), graph)
+            },
+        )
+        .collect();
+    let mut graph = Vec::with_capacity(points.len() * keep);
+    let mut normals = Vec::with_capacity(points.len());
+    for (n, g) in per_point {
+        normals.push(n);
+        graph.extend(g);
+    }
+    Ok((collect(normals), graph))
+}
+
+fn collect(per_point: Vec<([f32; 3], f32)>) -> NormalEstimate {
+    let undefined = per_point.iter().filter(|(n, _)| *n == [0.0; 3]).count();
+    let (normals, variation) = per_point.into_iter().unzip();
+    NormalEstimate {
+        normals,
+        variation,
+        undefined,
+    }
 }
 
 /// As [`estimate`], reusing an index.
@@ -138,13 +230,7 @@ pub fn estimate_with(
             normal_of(points, p, near)
         })
         .collect();
-    let undefined = per_point.iter().filter(|(n, _)| *n == [0.0; 3]).count();
-    let (normals, variation) = per_point.into_iter().unzip();
-    Ok(NormalEstimate {
-        normals,
-        variation,
-        undefined,
-    })
+    Ok(collect(per_point))
 }
 
 /// The PCA normal and surface variation of a neighbourhood.
@@ -156,7 +242,7 @@ fn normal_of(points: &[[f32; 3]], center: &[f32; 3], near: &[u32]) -> ([f32; 3],
     for &j in near {
         m.add(diff(points[j as usize], *center));
     }
-    let (values, vectors) = eigen_sym3(m.covariance());
+    let (values, normal) = smallest_eigen_sym3(m.covariance());
     let total = values[0] + values[1] + values[2];
     // Collinear (or coincident) neighbours define no plane.
     let planar = values[1] > 1e-10 * values[0] && total > 0.0;
@@ -165,7 +251,7 @@ fn normal_of(points: &[[f32; 3]], center: &[f32; 3], near: &[u32]) -> ([f32; 3],
     }
     #[allow(clippy::cast_possible_truncation)]
     let variation = (values[2].max(0.0) / total) as f32;
-    (super::to_f32(vectors[2]), variation)
+    (super::to_f32(normal), variation)
 }
 
 /// How to choose the sign of each normal.
@@ -249,6 +335,28 @@ pub fn orient(
     }
 }
 
+/// As [`orient`] with [`Orientation::Consistent`], propagating over a
+/// neighbour graph the caller already has (`stride` neighbours per point,
+/// as [`estimate_with_neighbours`] returns), which saves the search.
+///
+/// # Errors
+/// Lengths differ.
+pub fn orient_consistent_on(
+    points: &[[f32; 3]],
+    mut normals: Vec<[f32; 3]>,
+    graph: &[u32],
+    stride: usize,
+) -> Result<Vec<[f32; 3]>, NormalError> {
+    if normals.len() != points.len() || graph.len() != points.len() * stride {
+        return Err(NormalError::LengthMismatch {
+            normals: normals.len(),
+            points: points.len(),
+        });
+    }
+    propagate_on(points, &mut normals, graph, stride, None);
+    Ok(normals)
+}
+
 /// Minimum-spanning-tree sign propagation. With `fixed`, points marked true
 /// keep their sign and seed the propagation; without, each connected piece
 /// is seeded arbitrarily and then voted to face away from the centroid.
@@ -258,25 +366,42 @@ fn propagate(
     k: usize,
     fixed: Option<&[bool]>,
 ) -> Result<(), NormalError> {
-    let n = points.len();
-    if n == 0 {
+    if points.is_empty() {
         return Ok(());
     }
     let index = PointIndex::build(points)?;
-    // Symmetric k-nearest-neighbour graph.
-    let lists: Vec<Vec<u32>> = points
+    let lists: Vec<u32> = points
         .par_iter()
         .map_init(Vec::new, |near, p| {
             index.k_nearest(p, k + 1, near);
+            near.resize(k + 1, near.first().copied().unwrap_or(0));
             near.clone()
         })
+        .flatten()
         .collect();
-    let mut edges: Vec<(u32, u32)> = Vec::with_capacity(n * k * 2);
-    for (i, list) in lists.iter().enumerate() {
+    propagate_on(points, normals, &lists, k + 1, fixed);
+    Ok(())
+}
+
+/// Sign propagation over a given neighbour graph (`stride` per point).
+fn propagate_on(
+    points: &[[f32; 3]],
+    normals: &mut [[f32; 3]],
+    graph: &[u32],
+    stride: usize,
+    fixed: Option<&[bool]>,
+) {
+    let n = points.len();
+    if n == 0 || stride == 0 {
+        return;
+    }
+    // Symmetric graph.
+    let mut edges: Vec<(u32, u32)> = Vec::with_capacity(n * stride * 2);
+    for (i, list) in graph.chunks(stride).enumerate() {
         #[allow(clippy::cast_possible_truncation)]
         let i = i as u32;
         for &j in list {
-            if j != i {
+            if j != i && (j as usize) < n {
                 edges.push((i, j));
                 edges.push((j, i));
             }
@@ -362,7 +487,6 @@ fn propagate(
             }
         }
     }
-    Ok(())
 }
 
 /// A graph in compressed-row form.

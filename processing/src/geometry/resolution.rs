@@ -21,7 +21,7 @@ use rayon::prelude::*;
 use super::search::{IndexError, PointIndex};
 
 /// At most this many points are measured.
-pub const SAMPLE: usize = 20_000;
+pub const SAMPLE: usize = 5_000;
 
 /// The spacing cannot be estimated.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -61,7 +61,7 @@ pub fn estimate_with(index: &PointIndex<'_>) -> Result<f64, ResolutionError> {
             let mut near = Vec::with_capacity(8);
             // A few neighbours, so that exact duplicates do not hide the
             // nearest distinct point.
-            index.k_nearest(&points[i], 8, &mut near);
+            index.k_nearest(&points[i], 4, &mut near);
             near.iter()
                 .map(|&j| super::norm3(super::diff(points[j as usize], points[i])))
                 .filter(|&d| d > 0.0)
