@@ -1,0 +1,271 @@
+//! `bench-control`: control-cycle jitter of rt-control at its configured
+//! rate (500 Hz), idle and with every core loaded by a processing-like
+//! workload (k-d tree builds and k-nearest-neighbour queries over a point
+//! cloud, on all cores through rayon), against the free-running simulator.
+//!
+//! Jitter is the wake-up latency of each cycle: actual start minus its
+//! absolute deadline. Printed as a table, or one JSON object with `--json`.
+//!
+//! ```text
+//! bench-control [--seconds 10] [--config config/robot.yaml] [--no-rt] [--json]
+//! ```
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use mobiscan_processing::spatial::knn::KdTreeSearch;
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "bench-control",
+    about = "rt-control cycle jitter, idle and under a processing-like load"
+)]
+struct Cli {
+    /// Seconds per scenario.
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Robot configuration.
+    #[arg(long, default_value = "config/robot.yaml")]
+    config: PathBuf,
+    /// Run rt-control without SCHED_FIFO/mlockall/affinity.
+    #[arg(long)]
+    no_rt: bool,
+    /// Points in the load's cloud.
+    #[arg(long, default_value_t = 200_000)]
+    load_points: usize,
+    /// One JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+fn sibling(name: &str) -> Result<PathBuf> {
+    let me = std::env::current_exe()?;
+    let p = me.parent().context("no exe dir")?.join(name);
+    if !p.exists() {
+        bail!(
+            "{} not found (build the workspace binaries: cargo build --release --workspace --bins)",
+            p.display()
+        );
+    }
+    Ok(p)
+}
+
+/// Repeated k-d tree build + 16-NN over a pseudo-random cloud until `stop`.
+fn load(stop: Arc<AtomicBool>, rounds: Arc<AtomicU64>, n: usize) {
+    let mut s = 0x9E37_79B9_7F4A_7C15u64;
+    let mut next = || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let points: Vec<[f64; 3]> = (0..n)
+        .map(|_| [next() * 10.0, next() * 10.0, next() * 0.5])
+        .collect();
+    while !stop.load(Ordering::Relaxed) {
+        if let Ok(tree) = KdTreeSearch::<f64>::build(&points) {
+            let _ = tree.map_k_nearest(16, |d: &[f64]| d.iter().sum::<f64>(), &|_| {});
+        }
+        rounds.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+fn free_port() -> Result<u16> {
+    Ok(std::net::UdpSocket::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+fn scenario(cli: &Cli, loaded: bool) -> Result<Value> {
+    let dir = std::env::temp_dir().join(format!(
+        "bench-control-{}-{}",
+        std::process::id(),
+        u8::from(loaded)
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let port = free_port()?.to_string();
+    let mut sim = Command::new(sibling("sim")?)
+        .args(["run", "--config"])
+        .arg(&cli.config)
+        .arg("--dir")
+        .arg(&dir)
+        .args(["--lidar-port", &port])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .context("cannot start sim")?;
+    let t0 = Instant::now();
+    while !dir.join("sim-ready").exists() {
+        if t0.elapsed() > Duration::from_secs(20) {
+            let _ = sim.kill();
+            bail!("sim did not start");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let rounds = Arc::new(AtomicU64::new(0));
+    let loader = loaded.then(|| {
+        let (s, r, n) = (stop.clone(), rounds.clone(), cli.load_points);
+        std::thread::spawn(move || load(s, r, n))
+    });
+    if loaded {
+        // Let the load reach full occupancy first.
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    let mut rt = Command::new(sibling("rt-control")?);
+    rt.args(["run", "--config"])
+        .arg(&cli.config)
+        .arg("--sim-dir")
+        .arg(&dir)
+        .args([
+            "--lidar-bind",
+            &format!("127.0.0.1:{port}"),
+            "--json",
+            "--max-seconds",
+            &cli.seconds.to_string(),
+        ])
+        .args([
+            "--step",
+            "base:1.0,0,0",
+            "--step",
+            "arm-line:0.5,0.1,0.6",
+            "--step",
+            "base:0,0,0",
+            "--step",
+            "wait:1000",
+        ]);
+    if cli.no_rt {
+        rt.arg("--no-rt");
+    }
+    let out = rt.output().context("cannot run rt-control")?;
+    stop.store(true, Ordering::Relaxed);
+    if let Some(h) = loader {
+        let _ = h.join();
+    }
+    let _ = Command::new(sibling("sim")?)
+        .arg("ctl")
+        .arg(&dir)
+        .arg("quit")
+        .status();
+    let _ = sim.wait();
+    let _ = std::fs::remove_dir_all(&dir);
+    if !out.status.success() {
+        bail!(
+            "rt-control failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let v: Value = serde_json::from_slice(&out.stdout).context("rt-control JSON")?;
+    let warnings: Vec<Value> = v["rt"]["warnings"].as_array().cloned().unwrap_or_default();
+    Ok(json!({
+        "scenario": if loaded { "loaded" } else { "idle" },
+        "cycles": v["timing"]["cycles"],
+        "wake_latency": v["timing"]["wake_latency"],
+        "exec_time": v["timing"]["exec_time"],
+        "overruns": v["timing"]["overruns"],
+        "skipped_deadlines": v["timing"]["skipped_deadlines"],
+        "cycle_allocations": v["timing"]["cycle_allocations"],
+        "late_cycles": v["metrics"]["late_cycles"],
+        "faults": v["fault_history"],
+        "sched_fifo": v["rt"]["sched_fifo"],
+        "memory_locked": v["rt"]["memory_locked"],
+        "pinned_cpu": v["rt"]["pinned_cpu"],
+        "rt_warnings": warnings,
+        "load_rounds": rounds.load(Ordering::Relaxed),
+    }))
+}
+
+fn ms(v: &Value) -> String {
+    v.as_f64()
+        .map_or_else(|| "-".into(), |ns| format!("{:.3}", ns / 1e6))
+}
+
+fn main() {
+    if let Err(e) = real_main() {
+        eprintln!("bench-control: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> Result<()> {
+    let cli = Cli::parse();
+    if !Path::new(&cli.config).exists() {
+        bail!("{}: no such config", cli.config.display());
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    eprintln!(
+        "bench-control: {} s per scenario, {cores} cores, 500 Hz target",
+        cli.seconds
+    );
+    let idle = scenario(&cli, false)?;
+    let loaded = scenario(&cli, true)?;
+    let ratio = |k: &str| {
+        let a = idle["wake_latency"][k].as_f64().unwrap_or(0.0);
+        let b = loaded["wake_latency"][k].as_f64().unwrap_or(0.0);
+        if a > 0.0 { b / a } else { f64::NAN }
+    };
+    let result = json!({
+        "period_ms": 2.0,
+        "seconds": cli.seconds,
+        "cores": cores,
+        "idle": idle,
+        "loaded": loaded,
+        "ratio_loaded_over_idle": {"p50": ratio("p50_ns"), "p99": ratio("p99_ns"), "p999": ratio("p999_ns"), "max": ratio("max_ns")},
+    });
+    if cli.json {
+        println!("{result}");
+        return Ok(());
+    }
+    println!("wake-up latency (actual start − absolute deadline), ms; period 2 ms");
+    println!(
+        "| scenario | cycles | p50 | p99 | p99.9 | max | overruns | exec p99 | SCHED_FIFO | load rounds |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for s in [&idle, &loaded] {
+        let w = &s["wake_latency"];
+        println!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            s["scenario"].as_str().unwrap_or(""),
+            s["cycles"],
+            ms(&w["p50_ns"]),
+            ms(&w["p99_ns"]),
+            ms(&w["p999_ns"]),
+            ms(&w["max_ns"]),
+            s["overruns"],
+            ms(&s["exec_time"]["p99_ns"]),
+            s["sched_fifo"],
+            s["load_rounds"],
+        );
+    }
+    let r = &result["ratio_loaded_over_idle"];
+    println!(
+        "loaded/idle: p50 {:.2}x, p99 {:.2}x, p99.9 {:.2}x, max {:.2}x",
+        r["p50"].as_f64().unwrap_or(f64::NAN),
+        r["p99"].as_f64().unwrap_or(f64::NAN),
+        r["p999"].as_f64().unwrap_or(f64::NAN),
+        r["max"].as_f64().unwrap_or(f64::NAN)
+    );
+    for s in [&idle, &loaded] {
+        for w in s["rt_warnings"].as_array().into_iter().flatten() {
+            eprintln!(
+                "{}: {}",
+                s["scenario"].as_str().unwrap_or(""),
+                w.as_str().unwrap_or("")
+            );
+        }
+        if s["faults"].as_array().is_some_and(|f| !f.is_empty()) {
+            eprintln!(
+                "{}: faults during the run: {}",
+                s["scenario"].as_str().unwrap_or(""),
+                s["faults"]
+            );
+        }
+    }
+    Ok(())
+}
