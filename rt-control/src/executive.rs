@@ -288,6 +288,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                         send_errors += 1;
                     }
                 }
+                send_errors += self.bus.flush() as u32;
                 if !out.arm.is_empty() {
                     match self.link.write(&out.arm) {
                         Ok(n) if n == out.arm.len() => {}

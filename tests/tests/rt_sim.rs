@@ -44,12 +44,16 @@ struct Run {
 /// Starts `sim run --lockstep` with `sim_args`, waits for it, runs
 /// `rt-control run --lockstep` with `rt_args`, and returns both summaries.
 fn run_pair(sim_args: &[&str], rt_args: &[&str], lockstep: bool) -> Run {
+    run_pair_with(&config(), sim_args, rt_args, lockstep)
+}
+
+fn run_pair_with(config: &Path, sim_args: &[&str], rt_args: &[&str], lockstep: bool) -> Run {
     let dir = tempfile::tempdir().unwrap();
     let port = free_udp_port().to_string();
     let mut sim_cmd = Command::new(bin("sim"));
     sim_cmd
         .args(["run", "--config"])
-        .arg(config())
+        .arg(config)
         .arg("--dir")
         .arg(dir.path())
         .args(["--lidar-port", &port])
@@ -69,7 +73,7 @@ fn run_pair(sim_args: &[&str], rt_args: &[&str], lockstep: bool) -> Run {
     let mut rt_cmd = Command::new(bin("rt-control"));
     rt_cmd
         .args(["run", "--config"])
-        .arg(config())
+        .arg(config)
         .arg("--sim-dir")
         .arg(dir.path())
         .args([
@@ -207,10 +211,58 @@ fn rt_drives_come_up_and_base_reaches_goal() {
 }
 
 #[test]
+fn rt_mecanum_base_in_profile_velocity_mode_reaches_goal() {
+    let text = std::fs::read_to_string(config()).unwrap();
+    let start = text.find("  kinematics: differential").unwrap();
+    let end = text.find("  limits:\n    max_linear_speed").unwrap();
+    let mecanum = "  kinematics: mecanum
+  wheel_radius: 0.1
+  half_length: 0.3
+  half_width: 0.25
+  wheels:
+    - { name: fl, node: 1, role: front-left }
+    - { name: fr, node: 2, role: front-right, invert: true }
+    - { name: rl, node: 3, role: rear-left }
+    - { name: rr, node: 4, role: rear-right, invert: true }
+  encoder_counts_per_rev: 4096
+  gear_ratio: 20.0
+  velocity_mode: profile-velocity
+";
+    let text = format!("{}{}{}", &text[..start], mecanum, &text[end..]);
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("mecanum.yaml");
+    std::fs::write(&cfg, text).unwrap();
+    let r = run_pair_with(
+        &cfg,
+        &[],
+        &["--goal", "1.0,-0.6,0.4", "--max-seconds", "30"],
+        true,
+    );
+    common_checks(&r);
+    assert_eq!(r.rt["phase"], "done", "{}", r.rt_stderr);
+    assert!(faults(&r.rt).is_empty(), "{:?}", faults(&r.rt));
+    assert_eq!(r.sim["drives_ever_enabled"], 4);
+    let drives = r.sim["drives"].as_array().unwrap();
+    assert!(
+        drives
+            .iter()
+            .filter(|d| d["kind"] == "Drive")
+            .all(|d| d["mode"] == 3),
+        "profile velocity mode"
+    );
+    let p = &r.sim["truth"]["base_pose"];
+    let (x, y, th) = (f(&p[0]), f(&p[1]), f(&p[2]));
+    assert!((x - 1.0).hypot(y + 0.6) < 0.02, "base at ({x}, {y})");
+    assert!((th - 0.4).abs() < 0.02, "heading {th}");
+}
+
+#[test]
 fn rt_arm_follows_cartesian_lines() {
     let r = run_pair(
         &[],
         &[
+            "--step",
+            "arm-joints:0.1,-0.2,0.4,0.1,0.7,-0.1",
             "--arm-line",
             "0.5,0.15,0.55",
             "--arm-line",
@@ -243,6 +295,7 @@ fn rt_arm_follows_cartesian_lines() {
         "flange at ({x}, {y}, {z})"
     );
     assert!(f(&r.sim["arm"]["stats"]["targets"]) > 100.0);
+    assert_eq!(r.rt["steps_done"], 3);
     assert_eq!(r.sim["arm"]["stats"]["naks"], 0);
 }
 

@@ -10,6 +10,7 @@
 //! let mut a = SimBus::builder(dir.path().join("a.sock"), dir.path().join("b.sock")).create().unwrap();
 //! let mut b = SimBus::builder(dir.path().join("b.sock"), dir.path().join("a.sock")).create().unwrap();
 //! a.send(&nmt(NmtCommand::Start, 0)).unwrap();
+//! assert_eq!(a.flush(), 0);
 //! assert_eq!(b.recv().unwrap(), Some(nmt(NmtCommand::Start, 0)));
 //! assert_eq!(b.recv().unwrap(), None);
 //! ```
@@ -85,6 +86,12 @@ pub trait CanBus {
     /// Called at the start of every read phase with the cycle time
     /// (used by log replay to release frames in time order).
     fn begin_cycle(&mut self, _now_ns: u64) {}
+
+    /// Hands queued frames to the transport (end of the write phase).
+    /// Returns how many frames could not be sent.
+    fn flush(&mut self) -> usize {
+        0
+    }
 }
 
 impl<B: CanBus + ?Sized> CanBus for Box<B> {
@@ -96,5 +103,8 @@ impl<B: CanBus + ?Sized> CanBus for Box<B> {
     }
     fn begin_cycle(&mut self, now_ns: u64) {
         (**self).begin_cycle(now_ns);
+    }
+    fn flush(&mut self) -> usize {
+        (**self).flush()
     }
 }

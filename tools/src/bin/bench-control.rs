@@ -56,7 +56,7 @@ fn sibling(name: &str) -> Result<PathBuf> {
 }
 
 /// Repeated k-d tree build + 16-NN over a pseudo-random cloud until `stop`.
-fn load(stop: Arc<AtomicBool>, rounds: Arc<AtomicU64>, n: usize) {
+fn load(stop: &AtomicBool, rounds: &AtomicU64, n: usize) {
     let mut s = 0x9E37_79B9_7F4A_7C15u64;
     let mut next = || {
         s ^= s << 13;
@@ -112,7 +112,7 @@ fn scenario(cli: &Cli, loaded: bool) -> Result<Value> {
     let rounds = Arc::new(AtomicU64::new(0));
     let loader = loaded.then(|| {
         let (s, r, n) = (stop.clone(), rounds.clone(), cli.load_points);
-        std::thread::spawn(move || load(s, r, n))
+        std::thread::spawn(move || load(&s, &r, n))
     });
     if loaded {
         // Let the load reach full occupancy first.

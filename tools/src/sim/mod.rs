@@ -437,29 +437,39 @@ impl Sim {
         }
     }
 
+    /// Sends frames as datagrams of up to 64 16-byte `can_frame`s (the
+    /// socket queues only a few datagrams, so bursts are batched).
     fn send_frames(&mut self, frames: &[CanFrame]) {
         for f in frames {
             self.log_frame(f);
-            let _ = self.can.send_to(&f.to_linux_bytes(), &self.can_peer);
+        }
+        for chunk in frames.chunks(64) {
+            let bytes: Vec<u8> = chunk.iter().flat_map(|f| f.to_linux_bytes()).collect();
+            let _ = self.can.send_to(&bytes, &self.can_peer);
         }
     }
 
     fn process_can(&mut self) {
-        let mut buf = [0u8; LINUX_FRAME_LEN + 1];
+        let mut buf = [0u8; 64 * LINUX_FRAME_LEN + 1];
         let mut out = Vec::new();
         while let Ok(n) = self.can.recv(&mut buf) {
-            let Ok(f) = CanFrame::from_linux_bytes(&buf[..n]) else {
+            if n % LINUX_FRAME_LEN != 0 {
                 continue;
-            };
-            self.log_frame(&f);
-            match mobiscan_shared::canopen::classify(f.id) {
-                mobiscan_shared::canopen::CobKind::Sync => self.truth.syncs += 1,
-                mobiscan_shared::canopen::CobKind::Nmt => self.truth.nmt_commands += 1,
-                _ => {}
             }
-            let now = self.now_ns;
-            for n in &mut self.nodes {
-                n.on_frame(&f, now, &mut out);
+            for raw in buf[..n].chunks_exact(LINUX_FRAME_LEN) {
+                let Ok(f) = CanFrame::from_linux_bytes(raw) else {
+                    continue;
+                };
+                self.log_frame(&f);
+                match mobiscan_shared::canopen::classify(f.id) {
+                    mobiscan_shared::canopen::CobKind::Sync => self.truth.syncs += 1,
+                    mobiscan_shared::canopen::CobKind::Nmt => self.truth.nmt_commands += 1,
+                    _ => {}
+                }
+                let now = self.now_ns;
+                for n in &mut self.nodes {
+                    n.on_frame(&f, now, &mut out);
+                }
             }
         }
         self.send_frames(&out);
