@@ -17,3 +17,4 @@ pub mod synth;
 pub mod geometry;
 pub mod inspect;
 pub mod register;
+pub mod reconstruct;

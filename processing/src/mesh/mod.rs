@@ -18,6 +18,7 @@
 //! ```
 
 mod obj;
+mod ply_mesh;
 pub mod shapes;
 mod stl;
 
@@ -28,6 +29,7 @@ use parry3d_f64::query::{Ray, RayCast};
 use parry3d_f64::shape::TriMesh;
 
 pub use obj::{read_obj, read_obj_bytes};
+pub use ply_mesh::write_ply_mesh;
 pub use stl::{ReadMeshError, read_stl, read_stl_bytes, write_stl};
 
 /// An indexed triangle mesh.

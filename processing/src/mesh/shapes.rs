@@ -194,6 +194,139 @@ pub fn barrel(radius: f64, length: f64, arc_deg: f64, around: usize, along: usiz
     }
 }
 
+/// A sphere of `radius` about `center`, as an icosahedron whose faces are
+/// split `subdivisions` times into four (20 · 4ⁿ triangles), every vertex
+/// on the sphere: closed, outward normals. Level 6 (81 920 triangles) keeps
+/// the faceting within 4·10⁻⁵ of the radius, level 7 within 10⁻⁵.
+pub fn icosphere(center: [f64; 3], radius: f64, subdivisions: u32) -> TriangleMesh {
+    let t = 0.5 * (1.0 + 5f64.sqrt());
+    let mut unit: Vec<[f64; 3]> = [
+        [-1.0, t, 0.0],
+        [1.0, t, 0.0],
+        [-1.0, -t, 0.0],
+        [1.0, -t, 0.0],
+        [0.0, -1.0, t],
+        [0.0, 1.0, t],
+        [0.0, -1.0, -t],
+        [0.0, 1.0, -t],
+        [t, 0.0, -1.0],
+        [t, 0.0, 1.0],
+        [-t, 0.0, -1.0],
+        [-t, 0.0, 1.0],
+    ]
+    .iter()
+    .map(|v| normalized(*v))
+    .collect();
+    let mut triangles: Vec<[u32; 3]> = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    for _ in 0..subdivisions {
+        let mut midpoints: std::collections::HashMap<(u32, u32), u32> =
+            std::collections::HashMap::with_capacity(triangles.len() * 3 / 2);
+        let mut next = Vec::with_capacity(triangles.len() * 4);
+        for &[a, b, c] in &triangles {
+            let mut mid = |p: u32, q: u32| -> u32 {
+                *midpoints.entry((p.min(q), p.max(q))).or_insert_with(|| {
+                    let (u, v) = (unit[p as usize], unit[q as usize]);
+                    unit.push(normalized([u[0] + v[0], u[1] + v[1], u[2] + v[2]]));
+                    #[allow(clippy::cast_possible_truncation)]
+                    let index = (unit.len() - 1) as u32;
+                    index
+                })
+            };
+            let (ab, bc, ca) = (mid(a, b), mid(b, c), mid(c, a));
+            next.extend([[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
+        }
+        triangles = next;
+    }
+    let vertices = unit
+        .iter()
+        .map(|u| {
+            [
+                center[0] + radius * u[0],
+                center[1] + radius * u[1],
+                center[2] + radius * u[2],
+            ]
+        })
+        .collect();
+    TriangleMesh {
+        vertices,
+        triangles,
+    }
+}
+
+fn normalized(v: [f64; 3]) -> [f64; 3] {
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    v.map(|c| c / n)
+}
+
+/// A flat rectangle `size_x` × `size_y` in the z = 0 plane, centred on the
+/// origin, as a grid of `cells_x` × `cells_y` squares (two triangles each),
+/// normals along +z. Open (a plate of no thickness), for flatness tests.
+pub fn grid_plane(size_x: f64, size_y: f64, cells_x: usize, cells_y: usize) -> TriangleMesh {
+    let (nx, ny) = (cells_x.max(1), cells_y.max(1));
+    let mut vertices = Vec::with_capacity((nx + 1) * (ny + 1));
+    for j in 0..=ny {
+        for i in 0..=nx {
+            #[allow(clippy::cast_precision_loss)]
+            vertices.push([
+                size_x * (i as f64 / nx as f64 - 0.5),
+                size_y * (j as f64 / ny as f64 - 0.5),
+                0.0,
+            ]);
+        }
+    }
+    #[allow(clippy::cast_possible_truncation)]
+    let index = |i: usize, j: usize| (j * (nx + 1) + i) as u32;
+    let mut triangles = Vec::with_capacity(2 * nx * ny);
+    for j in 0..ny {
+        for i in 0..nx {
+            triangles.push([index(i, j), index(i + 1, j), index(i + 1, j + 1)]);
+            triangles.push([index(i, j), index(i + 1, j + 1), index(i, j + 1)]);
+        }
+    }
+    TriangleMesh {
+        vertices,
+        triangles,
+    }
+}
+
+/// Several meshes as one (vertex indices shifted), e.g. the two spheres of
+/// a ball bar.
+pub fn merged(parts: &[TriangleMesh]) -> TriangleMesh {
+    let mut vertices = Vec::new();
+    let mut triangles = Vec::new();
+    for part in parts {
+        #[allow(clippy::cast_possible_truncation)]
+        let offset = vertices.len() as u32;
+        vertices.extend_from_slice(&part.vertices);
+        triangles.extend(part.triangles.iter().map(|t| t.map(|v| v + offset)));
+    }
+    TriangleMesh {
+        vertices,
+        triangles,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
