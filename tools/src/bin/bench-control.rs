@@ -75,6 +75,15 @@ fn load(stop: &AtomicBool, rounds: &AtomicU64, n: usize) {
     }
 }
 
+/// Hypervisor steal time so far, in clock ticks (USER_HZ, 10 ms), all CPUs.
+fn steal_ticks() -> u64 {
+    std::fs::read_to_string("/proc/stat")
+        .ok()
+        .and_then(|s| s.lines().next().map(str::to_string))
+        .and_then(|l| l.split_whitespace().nth(8).and_then(|v| v.parse().ok()))
+        .unwrap_or(0)
+}
+
 fn free_port() -> Result<u16> {
     Ok(std::net::UdpSocket::bind("127.0.0.1:0")?
         .local_addr()?
@@ -100,6 +109,20 @@ fn scenario(cli: &Cli, loaded: bool) -> Result<Value> {
         .stderr(Stdio::null())
         .spawn()
         .context("cannot start sim")?;
+    if !cli.no_rt {
+        // The simulator stands in for hardware that has its own CPUs: run it
+        // at SCHED_FIFO below rt-control so the load starves neither.
+        let param = libc::sched_param { sched_priority: 70 };
+        // SAFETY: plain syscall on our child's pid.
+        let rc =
+            unsafe { libc::sched_setscheduler(sim.id() as libc::pid_t, libc::SCHED_FIFO, &param) };
+        if rc != 0 {
+            eprintln!(
+                "bench-control: cannot raise the simulator's priority ({}); its starvation may cause faults",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
     let t0 = Instant::now();
     while !dir.join("sim-ready").exists() {
         if t0.elapsed() > Duration::from_secs(20) {
@@ -143,7 +166,9 @@ fn scenario(cli: &Cli, loaded: bool) -> Result<Value> {
     if cli.no_rt {
         rt.arg("--no-rt");
     }
+    let steal0 = steal_ticks();
     let out = rt.output().context("cannot run rt-control")?;
+    let steal = steal_ticks().saturating_sub(steal0);
     stop.store(true, Ordering::Relaxed);
     if let Some(h) = loader {
         let _ = h.join();
@@ -178,6 +203,7 @@ fn scenario(cli: &Cli, loaded: bool) -> Result<Value> {
         "pinned_cpu": v["rt"]["pinned_cpu"],
         "rt_warnings": warnings,
         "load_rounds": rounds.load(Ordering::Relaxed),
+        "steal_ms": steal * 10,
     }))
 }
 
@@ -224,13 +250,13 @@ fn real_main() -> Result<()> {
     }
     println!("wake-up latency (actual start − absolute deadline), ms; period 2 ms");
     println!(
-        "| scenario | cycles | p50 | p99 | p99.9 | max | overruns | exec p99 | SCHED_FIFO | load rounds |"
+        "| scenario | cycles | p50 | p99 | p99.9 | max | overruns | exec p99 | SCHED_FIFO | load rounds | steal ms |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for s in [&idle, &loaded] {
         let w = &s["wake_latency"];
         println!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             s["scenario"].as_str().unwrap_or(""),
             s["cycles"],
             ms(&w["p50_ns"]),
@@ -241,6 +267,7 @@ fn real_main() -> Result<()> {
             ms(&s["exec_time"]["p99_ns"]),
             s["sched_fifo"],
             s["load_rounds"],
+            s["steal_ms"],
         );
     }
     let r = &result["ratio_loaded_over_idle"];
