@@ -495,3 +495,150 @@ mod tests {
         assert!(outliers > 100);
     }
 }
+
+/// A scanner pose for [`scan_from`]: where the scanner is, where its fan
+/// points, and how wide the fan opens.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Viewpoint {
+    /// Scanner position.
+    pub origin: [f64; 3],
+    /// Direction of the fan's centre ray (need not be unit).
+    pub forward: [f64; 3],
+    /// Half-angle of the square fan, degrees.
+    pub half_angle_deg: f64,
+}
+
+/// Scans `mesh` from the given scanner poses only, at about `spacing`
+/// between points where the centre ray meets the surface: a partial view
+/// with a known scanner position, for registration tests. Noise, dropout
+/// and outliers follow `config` (its `target_points`, `views` and
+/// `views_used` are not used). Points come view by view, profile by
+/// profile; everything derives from the seed.
+///
+/// # Errors
+/// When the mesh has no triangles.
+pub fn scan_from(
+    mesh: &TriangleMesh,
+    config: &ScanConfig,
+    viewpoints: &[Viewpoint],
+    spacing: f64,
+    seed: u64,
+) -> Result<SyntheticScan, MeshError> {
+    let query = mesh.to_query()?;
+    let (lo, hi) = mesh.bounds();
+    let center = [
+        0.5 * (lo[0] + hi[0]),
+        0.5 * (lo[1] + hi[1]),
+        0.5 * (lo[2] + hi[2]),
+    ];
+    let radius = 0.5 * norm(sub(hi, lo));
+    let noise_sigma = config
+        .noise_sigma
+        .unwrap_or(config.noise_spacings * spacing);
+    let model = Model {
+        query: &query,
+        config,
+        center,
+        radius,
+        spacing,
+        noise_sigma,
+        lo,
+        hi,
+    };
+    let mut scan = SyntheticScan {
+        spacing,
+        noise_sigma,
+        ..SyntheticScan::default()
+    };
+    for (v, view) in viewpoints.iter().enumerate() {
+        let length = norm(view.forward);
+        if !(length > 0.0 && length.is_finite() && spacing > 0.0 && spacing.is_finite()) {
+            continue;
+        }
+        let forward = view.forward.map(|c| c / length);
+        let origin = view.origin;
+        // Angular step from the range at which the centre ray meets the part.
+        let range = query
+            .cast_ray(origin, forward, norm(sub(center, origin)) + 2.0 * radius)
+            .map_or_else(|| norm(sub(center, origin)), |hit| hit.distance);
+        let half = view.half_angle_deg.clamp(0.1, 80.0).to_radians().tan();
+        let step = spacing / range.max(1e-12);
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let rays = ((2.0 * half / step).ceil() as usize).clamp(2, 20_000);
+        let (u, w) = basis(forward);
+        // Seeds differ from `scan_mesh`'s by the view index offset.
+        let salt = 0x5ca9_0000_u64 + v as u64;
+        let profiles: Vec<Vec<([f32; 3], Label)>> = (0..rays)
+            .into_par_iter()
+            .map(|profile| {
+                let mut rng = ChaCha8Rng::seed_from_u64(mix(seed, salt, profile as u64));
+                #[allow(clippy::cast_precision_loss)]
+                let b = (profile as f64 / (rays - 1) as f64 * 2.0 - 1.0) * half;
+                let mut out = Vec::new();
+                for j in 0..rays {
+                    #[allow(clippy::cast_precision_loss)]
+                    let a = (j as f64 / (rays - 1) as f64 * 2.0 - 1.0) * half;
+                    let ray = [
+                        forward[0] + a * u[0] + b * w[0],
+                        forward[1] + a * u[1] + b * w[1],
+                        forward[2] + a * u[2] + b * w[2],
+                    ];
+                    let len = norm(ray);
+                    model.shoot(origin, ray.map(|c| c / len), &mut rng, &mut out);
+                }
+                out
+            })
+            .collect();
+        for (p, label) in profiles.into_iter().flatten() {
+            scan.points.push(p);
+            scan.labels.push(label);
+        }
+    }
+    Ok(scan)
+}
+
+#[cfg(test)]
+mod scan_from_tests {
+    use super::*;
+
+    #[test]
+    fn a_narrow_fan_sees_a_patch_at_the_requested_spacing() {
+        let plate = TriangleMesh::try_new(
+            vec![
+                [0.0, 0.0, 0.0],
+                [10.0, 0.0, 0.0],
+                [10.0, 10.0, 0.0],
+                [0.0, 10.0, 0.0],
+            ],
+            vec![[0, 1, 2], [0, 2, 3]],
+        )
+        .unwrap();
+        let config = ScanConfig {
+            isolated_rate: 0.0,
+            dust_rate: 0.0,
+            noise_sigma: Some(0.0),
+            ..ScanConfig::default()
+        };
+        let view = Viewpoint {
+            origin: [5.0, 5.0, 2.0],
+            forward: [0.0, 0.0, -1.0],
+            half_angle_deg: 26.565, // tan = 0.5: a 2 x 2 patch
+        };
+        let scan = scan_from(&plate, &config, &[view], 0.02, 3).unwrap();
+        assert!(scan.labels.iter().all(|l| *l == Label::Surface));
+        for p in &scan.points {
+            assert!(
+                (p[0] - 5.0).abs() <= 1.001 && (p[1] - 5.0).abs() <= 1.001,
+                "{p:?}"
+            );
+        }
+        // About (2 / 0.02)^2 points.
+        assert!(
+            (9_000..11_000).contains(&scan.points.len()),
+            "{}",
+            scan.points.len()
+        );
+        let again = scan_from(&plate, &config, &[view], 0.02, 3).unwrap();
+        assert_eq!(scan.points, again.points);
+    }
+}

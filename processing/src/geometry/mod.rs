@@ -124,7 +124,7 @@ pub(crate) fn eigen_sym3(m: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
 /// back to one when the smallest eigenvalue is not separated.
 pub(crate) fn smallest_eigen_sym3(m: [[f64; 3]; 3]) -> ([f64; 3], [f64; 3]) {
     let scale = m.iter().flatten().fold(0.0f64, |acc, v| acc.max(v.abs()));
-    if !(scale > 0.0) || !scale.is_finite() {
+    if scale.is_nan() || scale <= 0.0 || !scale.is_finite() {
         return ([0.0; 3], [0.0, 0.0, 1.0]);
     }
     let a = m.map(|r| r.map(|v| v / scale));
@@ -132,7 +132,7 @@ pub(crate) fn smallest_eigen_sym3(m: [[f64; 3]; 3]) -> ([f64; 3], [f64; 3]) {
     let q = (a[0][0] + a[1][1] + a[2][2]) / 3.0;
     let p2 = (a[0][0] - q).powi(2) + (a[1][1] - q).powi(2) + (a[2][2] - q).powi(2) + 2.0 * p1;
     let p = (p2 / 6.0).sqrt();
-    if !(p > 1e-12) {
+    if p.is_nan() || p <= 1e-12 {
         // A multiple of the identity: every direction is an eigenvector.
         return ([q * scale; 3], [0.0, 0.0, 1.0]);
     }

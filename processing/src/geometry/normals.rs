@@ -166,7 +166,7 @@ pub fn estimate_with_neighbours(
         return Err(NormalError::Index(IndexError::Empty));
     }
     let grid = Grid::build(points, r)?;
-    let per_point: Vec<(([f32; 3], f32), Vec<u32>)> = points
+    let per_point: Vec<(NormalAt, Vec<u32>)> = points
         .par_iter()
         .enumerate()
         .map_init(
@@ -196,7 +196,10 @@ pub fn estimate_with_neighbours(
     Ok((collect(normals), graph))
 }
 
-fn collect(per_point: Vec<([f32; 3], f32)>) -> NormalEstimate {
+/// A normal and the surface variation at one point.
+type NormalAt = ([f32; 3], f32);
+
+fn collect(per_point: Vec<NormalAt>) -> NormalEstimate {
     let undefined = per_point.iter().filter(|(n, _)| *n == [0.0; 3]).count();
     let (normals, variation) = per_point.into_iter().unzip();
     NormalEstimate {

@@ -203,11 +203,11 @@ pub fn rmfd(input: &DescriptorInput<'_>, keypoints: &[u32]) -> Vec<Option<[f32; 
                     }
                 }
             }
-            if !(wsum > 0.0) {
+            if wsum.is_nan() || wsum <= 0.0 {
                 return None;
             }
             let (values, mut z) = smallest_eigen_sym3(cov);
-            if !(values[1] > 1e-12 * values[0]) {
+            if values[1].is_nan() || values[1] <= 1e-12 * values[0] {
                 return None;
             }
             if dot3(z, normal) < 0.0 {
@@ -298,15 +298,19 @@ pub fn fpfh(
     let normals = input.normals;
     let r = input.radius;
     let n = points.len();
-    // Which points' SPFH is needed: the key points and their neighbours.
+    // Neighbourhoods of the key points; the SPFH is needed at them and at
+    // their neighbours.
+    let hood = |i: usize, near: &mut Vec<u32>, scratch: &mut Vec<(f64, u32)>| {
+        input
+            .grid
+            .within_nearest(&points[i], r, max_neighbours, near, scratch);
+    };
     let lists: Vec<Vec<u32>> = keypoints
         .par_iter()
         .map_init(
             || (Vec::new(), Vec::new()),
             |(near, scratch), &k| {
-                input
-                    .grid
-                    .within_nearest(&points[k as usize], r, max_neighbours, near, scratch);
+                hood(k as usize, near, scratch);
                 near.clone()
             },
         )
@@ -317,8 +321,14 @@ pub fn fpfh(
             needed[j as usize] = true;
         }
     }
-    for &k in keypoints {
+    // Key points whose own neighbourhood is already listed.
+    let mut listed: Vec<Option<u32>> = vec![None; n];
+    for (slot, &k) in keypoints.iter().enumerate() {
         needed[k as usize] = true;
+        #[allow(clippy::cast_possible_truncation)]
+        {
+            listed[k as usize] = Some(slot as u32);
+        }
     }
     let spfh: Vec<Option<[f64; FPFH_DIM]>> = (0..n)
         .into_par_iter()
@@ -328,9 +338,10 @@ pub fn fpfh(
                 if !needed[i] || normals[i] == [0.0; 3] {
                     return None;
                 }
-                input
-                    .grid
-                    .within_nearest(&points[i], r, max_neighbours, near, scratch);
+                if let Some(slot) = listed[i] {
+                    return spfh_of(points, normals, i, &lists[slot as usize]);
+                }
+                hood(i, near, scratch);
                 spfh_of(points, normals, i, near)
             },
         )
@@ -420,8 +431,9 @@ fn pair_features(p1: [f64; 3], n1: [f64; 3], p2: [f64; 3], n2: [f64; 3]) -> Opti
     let angle1 = dot3(n1, dp) / len;
     let angle2 = dot3(n2, dp) / len;
     // The source of the frame is the point whose normal makes the smaller
-    // angle with the line between them.
-    let f2 = if angle1.abs().acos() > angle2.abs().acos() {
+    // angle with the line between them (acos is decreasing, so compare the
+    // cosines).
+    let f2 = if angle1.abs() < angle2.abs() {
         a = n2;
         b = n1;
         dp = dp.map(|c| -c);

@@ -62,7 +62,7 @@ pub fn parse_bun_conf(text: &str) -> Result<Vec<(String, Rigid)>, ConfError> {
             })
             .collect::<Result<_, _>>()?;
         let q = Quaternion::new(-v[6], v[3], v[4], v[5]);
-        if !(q.norm() > 0.5) {
+        if q.norm().is_nan() || q.norm() <= 0.5 {
             return Err(err("the quaternion is not a rotation".into()));
         }
         let pose = Isometry3::from_parts(

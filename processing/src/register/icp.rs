@@ -48,7 +48,7 @@
 //! use mobiscan_processing::geometry::{normals, search::PointIndex};
 //! use mobiscan_processing::register::icp::{icp, IcpConfig, IcpMode, IcpTarget};
 //! use mobiscan_processing::register::transform::{from_rotation_vector, rotation_error_deg};
-//! // A wavy sheet, and the same sheet slightly moved.
+//! // A wavy sheet, and an inner part of it slightly moved.
 //! let target: Vec<[f32; 3]> = (0..10_000)
 //!     .map(|i| {
 //!         let (x, y) = ((i % 100) as f32 * 0.01, (i / 100) as f32 * 0.01);
@@ -59,6 +59,7 @@
 //! let inverse = truth.inverse();
 //! let source: Vec<[f32; 3]> = target
 //!     .iter()
+//!     .filter(|p| (0.1..0.9).contains(&p[0]) && (0.1..0.9).contains(&p[1]))
 //!     .map(|p| {
 //!         let q = inverse * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
 //!         [q.x as f32, q.y as f32, q.z as f32]
@@ -66,7 +67,7 @@
 //!     .collect();
 //! let index = PointIndex::build(&target)?;
 //! let est = normals::estimate_with(&index, &normals::NormalConfig::default())?;
-//! let config = IcpConfig { mode: IcpMode::Plane, max_distance: 0.05, min_distance: 0.005, ..IcpConfig::default() };
+//! let config = IcpConfig { mode: IcpMode::Plane, max_distance: 0.05, min_distance: 0.02, ..IcpConfig::default() };
 //! let target = IcpTarget { index: &index, normals: Some(&est.normals), neighbours: None };
 //! let found = icp(&source, &target, &Default::default(), &config)?;
 //! assert!(rotation_error_deg(&found.transform, &truth) < 0.01);
@@ -251,6 +252,9 @@ pub struct IcpOutcome {
     pub final_distance: f64,
     /// The constraint analysis (when target normals are given).
     pub degeneracy: Option<Degeneracy>,
+    /// The unscaled point-to-plane normal matrix at the result (rows
+    /// `[(p − c) × n, n]`), its centre `c` and the pairs summed.
+    pub normal_matrix: Option<([[f64; 6]; 6], [f64; 3], usize)>,
 }
 
 /// ICP cannot run.
@@ -511,7 +515,7 @@ pub fn icp(
     if !(config.shrink > 0.0 && config.shrink <= 1.0) {
         return Err(IcpError::BadParameter("shrink"));
     }
-    if !(config.rmse_multiple > 0.0) {
+    if config.rmse_multiple.is_nan() || config.rmse_multiple <= 0.0 {
         return Err(IcpError::BadParameter("rmse_multiple"));
     }
     let finite_start = initial.translation.vector.iter().all(|v| v.is_finite())
@@ -673,6 +677,14 @@ pub fn icp(
     };
     let degeneracy = (has_normals && pass.plane_pairs >= MIN_PAIRS)
         .then(|| analyse(&pass, center, length, config.degeneracy_ratio));
+    let normal_matrix = (has_normals && pass.plane_pairs >= MIN_PAIRS).then(|| {
+        // Undo the 1/L scaling of the rotation columns.
+        let h = pass.matrix();
+        let scale = |i: usize| if i < 3 { length } else { 1.0 };
+        let m: [[f64; 6]; 6] =
+            std::array::from_fn(|r| std::array::from_fn(|c| h[(r, c)] * scale(r) * scale(c)));
+        (m, center, pass.plane_pairs)
+    });
     Ok(IcpOutcome {
         transform,
         iterations,
@@ -682,6 +694,7 @@ pub fn icp(
         correspondences: pass.pairs,
         final_distance: distance,
         degeneracy,
+        normal_matrix,
     })
 }
 

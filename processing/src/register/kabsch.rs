@@ -126,7 +126,7 @@ impl PairSums {
         if self.count < 3 {
             return Err(KabschError::TooFewPairs(self.count));
         }
-        if !(self.w > 0.0) || !self.w.is_finite() {
+        if self.w.is_nan() || self.w <= 0.0 || !self.w.is_finite() {
             return Err(KabschError::NonFinite);
         }
         let mp = Vector3::from(self.sp.map(|v| v / self.w));
@@ -141,7 +141,7 @@ impl PairSums {
         let spread = nalgebra::SymmetricEigen::new(cpp).eigenvalues;
         let mut s = [spread[0], spread[1], spread[2]];
         s.sort_by(|a, b| b.total_cmp(a));
-        if !(s[0] > 0.0) || s[1] <= 1e-12 * s[0] {
+        if s[0].is_nan() || s[0] <= 0.0 || s[1] <= 1e-12 * s[0] {
             return Err(KabschError::Degenerate);
         }
         let svd = h.svd(true, true);
@@ -151,7 +151,7 @@ impl PairSums {
         let sv = svd.singular_values;
         let mut order = [0usize, 1, 2];
         order.sort_by(|&a, &b| sv[b].total_cmp(&sv[a]));
-        if !(sv[order[0]] > 0.0) || sv[order[1]] <= 1e-12 * sv[order[0]] {
+        if sv[order[0]].is_nan() || sv[order[0]] <= 0.0 || sv[order[1]] <= 1e-12 * sv[order[0]] {
             return Err(KabschError::Degenerate);
         }
         let v = v_t.transpose();
@@ -224,7 +224,7 @@ mod tests {
             kabsch(&line[..2], &line[..2]).unwrap_err(),
             KabschError::TooFewPairs(2)
         );
-        let mut bad = source.clone();
+        let mut bad = source;
         bad[3][1] = f64::NAN;
         assert_eq!(kabsch(&bad, &target).unwrap_err(), KabschError::NonFinite);
     }
@@ -243,9 +243,9 @@ mod tests {
         let mut b = a;
         for (i, (p, q)) in source.iter().zip(&target).enumerate() {
             if i % 2 == 0 {
-                a.add(*p, *q, 1.0)
+                a.add(*p, *q, 1.0);
             } else {
-                b.add(*p, *q, 1.0)
+                b.add(*p, *q, 1.0);
             }
         }
         let merged = a.merge(&b).solve().unwrap();

@@ -70,6 +70,10 @@ pub fn match_descriptors<const D: usize>(
     if !source.iter().all(finite) || !target.iter().all(finite) {
         return Vec::new();
     }
+    if D > KD_TREE_MAX_DIM {
+        let (forward, backward) = brute_force(source, target);
+        return finish(&forward, |j| backward[j as usize], config);
+    }
     let Ok(target_tree) = ImmutableKdTree::<f32, D>::new_from_slice(target) else {
         return Vec::new();
     };
@@ -93,25 +97,63 @@ pub fn match_descriptors<const D: usize>(
             (first.item, ratio)
         })
         .collect();
-    let mut matches: Vec<Match> = forward
-        .par_iter()
+    let back = |j: u32| {
+        let found = source_tree
+            .query(&target[j as usize])
+            .nearest_one::<SquaredEuclidean<f32>>()
+            .execute();
+        (found.item, found.distance)
+    };
+    // Ties count as mutual: equal descriptors are equally good.
+    let own = |i: u32, j: u32| -> f32 {
+        let (d, t) = (&source[i as usize], &target[j as usize]);
+        (0..D).map(|a| (d[a] - t[a]) * (d[a] - t[a])).sum()
+    };
+    let backward: Vec<(u32, f32)> = (0..target.len())
+        .into_par_iter()
+        .map(|j| {
+            #[allow(clippy::cast_possible_truncation)]
+            let j = j as u32;
+            back(j)
+        })
+        .collect();
+    let forward: Vec<(u32, f32, f32)> = forward
+        .iter()
         .enumerate()
-        .filter_map(|(i, &(j, ratio))| {
+        .map(|(i, &(j, ratio))| {
+            #[allow(clippy::cast_possible_truncation)]
+            let d = own(i as u32, j);
+            (j, ratio, d)
+        })
+        .collect();
+    finish(&forward, |j| backward[j as usize], config)
+}
+
+/// A source's nearest target, its ratio and squared distance.
+type Forward = (u32, f32, f32);
+/// A target's nearest source and squared distance.
+type Backward = (u32, f32);
+
+/// Descriptor dimensions above which a k-d tree is slower than a scan.
+const KD_TREE_MAX_DIM: usize = 12;
+
+/// Applies the mutual check and the ratio test. `forward[i]` is source
+/// `i`'s nearest target, its ratio and squared distance; `backward(j)` is
+/// target `j`'s nearest source and squared distance.
+fn finish(
+    forward: &[(u32, f32, f32)],
+    backward: impl Fn(u32) -> (u32, f32),
+    config: &MatchConfig,
+) -> Vec<Match> {
+    let mut matches: Vec<Match> = forward
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &(j, ratio, d2))| {
             #[allow(clippy::cast_possible_truncation)]
             let i = i as u32;
             if config.mutual {
-                let back = source_tree
-                    .query(&target[j as usize])
-                    .nearest_one::<SquaredEuclidean<f32>>()
-                    .execute();
-                // Ties count as mutual: equal descriptors are equally good.
-                let tie = {
-                    let d = &source[i as usize];
-                    let t = &target[j as usize];
-                    let own: f32 = (0..D).map(|a| (d[a] - t[a]) * (d[a] - t[a])).sum();
-                    own <= back.distance
-                };
-                if back.item != i && !tie {
+                let (best, best_d2) = backward(j);
+                if best != i && d2 > best_d2 {
                     return None;
                 }
             }
@@ -126,6 +168,88 @@ pub fn match_descriptors<const D: usize>(
     let passing = matches.partition_point(|m| m.ratio < config.ratio);
     matches.truncate(passing.max(config.min_matches.min(matches.len())));
     matches
+}
+
+/// Exhaustive nearest neighbours both ways, with squared distances as
+/// `|a|² + |b|² − 2 a·b`: the target descriptors are stored dimension by
+/// dimension so that the inner loop runs over contiguous targets and
+/// vectorises. Returns, per source, (nearest target, ratio, squared
+/// distance), and per target, (nearest source, squared distance).
+fn brute_force<const D: usize>(
+    source: &[[f32; D]],
+    target: &[[f32; D]],
+) -> (Vec<Forward>, Vec<Backward>) {
+    let m = target.len();
+    let mut columns = vec![0.0f32; D * m];
+    for (j, t) in target.iter().enumerate() {
+        for d in 0..D {
+            columns[d * m + j] = t[d];
+        }
+    }
+    let norms: Vec<f32> = target
+        .iter()
+        .map(|t| t.iter().map(|v| v * v).sum())
+        .collect();
+    const ROWS: usize = 64;
+    let parts: Vec<(Vec<Forward>, Vec<Backward>)> = source
+        .par_chunks(ROWS)
+        .enumerate()
+        .map(|(chunk, rows)| {
+            let mut dist = vec![0.0f32; m];
+            let mut best_back = vec![(u32::MAX, f32::INFINITY); m];
+            let mut out = Vec::with_capacity(rows.len());
+            for (r, a) in rows.iter().enumerate() {
+                let na: f32 = a.iter().map(|v| v * v).sum();
+                dist.copy_from_slice(&norms);
+                for d in 0..D {
+                    let w = -2.0 * a[d];
+                    let col = &columns[d * m..(d + 1) * m];
+                    for (x, c) in dist.iter_mut().zip(col) {
+                        *x += w * c;
+                    }
+                }
+                #[allow(clippy::cast_possible_truncation)]
+                let i = (chunk * ROWS + r) as u32;
+                let (mut b1, mut d1, mut d2) = (0u32, f32::INFINITY, f32::INFINITY);
+                for (j, &x) in dist.iter().enumerate() {
+                    let x = (x + na).max(0.0);
+                    if x < d1 {
+                        d2 = d1;
+                        d1 = x;
+                        #[allow(clippy::cast_possible_truncation)]
+                        {
+                            b1 = j as u32;
+                        }
+                    } else if x < d2 {
+                        d2 = x;
+                    }
+                    if x < best_back[j].1 {
+                        best_back[j] = (i, x);
+                    }
+                }
+                let ratio = if d2.is_finite() && d2 > 0.0 {
+                    (d1 / d2).sqrt()
+                } else {
+                    1.0
+                };
+                out.push((b1, ratio, d1));
+            }
+            (out, best_back)
+        })
+        .collect();
+    let mut forward = Vec::with_capacity(source.len());
+    let mut backward = vec![(u32::MAX, f32::INFINITY); m];
+    for (f, b) in parts {
+        forward.extend(f);
+        for (slot, cand) in backward.iter_mut().zip(b) {
+            // Lower distance wins; ties go to the lower source index, as a
+            // sequential scan would.
+            if cand.1 < slot.1 || (cand.1 == slot.1 && cand.0 < slot.0) {
+                *slot = cand;
+            }
+        }
+    }
+    (forward, backward)
 }
 
 /// Scales each dimension of both descriptor sets by the inverse of its
@@ -187,6 +311,35 @@ mod tests {
         let bad = vec![[f32::NAN; 3]];
         assert!(match_descriptors(&bad, &target, &config).is_empty());
         assert!(match_descriptors::<3>(&[], &target, &config).is_empty());
+    }
+
+    #[test]
+    fn the_scan_agrees_with_a_naive_search_in_high_dimension() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut make = |n: usize| -> Vec<[f32; 20]> {
+            (0..n)
+                .map(|_| std::array::from_fn(|_| rng.random_range(0.0..10.0)))
+                .collect()
+        };
+        let (a, b) = (make(300), make(250));
+        let d2 = |x: &[f32; 20], y: &[f32; 20]| -> f32 {
+            x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum()
+        };
+        let (forward, backward) = brute_force(&a, &b);
+        for (i, x) in a.iter().enumerate() {
+            let best = (0..b.len())
+                .min_by(|&p, &q| d2(x, &b[p]).total_cmp(&d2(x, &b[q])))
+                .unwrap();
+            assert_eq!(forward[i].0 as usize, best);
+            assert!((forward[i].2 - d2(x, &b[best])).abs() < 1e-2);
+        }
+        for (j, y) in b.iter().enumerate() {
+            let best = (0..a.len())
+                .min_by(|&p, &q| d2(y, &a[p]).total_cmp(&d2(y, &a[q])))
+                .unwrap();
+            assert_eq!(backward[j].0 as usize, best);
+        }
     }
 
     #[test]

@@ -298,10 +298,27 @@ pub struct Registration {
     pub coarse: Option<CoarseReport>,
     /// Constraint analysis at the result.
     pub degeneracy: Option<Degeneracy>,
+    /// The point-to-plane normal matrix at the result, for pose graphs.
+    pub information: Option<Information>,
     /// Time per stage.
     pub seconds: StageSeconds,
     /// The parameters used.
     pub parameters: UsedParameters,
+}
+
+/// How strongly a pairwise result constrains each motion: the ICP
+/// point-to-plane normal matrix `Σ JᵀJ` (unscaled, rows
+/// `[(p − c) × n, n]`) for a small motion of the source applied in the
+/// target's frame about `center`. `xᵀ H x` approximates the increase of
+/// the sum of squared point-to-plane residuals for that motion.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Information {
+    /// The 6×6 matrix, rotation first.
+    pub matrix: [[f64; 6]; 6],
+    /// The centre of rotation (target frame).
+    pub center: [f64; 3],
+    /// Pairs it was summed over.
+    pub pairs: usize,
 }
 
 /// Clouds that cannot be registered at all.
@@ -359,18 +376,83 @@ fn stage(stage: &'static str) -> impl Fn(&dyn std::fmt::Display) -> RegisterErro
     }
 }
 
-/// One side, prepared.
-struct Side<'a> {
-    full: &'a [[f32; 3]],
+/// Neighbours kept per point for ICP's correspondence walks.
+const GRAPH: usize = 8;
+
+/// Which roles a prepared view will play.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Roles {
+    /// It will be moved onto others (needs the fine source points).
+    pub source: bool,
+    /// Others will be moved onto it (needs fine normals and their graph).
+    pub target: bool,
+}
+
+/// Descriptors of a view's key points.
+#[derive(Debug, Clone, PartialEq)]
+enum Features {
+    None,
+    Rmfd(Vec<[f32; RMFD_DIM]>),
+    Fpfh(Vec<[f32; FPFH_DIM]>),
+}
+
+/// Time spent preparing one view.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct ViewSeconds {
+    /// Downsampling and normals.
+    pub preprocess: f64,
+    /// Key points.
+    pub keypoints: f64,
+    /// Descriptors.
+    pub descriptors: f64,
+}
+
+/// Everything registration needs that depends on one view only, computed
+/// once (a multi-view run registers each view against several others).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreparedView {
+    origin: [f64; 3],
+    points: usize,
     spacing: f64,
+    voxel: f64,
     coarse: Vec<[f32; 3]>,
     coarse_normals: Vec<[f32; 3]>,
     coarse_graph: Vec<u32>,
     orientation: &'static str,
+    keypoints: usize,
+    /// Coarse points that have a descriptor, and the descriptors.
+    feature_points: Vec<u32>,
+    features: Features,
+    fine_source: Vec<[f32; 3]>,
+    fine_target: Vec<[f32; 3]>,
+    fine_normals: Vec<[f32; 3]>,
+    fine_graph: Vec<u32>,
+    fine_spacing: f64,
+    /// Time spent.
+    pub seconds: ViewSeconds,
 }
 
-/// Neighbours kept per point for ICP's correspondence walks.
-const GRAPH: usize = 8;
+impl PreparedView {
+    /// The cloud's point spacing.
+    pub fn spacing(&self) -> f64 {
+        self.spacing
+    }
+
+    /// The coarse voxel it was prepared with.
+    pub fn voxel(&self) -> f64 {
+        self.voxel
+    }
+
+    /// Points in the coarse cloud.
+    pub fn coarse_len(&self) -> usize {
+        self.coarse.len()
+    }
+
+    /// The cloud's origin.
+    pub fn origin(&self) -> [f64; 3] {
+        self.origin
+    }
+}
 
 fn validate(cloud: &PointCloud, which: &'static str) -> Result<(), RegisterError> {
     let p = cloud.positions();
@@ -391,24 +473,116 @@ fn validate(cloud: &PointCloud, which: &'static str) -> Result<(), RegisterError
         m.add(diff(*q, p[0]));
     }
     let (l, _) = eigen_sym3(m.covariance());
-    if !(l[0] > 0.0) || l[1] <= 1e-10 * l[0] {
+    if l[0].is_nan() || l[0] <= 0.0 || l[1] <= 1e-10 * l[0] {
         return Err(RegisterError::Collinear(which));
     }
     Ok(())
 }
 
-fn prepare<'a>(
-    cloud: &'a PointCloud,
+fn validate_config(config: &RegisterConfig) -> Result<(), RegisterError> {
+    if config.coarse_points < 10 {
+        return Err(RegisterError::BadParameter("coarse_points"));
+    }
+    for (v, name) in [
+        (config.descriptor_radius, "descriptor_radius"),
+        (config.normal_radius, "normal_radius"),
+        (config.ransac_distance, "ransac_distance"),
+    ] {
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(RegisterError::BadParameter(name));
+        }
+    }
+    for (v, name) in [
+        (config.fine_voxel, "fine_voxel"),
+        (config.fine_target_voxel, "fine_target_voxel"),
+    ] {
+        if !(v >= 0.0 && v.is_finite()) {
+            return Err(RegisterError::BadParameter(name));
+        }
+    }
+    if let Some(v) = config.voxel
+        && !(v > 0.0 && v.is_finite())
+    {
+        return Err(RegisterError::BadParameter("voxel"));
+    }
+    for (v, name) in [
+        (config.source_viewpoint, "source viewpoint"),
+        (config.target_viewpoint, "target viewpoint"),
+    ] {
+        if v.is_some_and(|v| !v.iter().all(|c| c.is_finite())) {
+            return Err(RegisterError::NonFiniteInput(name));
+        }
+    }
+    if let Some(t) = &config.initial {
+        let ok = t.translation.vector.iter().all(|v| v.is_finite())
+            && t.rotation.coords.iter().all(|v| v.is_finite());
+        if !ok {
+            return Err(RegisterError::NonFiniteInput("initial transform"));
+        }
+    }
+    Ok(())
+}
+
+/// Checks a cloud and measures its point spacing.
+///
+/// # Errors
+/// Empty, too few points, non-finite or collinear (`which` names the cloud
+/// in the message).
+pub fn check_and_measure(cloud: &PointCloud, which: &'static str) -> Result<f64, RegisterError> {
+    validate(cloud, which)?;
+    resolution::estimate(cloud.positions()).map_err(|e| stage("spacing")(&e))
+}
+
+/// The coarse voxel for a set of views: the size that leaves about `count`
+/// points in the largest downsampled view. A first guess from the area
+/// (`n s²`) is corrected once by the count it gave (a surface crosses more
+/// voxels than its area in voxel faces, depending on its orientation and
+/// roughness).
+///
+/// # Errors
+/// A view that cannot be downsampled.
+pub fn choose_voxel(views: &[(&PointCloud, f64)], count: usize) -> Result<f64, RegisterError> {
+    let guess = views
+        .iter()
+        .map(|(c, s)| voxel::size_for_count(c.len(), *s, count))
+        .fold(0.0, f64::max);
+    let mut most = 0;
+    for (cloud, _) in views {
+        let n = voxel::downsample_groups(cloud.positions(), guess)
+            .map_err(|e| stage("downsampling")(&e))?
+            .len();
+        most = most.max(n);
+    }
+    let spacing = views.iter().map(|(_, s)| *s).fold(0.0, f64::max);
+    #[allow(clippy::cast_precision_loss)]
+    let correction = (most as f64 / count.max(1) as f64).sqrt();
+    // Never finer than the point spacing.
+    Ok((guess * correction.max(1.0)).max(spacing))
+}
+
+/// Prepares one view: coarse cloud, oriented normals and their graph, key
+/// points and descriptors (unless `config.initial` skips the coarse
+/// stage), and the fine clouds its roles need.
+///
+/// # Errors
+/// A step that fails on validated input (reported as a stage error).
+#[allow(clippy::too_many_lines)]
+pub fn prepare_view(
+    cloud: &PointCloud,
+    spacing: f64,
     voxel_size: f64,
     config: &RegisterConfig,
     viewpoint: Option<[f64; 3]>,
-    spacing: f64,
-) -> Result<Side<'a>, RegisterError> {
+    roles: Roles,
+) -> Result<PreparedView, RegisterError> {
+    validate_config(config)?;
+    if !(voxel_size > 0.0 && voxel_size.is_finite()) {
+        return Err(RegisterError::BadParameter("voxel"));
+    }
     let full = cloud.positions();
-    let tp = Instant::now();
+    let t0 = Instant::now();
     let groups =
         voxel::downsample_groups(full, voxel_size).map_err(|e| stage("downsampling")(&e))?;
-    let t_voxel = tp.elapsed().as_secs_f64();
     let coarse: Vec<[f32; 3]> = groups.iter().map(|g| g.centroid).collect();
     let (estimate, coarse_graph) = normals::estimate_with_neighbours(
         &coarse,
@@ -434,7 +608,6 @@ fn prepare<'a>(
         (None, Some(g)) => (Orientation::Like(g), "input-normals"),
         (None, None) => (Orientation::Consistent { k: 10 }, "consistent"),
     };
-    let t_normals = tp.elapsed().as_secs_f64();
     let coarse_normals = match orientation {
         Orientation::Consistent { .. } => {
             normals::orient_consistent_on(&coarse, estimate.normals, &coarse_graph, GRAPH)
@@ -442,19 +615,109 @@ fn prepare<'a>(
         _ => normals::orient(&coarse, estimate.normals, &orientation),
     }
     .map_err(|e| stage("normals")(&e))?;
-    if std::env::var_os("REG_DEBUG").is_some() {
-        eprintln!(
-            "prepare: voxel {t_voxel:.4} normals {t_normals:.4} orient {:.4}",
-            tp.elapsed().as_secs_f64()
-        );
-    }
-    Ok(Side {
-        full,
+    // Fine clouds for the roles this view plays.
+    let fine_source = if roles.source {
+        if config.fine_voxel > 0.0 {
+            voxel::downsample(full, config.fine_voxel * spacing)
+                .map_err(|e| stage("downsampling")(&e))?
+        } else {
+            full.to_vec()
+        }
+    } else {
+        Vec::new()
+    };
+    let fine_spacing = if config.fine_target_voxel > 0.0 {
+        config.fine_target_voxel * spacing
+    } else {
+        spacing
+    };
+    let (fine_target, fine_normals, fine_graph) = if roles.target && config.fine.is_some() {
+        // The target a little thinned: point-to-plane needs planes, not
+        // every sample, and voxel centroids average the noise.
+        let points: Vec<[f32; 3]> = if config.fine_target_voxel > 0.0 {
+            voxel::downsample(full, fine_spacing).map_err(|e| stage("downsampling")(&e))?
+        } else {
+            full.to_vec()
+        };
+        // Hybrid neighbourhoods of about 20 points, from the grid.
+        let (estimate, graph) = normals::estimate_with_neighbours(
+            &points,
+            &NormalConfig {
+                k: 20,
+                radius: Some(3.0 * fine_spacing),
+            },
+            GRAPH,
+        )
+        .map_err(|e| stage("normals")(&e))?;
+        (points, estimate.normals, graph)
+    } else {
+        (Vec::new(), Vec::new(), Vec::new())
+    };
+    let mut seconds = ViewSeconds {
+        preprocess: t0.elapsed().as_secs_f64(),
+        ..ViewSeconds::default()
+    };
+    // Key points and descriptors.
+    let (keypoints, feature_points, features) = if config.initial.is_none() {
+        let t0 = Instant::now();
+        let kind = config
+            .keypoints
+            .unwrap_or(config.method.default_keypoints());
+        let keys: Vec<u32> = match kind {
+            Keypoints::All => {
+                #[allow(clippy::cast_possible_truncation)]
+                let all = (0..coarse.len() as u32).collect();
+                all
+            }
+            Keypoints::Iss => iss::keypoints(&coarse, &IssConfig::for_resolution(voxel_size))
+                .map_err(|e| stage("ISS key points")(&e))?,
+        };
+        seconds.keypoints = t0.elapsed().as_secs_f64();
+        let t0 = Instant::now();
+        let radius = config.descriptor_radius * voxel_size;
+        let grid = Grid::build(&coarse, radius).map_err(|e| stage("descriptors")(&e))?;
+        let input = DescriptorInput {
+            grid: &grid,
+            normals: &coarse_normals,
+            radius,
+        };
+        let (points, features) = match config.method {
+            Method::Fpfh => {
+                let (p, d) = valid(&keys, descriptor::fpfh(&input, &keys, 100));
+                (p, Features::Fpfh(d))
+            }
+            Method::Rmfd => {
+                let (p, d) = valid(&keys, descriptor::rmfd(&input, &keys));
+                (p, Features::Rmfd(d))
+            }
+            Method::RmfdPaper => {
+                let (p, d) = valid(&keys, descriptor::rmfd_paper(&input, &keys));
+                (p, Features::Rmfd(d))
+            }
+        };
+        seconds.descriptors = t0.elapsed().as_secs_f64();
+        (keys.len(), points, features)
+    } else {
+        (0, Vec::new(), Features::None)
+    };
+    Ok(PreparedView {
+        origin,
+        points: full.len(),
         spacing,
+        voxel: voxel_size,
         coarse,
         coarse_normals,
         coarse_graph,
         orientation: label,
+        keypoints,
+        feature_points,
+        features,
+        fine_source,
+        fine_target,
+        fine_normals,
+        fine_graph,
+        fine_spacing,
+        seconds,
     })
 }
 
@@ -463,94 +726,112 @@ fn prepare<'a>(
 /// # Errors
 /// A [`RegisterError`] for input that cannot be registered at all; every
 /// other problem gives a [`Registration`] with [`Status::Failed`].
-#[allow(clippy::too_many_lines)]
 pub fn register(
     source: &PointCloud,
     target: &PointCloud,
     config: &RegisterConfig,
 ) -> Result<Registration, RegisterError> {
     let started = Instant::now();
-    validate(source, "source")?;
-    validate(target, "target")?;
-    if config.coarse_points < 10 {
-        return Err(RegisterError::BadParameter("coarse_points"));
-    }
-    for (v, name) in [
-        (config.descriptor_radius, "descriptor_radius"),
-        (config.normal_radius, "normal_radius"),
-        (config.ransac_distance, "ransac_distance"),
-    ] {
-        if !(v > 0.0 && v.is_finite()) {
-            return Err(RegisterError::BadParameter(name));
-        }
-    }
-    if let Some(v) = config.voxel
-        && !(v > 0.0 && v.is_finite())
-    {
-        return Err(RegisterError::BadParameter("voxel"));
-    }
-    for (v, name) in [
-        (config.source_viewpoint, "source viewpoint"),
-        (config.target_viewpoint, "target viewpoint"),
-    ] {
-        if v.is_some_and(|v| !v.iter().all(|c| c.is_finite())) {
-            return Err(RegisterError::NonFiniteInput(name));
-        }
-    }
-    if let Some(t) = &config.initial {
-        let ok = t.translation.vector.iter().all(|v| v.is_finite())
-            && t.rotation.coords.iter().all(|v| v.is_finite());
-        if !ok {
-            return Err(RegisterError::NonFiniteInput("initial transform"));
-        }
-    }
-    let mut seconds = StageSeconds::default();
+    validate_config(config)?;
     let t0 = Instant::now();
-    let spacing_s = resolution::estimate(source.positions()).map_err(|e| stage("spacing")(&e))?;
-    let spacing_t = resolution::estimate(target.positions()).map_err(|e| stage("spacing")(&e))?;
+    let (spacing_s, spacing_t) = rayon::join(
+        || check_and_measure(source, "source"),
+        || check_and_measure(target, "target"),
+    );
+    let (spacing_s, spacing_t) = (spacing_s?, spacing_t?);
     let voxel_size = match config.voxel {
         Some(v) => v,
-        None => coarse_voxel(source, target, spacing_s, spacing_t, config.coarse_points)?,
+        None => choose_voxel(
+            &[(source, spacing_s), (target, spacing_t)],
+            config.coarse_points,
+        )?,
     };
-    if std::env::var_os("REG_DEBUG").is_some() {
-        eprintln!("spacing+voxel {:.4}", t0.elapsed().as_secs_f64());
-    }
+    let spacing_seconds = t0.elapsed().as_secs_f64();
     let (src, tgt) = rayon::join(
         || {
-            prepare(
+            prepare_view(
                 source,
+                spacing_s,
                 voxel_size,
                 config,
                 config.source_viewpoint,
-                spacing_s,
+                Roles {
+                    source: true,
+                    target: false,
+                },
             )
         },
         || {
-            prepare(
+            prepare_view(
                 target,
+                spacing_t,
                 voxel_size,
                 config,
                 config.target_viewpoint,
-                spacing_t,
+                Roles {
+                    source: false,
+                    target: true,
+                },
             )
         },
     );
     let (src, tgt) = (src?, tgt?);
-    seconds.preprocess = t0.elapsed().as_secs_f64();
-    let keypoints = config
-        .keypoints
-        .unwrap_or(config.method.default_keypoints());
+    let mut result = register_prepared(&src, &tgt, config)?;
+    // The two views were prepared in parallel: a stage took as long as the
+    // slower of the two.
+    let s = &mut result.seconds;
+    s.preprocess = spacing_seconds + src.seconds.preprocess.max(tgt.seconds.preprocess);
+    s.keypoints = src.seconds.keypoints.max(tgt.seconds.keypoints);
+    s.descriptors = src.seconds.descriptors.max(tgt.seconds.descriptors);
+    s.total = started.elapsed().as_secs_f64();
+    Ok(result)
+}
+
+/// Registers two prepared views (same voxel). The reported seconds cover
+/// matching, RANSAC and ICP; preparation times are in each view.
+///
+/// # Errors
+/// Views prepared with different voxels, or a source prepared without the
+/// source role (or a target without the target role, when ICP runs).
+#[allow(clippy::too_many_lines)]
+pub fn register_prepared(
+    src: &PreparedView,
+    tgt: &PreparedView,
+    config: &RegisterConfig,
+) -> Result<Registration, RegisterError> {
+    let started = Instant::now();
+    validate_config(config)?;
+    if (src.voxel - tgt.voxel).abs() > 1e-12 * src.voxel.max(tgt.voxel) {
+        return Err(RegisterError::BadParameter(
+            "voxel (views prepared differently)",
+        ));
+    }
+    if src.fine_source.is_empty() && config.fine.is_some() {
+        return Err(RegisterError::BadParameter(
+            "roles (source not prepared as a source)",
+        ));
+    }
+    if tgt.fine_target.is_empty() && config.fine.is_some() {
+        return Err(RegisterError::BadParameter(
+            "roles (target not prepared as a target)",
+        ));
+    }
+    let voxel_size = src.voxel;
+    let mut seconds = StageSeconds::default();
     let mut parameters = UsedParameters {
-        resolution: [spacing_s, spacing_t],
+        resolution: [src.spacing, tgt.spacing],
         voxel: voxel_size,
         coarse_points: [src.coarse.len(), tgt.coarse.len()],
         descriptor_radius: config.descriptor_radius * voxel_size,
         ransac_distance: config.ransac_distance * voxel_size,
         fine_points: 0,
         orientation: [src.orientation, tgt.orientation],
-        keypoints: config.initial.is_none().then_some(keypoints),
+        keypoints: config.initial.is_none().then(|| {
+            config
+                .keypoints
+                .unwrap_or(config.method.default_keypoints())
+        }),
     };
-    let src_index = PointIndex::build(&src.coarse).map_err(|e| stage("index")(&e))?;
     let tgt_index = PointIndex::build(&tgt.coarse).map_err(|e| stage("index")(&e))?;
     let failed =
         |reason: String, seconds: StageSeconds, parameters: UsedParameters, coarse| Registration {
@@ -563,26 +844,15 @@ pub fn register(
             converged: false,
             coarse,
             degeneracy: None,
+            information: None,
             seconds,
             parameters,
         };
     // Coarse: a local transform from descriptors, or the initial one.
     let (start, coarse_report) = if let Some(init) = &config.initial {
-        (
-            local_from_frame(init, source.origin(), target.origin()),
-            None,
-        )
+        (local_from_frame(init, src.origin, tgt.origin), None)
     } else {
-        match coarse_stage(
-            &src,
-            &tgt,
-            &src_index,
-            &tgt_index,
-            keypoints,
-            config,
-            &parameters,
-            &mut seconds,
-        ) {
+        match coarse_stage(src, tgt, &tgt_index, config, &parameters, &mut seconds) {
             Ok((t, report)) => (t, Some(report)),
             Err((reason, report)) => {
                 seconds.total = started.elapsed().as_secs_f64();
@@ -625,51 +895,11 @@ pub fn register(
     let outcome: IcpOutcome = if mode.is_none() {
         stage1
     } else {
-        let fine_source: Vec<[f32; 3]> = if config.fine_voxel > 0.0 {
-            voxel::downsample(src.full, config.fine_voxel * src.spacing)
-                .map_err(|e| stage("downsampling")(&e))?
-        } else {
-            src.full.to_vec()
-        };
-        parameters.fine_points = fine_source.len();
-        // The target at the same density: point-to-plane needs planes, not
-        // every sample, and voxel centroids average the noise.
-        let fine_target_points: Vec<[f32; 3]> = if config.fine_target_voxel > 0.0 {
-            voxel::downsample(tgt.full, config.fine_target_voxel * tgt.spacing)
-                .map_err(|e| stage("downsampling")(&e))?
-        } else {
-            tgt.full.to_vec()
-        };
-        let fine_index = PointIndex::build(&fine_target_points).map_err(|e| stage("index")(&e))?;
-        let tn = Instant::now();
-        // Hybrid neighbourhoods: about 20 points at the cloud's spacing,
-        // from the grid (several times faster than 20 k-d tree neighbours).
-        let fine_spacing = if config.fine_target_voxel > 0.0 {
-            config.fine_target_voxel * tgt.spacing
-        } else {
-            tgt.spacing
-        };
-        let (fine_estimate, fine_graph) = normals::estimate_with_neighbours(
-            &fine_target_points,
-            &NormalConfig {
-                k: 20,
-                radius: Some(3.0 * fine_spacing),
-            },
-            GRAPH,
-        )
-        .map_err(|e| stage("normals")(&e))?;
-        let fine_normals = fine_estimate.normals;
-        if std::env::var_os("REG_DEBUG").is_some() {
-            eprintln!(
-                "stage1 {:.3}s it {} ; fine normals {:.3}s ({} pts), src fine {}",
-                t0.elapsed().as_secs_f64(),
-                stage1.iterations,
-                tn.elapsed().as_secs_f64(),
-                tgt.full.len(),
-                fine_source.len()
-            );
-        }
-        let floor = 2.0 * tgt.spacing.max(src.spacing);
+        parameters.fine_points = src.fine_source.len();
+        let fine_index = PointIndex::build(&tgt.fine_target).map_err(|e| stage("index")(&e))?;
+        // The final distance: twice the spacing of the original clouds
+        // (from 3 mm instead of 1 mm a bunny pair with 35 % overlap slides).
+        let floor = 2.0 * tgt.spacing.max(src.spacing).max(0.5 * tgt.fine_spacing);
         let fine_icp = IcpConfig {
             mode: mode.unwrap_or(IcpMode::Plane),
             max_iterations: 40,
@@ -680,22 +910,13 @@ pub fn register(
         };
         let fine_target = IcpTarget {
             index: &fine_index,
-            normals: Some(&fine_normals),
+            normals: Some(&tgt.fine_normals),
             neighbours: Some(icp::Neighbours {
-                list: &fine_graph,
+                list: &tgt.fine_graph,
                 stride: GRAPH,
             }),
         };
-        let tf = Instant::now();
-        let fine_result = icp::icp(&fine_source, &fine_target, &stage1.transform, &fine_icp);
-        if std::env::var_os("REG_DEBUG").is_some() {
-            eprintln!(
-                "stage2 {:.3}s it {:?}",
-                tf.elapsed().as_secs_f64(),
-                fine_result.as_ref().map(|o| o.iterations)
-            );
-        }
-        match fine_result {
+        match icp::icp(&src.fine_source, &fine_target, &stage1.transform, &fine_icp) {
             Ok(mut o) => {
                 o.iterations += stage1.iterations;
                 o
@@ -714,15 +935,23 @@ pub fn register(
     };
     seconds.icp = t0.elapsed().as_secs_f64();
     seconds.total = started.elapsed().as_secs_f64();
-    let target_from_source = frame_from_local(&outcome.transform, source.origin(), target.origin());
-    // Report weak directions in the target's frame.
+    let target_from_source = frame_from_local(&outcome.transform, src.origin, tgt.origin);
+    // Report weak directions and the information centre in the target's
+    // frame.
+    let o = tgt.origin;
     let degeneracy = outcome.degeneracy.map(|mut d| {
-        let o = target.origin();
         for w in &mut d.weak {
             w.axis_point = [0, 1, 2].map(|a| w.axis_point[a] + o[a]);
         }
         d
     });
+    let information = outcome
+        .normal_matrix
+        .map(|(matrix, center, pairs)| Information {
+            matrix,
+            center: [0, 1, 2].map(|a| center[a] + o[a]),
+            pairs,
+        });
     let (status, failure) = if outcome.fitness < config.min_fitness {
         (
             Status::Failed,
@@ -748,141 +977,61 @@ pub fn register(
         converged: outcome.converged,
         coarse: coarse_report,
         degeneracy,
+        information,
         seconds,
         parameters,
     })
 }
 
-/// The voxel that leaves about `count` points in the larger downsampled
-/// cloud: a first guess from the area (`n s²`), corrected once by the count
-/// it gave (a surface crosses more voxels than its area in voxel faces,
-/// depending on its orientation and roughness).
-fn coarse_voxel(
-    source: &PointCloud,
-    target: &PointCloud,
-    spacing_s: f64,
-    spacing_t: f64,
-    count: usize,
-) -> Result<f64, RegisterError> {
-    let guess = voxel::size_for_count(source.len(), spacing_s, count).max(voxel::size_for_count(
-        target.len(),
-        spacing_t,
-        count,
-    ));
-    let kept = |cloud: &PointCloud| {
-        voxel::downsample_groups(cloud.positions(), guess)
-            .map(|g| g.len())
-            .map_err(|e| stage("downsampling")(&e))
-    };
-    let (a, b) = rayon::join(|| kept(source), || kept(target));
-    let most = a?.max(b?);
-    #[allow(clippy::cast_precision_loss)]
-    let correction = (most as f64 / count as f64).sqrt();
-    // Never finer than the point spacing.
-    Ok((guess * correction.max(1.0)).max(spacing_s.max(spacing_t)))
-}
-
-/// Descriptors at key points, matched, then RANSAC. Errors carry the reason
-/// and what was done so far.
-#[allow(clippy::too_many_arguments)]
+/// Matching, then RANSAC. Errors carry the reason and the report so far.
 fn coarse_stage(
-    src: &Side<'_>,
-    tgt: &Side<'_>,
-    src_index: &PointIndex<'_>,
+    src: &PreparedView,
+    tgt: &PreparedView,
     tgt_index: &PointIndex<'_>,
-    keypoints: Keypoints,
     config: &RegisterConfig,
     parameters: &UsedParameters,
     seconds: &mut StageSeconds,
 ) -> Result<(Rigid, CoarseReport), (String, CoarseReport)> {
-    let mut report = CoarseReport::default();
-    let t0 = Instant::now();
-    let pick = |index: &PointIndex<'_>| -> Result<Vec<u32>, String> {
-        match keypoints {
-            Keypoints::All => {
-                #[allow(clippy::cast_possible_truncation)]
-                let all = (0..index.len() as u32).collect();
-                Ok(all)
-            }
-            Keypoints::Iss => {
-                iss::keypoints(index.points(), &IssConfig::for_resolution(parameters.voxel))
-                    .map_err(|e| format!("ISS key points: {e}"))
-            }
-        }
-    };
-    let (ks, kt) = rayon::join(|| pick(src_index), || pick(tgt_index));
-    let (ks, kt) = (
-        ks.map_err(|e| (e, report.clone()))?,
-        kt.map_err(|e| (e, report.clone()))?,
-    );
-    report.keypoints = [ks.len(), kt.len()];
-    seconds.keypoints = t0.elapsed().as_secs_f64();
-    let t0 = Instant::now();
-    let grids = rayon::join(
-        || Grid::build(&src.coarse, parameters.descriptor_radius),
-        || Grid::build(&tgt.coarse, parameters.descriptor_radius),
-    );
-    let (grid_s, grid_t) = match grids {
-        (Ok(a), Ok(b)) => (a, b),
-        (Err(e), _) | (_, Err(e)) => return Err((format!("descriptors: {e}"), report)),
-    };
-    let in_s = DescriptorInput {
-        grid: &grid_s,
-        normals: &src.coarse_normals,
-        radius: parameters.descriptor_radius,
-    };
-    let in_t = DescriptorInput {
-        grid: &grid_t,
-        normals: &tgt.coarse_normals,
-        radius: parameters.descriptor_radius,
+    let mut report = CoarseReport {
+        keypoints: [src.keypoints, tgt.keypoints],
+        descriptors: [src.feature_points.len(), tgt.feature_points.len()],
+        ..CoarseReport::default()
     };
     let match_config = MatchConfig {
         ratio: config.ratio,
         ..MatchConfig::default()
     };
-    // (source key point, target key point) pairs.
-    let pairs: Vec<(u32, u32)> = match config.method {
-        Method::Fpfh => {
-            let (ds, dt) = rayon::join(
-                || descriptor::fpfh(&in_s, &ks, 100),
-                || descriptor::fpfh(&in_t, &kt, 100),
-            );
-            let (ps, vs) = valid::<FPFH_DIM>(&ks, ds);
-            let (pt, vt) = valid::<FPFH_DIM>(&kt, dt);
-            report.descriptors = [ps.len(), pt.len()];
-            seconds.descriptors = t0.elapsed().as_secs_f64();
-            let t0 = Instant::now();
-            let m = matching::match_descriptors(&vs, &vt, &match_config);
-            seconds.matching = t0.elapsed().as_secs_f64();
-            m.iter()
-                .map(|m| (ps[m.source as usize], pt[m.target as usize]))
-                .collect()
-        }
-        Method::Rmfd | Method::RmfdPaper => {
-            let paper = config.method == Method::RmfdPaper;
-            let describe = |input: &DescriptorInput<'_>, k: &[u32]| {
-                if paper {
-                    descriptor::rmfd_paper(input, k)
-                } else {
-                    descriptor::rmfd(input, k)
-                }
-            };
-            let (ds, dt) = rayon::join(|| describe(&in_s, &ks), || describe(&in_t, &kt));
-            let (ps, mut vs) = valid::<RMFD_DIM>(&ks, ds);
-            let (pt, mut vt) = valid::<RMFD_DIM>(&kt, dt);
-            if !paper {
-                matching::normalise_pooled(&mut vs, &mut vt);
+    let t0 = Instant::now();
+    let matches = match (&src.features, &tgt.features) {
+        (Features::Fpfh(a), Features::Fpfh(b)) => matching::match_descriptors(a, b, &match_config),
+        (Features::Rmfd(a), Features::Rmfd(b)) => {
+            if config.method == Method::Rmfd {
+                // The repaired descriptor's dimensions have different
+                // natural ranges: scale them alike for both clouds.
+                let (mut a, mut b) = (a.clone(), b.clone());
+                matching::normalise_pooled(&mut a, &mut b);
+                matching::match_descriptors(&a, &b, &match_config)
+            } else {
+                matching::match_descriptors(a, b, &match_config)
             }
-            report.descriptors = [ps.len(), pt.len()];
-            seconds.descriptors = t0.elapsed().as_secs_f64();
-            let t0 = Instant::now();
-            let m = matching::match_descriptors(&vs, &vt, &match_config);
-            seconds.matching = t0.elapsed().as_secs_f64();
-            m.iter()
-                .map(|m| (ps[m.source as usize], pt[m.target as usize]))
-                .collect()
+        }
+        _ => {
+            return Err((
+                "coarse registration: the views were prepared without descriptors or with different methods".into(),
+                report,
+            ));
         }
     };
+    seconds.matching = t0.elapsed().as_secs_f64();
+    let pairs: Vec<(u32, u32)> = matches
+        .iter()
+        .map(|m| {
+            (
+                src.feature_points[m.source as usize],
+                tgt.feature_points[m.target as usize],
+            )
+        })
+        .collect();
     report.correspondences = pairs.len();
     if pairs.len() < 3 {
         return Err((

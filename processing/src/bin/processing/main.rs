@@ -5,6 +5,9 @@
 
 mod denoise;
 mod inspect;
+mod reconstruct;
+mod register;
+mod register_multi;
 
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -26,6 +29,12 @@ enum Command {
     Denoise(denoise::DenoiseArgs),
     /// Compare a measured cloud with its design model and write the report.
     Inspect(inspect::InspectArgs),
+    /// Mesh the measured surface (TSDF fusion, marching tetrahedra).
+    Reconstruct(reconstruct::ReconstructArgs),
+    /// Register SOURCE to TARGET: RMFD or FPFH + RANSAC, then ICP (paper §3.2).
+    Register(register::RegisterArgs),
+    /// Bring overlapping views into one frame (pairwise edges + pose graph).
+    RegisterMulti(register_multi::RegisterMultiArgs),
 }
 
 fn main() {
@@ -40,6 +49,9 @@ fn main() {
     let result = match cli.command {
         Command::Denoise(args) => denoise::run(&args),
         Command::Inspect(args) => inspect::run(&args),
+        Command::Reconstruct(args) => reconstruct::run(&args),
+        Command::Register(args) => register::run(&args),
+        Command::RegisterMulti(args) => register_multi::run(&args),
     };
     if let Err(error) = result {
         // One line: the chain of causes, outermost first.
