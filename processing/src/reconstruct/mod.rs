@@ -59,6 +59,7 @@ use crate::cloud::PointCloud;
 use crate::geometry::normals::{self, NormalConfig, NormalError, Orientation};
 use crate::geometry::resolution::{self, ResolutionError};
 use crate::geometry::search::PointIndex;
+use crate::geometry::voxel;
 use crate::mesh::{MeshError, TriangleMesh};
 use extract::{ExtractConfig, components};
 use tsdf::{Band, Sample, TsdfVolume, VolumeError};
@@ -328,21 +329,15 @@ pub fn reconstruct(
             Some(given) if given.iter().any(|n| *n != [0.0; 3]) => {
                 (DirectionSource::CloudNormals, Some(given.to_vec()))
             }
-            _ => {
-                let estimate = normals::estimate(
+            _ => (
+                DirectionSource::EstimatedNormals,
+                Some(estimated_normals(
                     positions,
-                    &NormalConfig {
-                        k: config.normal_neighbours,
-                        radius: None,
-                    },
-                )?;
-                let oriented = normals::orient(
-                    positions,
-                    estimate.normals,
-                    &Orientation::Consistent { k: 10 },
-                )?;
-                (DirectionSource::EstimatedNormals, Some(oriented))
-            }
+                    &index,
+                    voxel,
+                    config.normal_neighbours,
+                )?),
+            ),
         },
     };
     seconds.insert(
@@ -452,6 +447,48 @@ pub fn reconstruct(
         seconds,
     };
     Ok(Reconstruction { mesh, stats })
+}
+
+/// Normals for fusion when the cloud has none: PCA normals made consistent
+/// over the surface and turned outwards.
+///
+/// The sign propagation walks a spanning tree of the whole neighbour graph,
+/// the slow part on millions of points; fusion needs directions only at the
+/// scale of a voxel, so on a large cloud the normals are estimated and
+/// oriented on the cloud downsampled to one centroid per voxel (a few points
+/// each), and every point takes the normal of its nearest centroid.
+fn estimated_normals(
+    positions: &[[f32; 3]],
+    index: &PointIndex<'_>,
+    voxel: f64,
+    k: usize,
+) -> Result<Vec<[f32; 3]>, ReconstructError> {
+    use rayon::prelude::*;
+    let config = NormalConfig { k, radius: None };
+    let coarse = voxel::downsample(positions, voxel).ok();
+    let Some(coarse) = coarse.filter(|c| c.len() > 4 * k && 2 * c.len() <= positions.len()) else {
+        let estimate = normals::estimate_with(index, &config)?;
+        return Ok(normals::orient(
+            positions,
+            estimate.normals,
+            &Orientation::Consistent { k: 10 },
+        )?);
+    };
+    let estimate = normals::estimate(&coarse, &config)?;
+    let oriented = normals::orient(
+        &coarse,
+        estimate.normals,
+        &Orientation::Consistent { k: 10 },
+    )?;
+    let coarse_index = PointIndex::build(&coarse).map_err(NormalError::from)?;
+    Ok(positions
+        .par_iter()
+        .map(|p| {
+            coarse_index
+                .nearest(p)
+                .map_or([0.0; 3], |(i, _)| oriented[i as usize])
+        })
+        .collect())
 }
 
 /// The spacing of a square grid with the cloud's surface density: from the
