@@ -107,6 +107,7 @@ fn marching_tetrahedra_close_a_sphere_and_a_box() {
 /// scanned with one more view than the last, and the new points are that
 /// view's (the scanner seeds every view and profile on its own, so earlier
 /// views come out the same).
+#[allow(clippy::unwrap_used)] // a test helper: failing is the point
 fn scan_with_viewpoints(
     mesh: &TriangleMesh,
     config: &ScanConfig,
@@ -135,6 +136,7 @@ fn scan_with_viewpoints(
     (PointCloud::from_positions(points), runs, sigma)
 }
 
+#[allow(clippy::unwrap_used)] // a test helper
 fn surface_distances(truth: &TriangleMesh, mesh: &TriangleMesh) -> (f64, f64) {
     let sdf = SignedDistance::new(truth).unwrap();
     let d: Vec<f64> = sdf
@@ -213,7 +215,7 @@ fn a_scanned_blade_comes_back_within_a_voxel() {
         ..ScanConfig::default()
     };
     let scan = scan_mesh(&truth, &config, 11).unwrap();
-    let cloud = PointCloud::from_positions(scan.points.clone());
+    let cloud = PointCloud::from_positions(scan.points);
     let Reconstruction { mesh, stats } =
         reconstruct(&cloud, Viewpoints::None, &ReconstructConfig::default()).unwrap();
     let (mean, max) = surface_distances(&truth, &mesh);

@@ -13,6 +13,7 @@
 //! ```
 
 pub mod analysis;
+pub mod artefacts;
 pub mod distance;
 pub mod fit;
 pub mod render;
