@@ -182,26 +182,44 @@ pub struct WheelTrack {
     last_speed_rad_s: f64,
 }
 
+/// Limits for [`WheelTrack::update`].
+#[derive(Debug, Clone, Copy)]
+pub struct TrackLimits {
+    /// Increments per wheel radian.
+    pub counts_per_rad: f64,
+    /// Cycle period, s.
+    pub dt: f64,
+    /// Cycles bridged by extrapolation; after that the wheel is assumed
+    /// stopped (no phantom motion) until feedback returns.
+    pub max_extrapolation: u32,
+    /// Fastest physically possible wheel speed, rad/s: a larger jump when
+    /// feedback returns is a counter discontinuity (e.g. the drive
+    /// rebooted) and is discarded.
+    pub max_wheel_speed: f64,
+}
+
 impl WheelTrack {
-    /// Angle increment this cycle (rad) from a fresh position, or an
+    /// Angle increment this cycle (rad) from a fresh position, or a bounded
     /// extrapolation from the last speed when none arrived. Returns the
-    /// increment and the consecutive missing count.
-    pub fn update(
-        &mut self,
-        fresh: Option<(i32, f64)>,
-        counts_per_rad: f64,
-        dt: f64,
-    ) -> (f64, u32) {
+    /// increment and the consecutive missing count. When feedback returns,
+    /// the increment covers the whole gap minus what was extrapolated.
+    pub fn update(&mut self, fresh: Option<(i32, f64)>, lim: &TrackLimits) -> (f64, u32) {
         match fresh {
             Some((counts, speed_counts)) => {
-                self.last_speed_rad_s = speed_counts / counts_per_rad;
+                self.last_speed_rad_s = speed_counts / lim.counts_per_rad;
+                let gap_cycles = f64::from(self.missing + 1);
                 let d = match self.last_counts {
-                    Some(prev) => f64::from(counts.wrapping_sub(prev)) / counts_per_rad,
+                    Some(prev) => f64::from(counts.wrapping_sub(prev)) / lim.counts_per_rad,
                     None => 0.0,
                 };
+                let plausible = d.abs() <= lim.max_wheel_speed * 1.5 * gap_cycles * lim.dt + 1e-3;
                 self.last_counts = Some(counts);
                 self.missing = 0;
-                let corrected = d - self.extrapolated_rad;
+                let corrected = if plausible {
+                    d - self.extrapolated_rad
+                } else {
+                    0.0
+                };
                 self.extrapolated_rad = 0.0;
                 (corrected, 0)
             }
@@ -209,8 +227,11 @@ impl WheelTrack {
                 if self.last_counts.is_none() {
                     return (0.0, 0);
                 }
-                self.missing += 1;
-                let d = self.last_speed_rad_s * dt;
+                self.missing = self.missing.saturating_add(1);
+                if self.missing > lim.max_extrapolation {
+                    return (0.0, self.missing);
+                }
+                let d = self.last_speed_rad_s * lim.dt;
                 self.extrapolated_rad += d;
                 (d, self.missing)
             }
@@ -298,18 +319,35 @@ mod tests {
 
     #[test]
     fn wheel_track_extrapolates_and_corrects() {
+        let lim = TrackLimits {
+            counts_per_rad: 1000.0,
+            dt: 0.002,
+            max_extrapolation: 3,
+            max_wheel_speed: 10.0,
+        };
         let mut w = WheelTrack::default();
-        let cpr = 1000.0;
-        assert_eq!(w.update(Some((0, 1000.0)), cpr, 0.002).0, 0.0);
-        let (d, m) = w.update(None, cpr, 0.002);
+        assert_eq!(w.update(Some((0, 1000.0)), &lim).0, 0.0);
+        let (d, m) = w.update(None, &lim);
         assert!((d - 0.002).abs() < 1e-12 && m == 1);
         // Real position arrives: 4 counts moved over two cycles.
-        let (d2, m2) = w.update(Some((4, 1000.0)), cpr, 0.002);
+        let (d2, m2) = w.update(Some((4, 1000.0)), &lim);
         assert!((d2 - 0.002).abs() < 1e-12 && m2 == 0);
+        // Extrapolation stops after the bound: no phantom motion.
+        for i in 1..=3 {
+            assert!(w.update(None, &lim).0 > 0.0, "cycle {i}");
+        }
+        assert_eq!(w.update(None, &lim), (0.0, 4));
+        assert_eq!(w.update(None, &lim), (0.0, 5));
+        // Feedback returns: the true travel minus the extrapolated part.
+        let (d3, _) = w.update(Some((4 + 20, 0.0)), &lim);
+        assert!((d3 - (0.020 - 0.006)).abs() < 1e-12, "{d3}");
+        // An impossible jump (counter reset) is discarded.
+        w.update(None, &lim);
+        assert_eq!(w.update(Some((-5_000_000, 0.0)), &lim).0, 0.0);
         // Counter wrap-around.
         let mut w = WheelTrack::default();
-        w.update(Some((i32::MAX, 0.0)), cpr, 0.002);
-        let (d, _) = w.update(Some((i32::MIN, 0.0)), cpr, 0.002);
+        w.update(Some((i32::MAX, 0.0)), &lim);
+        let (d, _) = w.update(Some((i32::MIN, 0.0)), &lim);
         assert!((d - 0.001).abs() < 1e-12);
     }
 }

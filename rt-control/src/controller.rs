@@ -21,7 +21,7 @@
 #![allow(clippy::needless_range_loop)] // per-joint maths reads best with indices
 
 use crate::arm::client::{ArmClient, ArmClientConfig, ArmTx};
-use crate::base::{PoseController, PoseControllerConfig, TwistShaper, WheelTrack};
+use crate::base::{PoseController, PoseControllerConfig, TrackLimits, TwistShaper, WheelTrack};
 use crate::drive::{Drive402, DriveRequest};
 use crate::master::{BusPhase, Master, MasterConfig, NodeRole, Routed, TxQueue};
 use crate::report::{BadInput, Event, Fault, Report};
@@ -715,7 +715,13 @@ impl Controller {
                     f64::from(self.drives[i].velocity()),
                 )
             });
-            let (d, missing) = self.tracks[i].update(sample, self.d.counts_per_rad, self.d.dt);
+            let lim = TrackLimits {
+                counts_per_rad: self.d.counts_per_rad,
+                dt: self.d.dt,
+                max_extrapolation: self.d.max_extrapolation,
+                max_wheel_speed: self.d.max_wheel_speed,
+            };
+            let (d, missing) = self.tracks[i].update(sample, &lim);
             if missing > self.d.max_extrapolation {
                 self.report.latch(
                     Fault::StaleFeedback,
@@ -765,8 +771,6 @@ impl Controller {
                 .is_none_or(|t| now.saturating_sub(t) > self.d.estop_timeout_ns)
         {
             Some(Fault::EStop)
-        } else if !self.master.all_healthy(now) {
-            Some(Fault::HeartbeatLost)
         } else if self.arm.timed_out() || self.arm.state_time().is_none() {
             Some(Fault::SerialTimeout)
         } else if self
@@ -789,11 +793,17 @@ impl Controller {
         self.shaper.reset();
         self.arm_enabled = false;
         self.step_started = false;
-        self.phase = if self.master.operational() {
-            Phase::Enabling
+        if self.master.all_healthy(now) {
+            self.phase = Phase::Enabling;
         } else {
-            Phase::BusBringup
-        };
+            // A node is silent, rebooted or left Operational: run the whole
+            // bring-up again (it latches a fault if the node stays away).
+            self.master.restart();
+            self.phase = Phase::BusBringup;
+            self.estop_ns = None;
+            self.report
+                .event(Event::Milestone("reset: bus bring-up restarts", 0));
+        }
         if self.arm.state().is_some_and(|s| s.mode == ArmMode::Fault) {
             self.arm.request(Message::ResetFault);
         }

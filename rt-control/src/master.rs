@@ -286,6 +286,22 @@ impl Master {
         })
     }
 
+    /// Starts bring-up again from NMT reset communication (after a reset
+    /// with a node that rebooted or left Operational: its PDO mapping and
+    /// mode must be written again).
+    pub fn restart(&mut self) {
+        for n in &mut self.nodes {
+            n.booted = false;
+            n.configured = false;
+            n.step = 0;
+            n.hb_lost = false;
+            n.nmt = None;
+            n.sdo = SdoClient::new(n.node, self.cfg.sdo_timeout_ns, self.cfg.sdo_retries);
+        }
+        self.phase = BusPhase::WaitBoot;
+        self.started = false;
+    }
+
     /// Clears heartbeat-lost flags of nodes that are back (after a reset).
     pub fn rearm(&mut self, now: u64) {
         for n in &mut self.nodes {

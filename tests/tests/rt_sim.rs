@@ -357,6 +357,46 @@ fn rt_heartbeat_loss_stops_safely() {
 }
 
 #[test]
+fn rt_rebooted_node_is_reconfigured_after_reset() {
+    // Node 1 drops off the bus, comes back (rebooted, unconfigured); the
+    // reset runs the bring-up again and the mission completes.
+    let r = run_pair(
+        &[
+            "--fault-at",
+            "1.5:heartbeat-loss 1",
+            "--fault-at",
+            "2.5:heartbeat-restore 1",
+        ],
+        &[
+            "--goal",
+            "3.0,0,0",
+            "--max-seconds",
+            "30",
+            "--reset-at",
+            "3.0",
+        ],
+        true,
+    );
+    common_checks(&r);
+    let fl = faults(&r.rt);
+    assert!(fl.iter().any(|k| k == "heartbeat-lost"), "{fl:?}");
+    assert!(
+        r.rt_stderr.contains("reset: bus bring-up restarts"),
+        "{}",
+        r.rt_stderr
+    );
+    assert_eq!(r.rt["phase"], "done", "{}", r.rt_stderr);
+    assert!(r.rt["faults_latched"].as_array().unwrap().is_empty());
+    let p = &r.sim["truth"]["base_pose"];
+    assert!((f(&p[0]) - 3.0).abs() < 0.02, "{p}");
+    let node1 = &r.sim["drives"][0];
+    assert!(
+        f(&node1["stats"]["sdo_requests"]) >= 54.0,
+        "configured twice: {node1}"
+    );
+}
+
+#[test]
 fn rt_serial_unplug_stops_safely() {
     let r = fault_case("serial-unplug", "serial-timeout");
     assert_eq!(r.sim["arm"]["unplugged"], true);
