@@ -208,10 +208,13 @@ pub enum Phase {
 }
 
 #[derive(Debug, Clone, Copy)]
+/// The arm move in progress; `t` is its own clock (s), advanced by at most
+/// two periods per cycle so that a late cycle slows the path down instead
+/// of jumping along it.
 enum ArmMotion {
     Hold,
-    Joint { mv: JointMove, t0: u64 },
-    Line { line: CartesianLine, t0: u64 },
+    Joint { mv: JointMove, t: f64 },
+    Line { line: CartesianLine, t: f64 },
 }
 
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
@@ -311,6 +314,8 @@ pub struct Controller {
     scripted: HVec<(u64, Command), 8>,
     next_scripted: usize,
     t0: Option<u64>,
+    prev_now: Option<u64>,
+    cycle_dt: f64,
 }
 
 /// Why a controller could not be built from the configuration.
@@ -470,6 +475,8 @@ impl Controller {
             },
             next_scripted: 0,
             t0: None,
+            prev_now: None,
+            cycle_dt: d.dt,
         })
     }
 
@@ -537,6 +544,11 @@ impl Controller {
         self.cycles = cycle + 1;
         let mut reset = false;
         let t0 = *self.t0.get_or_insert(now);
+        // Time since the last cycle for path clocks, bounded to two periods.
+        self.cycle_dt = self.prev_now.map_or(self.d.dt, |p| {
+            (now.saturating_sub(p) as f64 * 1e-9).clamp(1e-6, 2.0 * self.d.dt)
+        });
+        self.prev_now = Some(now);
         let mut scripted: HVec<Command, 8> = HVec::new();
         while let Some((t, c)) = self.scripted.get(self.next_scripted) {
             if now.saturating_sub(t0) < *t {
@@ -925,7 +937,7 @@ impl Controller {
                 Step::ArmJoints(q) => {
                     match JointMove::try_new(&self.q_cmd, &q, self.arm_model.limits()) {
                         Some(mv) if self.arm_model.limits().contains(&q) => {
-                            self.motion = ArmMotion::Joint { mv, t0: now }
+                            self.motion = ArmMotion::Joint { mv, t: 0.0 }
                         }
                         _ => {
                             self.report
@@ -948,7 +960,7 @@ impl Controller {
                         self.d.cart_w,
                     ) {
                         Some(line) => {
-                            self.motion = ArmMotion::Line { line, t0: now };
+                            self.motion = ArmMotion::Line { line, t: 0.0 };
                             self.metrics.arm_line_max_deviation_m = 0.0;
                         }
                         None => {
@@ -974,7 +986,7 @@ impl Controller {
                 (tw, done)
             }
             Step::Wait(s) => (Twist2::default(), t >= s),
-            Step::ArmJoints(_) | Step::ArmLine(_) => (Twist2::default(), self.arm_motion_done(now)),
+            Step::ArmJoints(_) | Step::ArmLine(_) => (Twist2::default(), self.arm_motion_done()),
         };
         if done {
             self.report.event(Event::StepDone(self.step_idx as u8));
@@ -993,13 +1005,12 @@ impl Controller {
         }
     }
 
-    fn arm_motion_done(&mut self, now: u64) -> bool {
-        let (t0, duration) = match self.motion {
+    fn arm_motion_done(&mut self) -> bool {
+        let (t, duration) = match self.motion {
             ArmMotion::Hold => return true,
-            ArmMotion::Joint { mv, t0 } => (t0, mv.duration()),
-            ArmMotion::Line { line, t0 } => (t0, line.duration()),
+            ArmMotion::Joint { mv, t } => (t, mv.duration()),
+            ArmMotion::Line { line, t } => (t, line.duration()),
         };
-        let t = (now - t0) as f64 * 1e-9;
         if t < duration {
             return false;
         }
@@ -1023,21 +1034,24 @@ impl Controller {
     }
 
     /// Advances the arm set-point for this cycle.
-    fn arm_setpoint(&mut self, now: u64, cycle: u64) {
-        let dt = self.d.dt;
-        let next = match self.motion {
+    fn arm_setpoint(&mut self, cycle: u64) {
+        let dt = self.cycle_dt;
+        let next = match &mut self.motion {
             ArmMotion::Hold => {
                 self.v_cmd = [0.0; DOF];
                 return;
             }
-            ArmMotion::Joint { mv, t0 } => {
-                let (q, v) = mv.sample((now - t0) as f64 * 1e-9);
+            ArmMotion::Joint { mv, t } => {
+                *t += dt;
+                let (q, v) = mv.sample(*t);
                 self.q_cmd = q;
                 self.v_cmd = v;
                 return;
             }
-            ArmMotion::Line { line, t0 } => {
-                let pose = line.sample((now - t0) as f64 * 1e-9);
+            ArmMotion::Line { line, t } => {
+                *t += dt;
+                let line = *line;
+                let pose = line.sample(*t);
                 if let Some(q) = self.q_meas {
                     let p = self.arm_model.base_from_flange(&q).translation.vector;
                     let dev = line.distance_to_path(&p);
@@ -1149,7 +1163,7 @@ impl Controller {
             && matches!(self.phase, Phase::Running | Phase::Done)
             && !self.report.any_fault();
         let target = if stream {
-            self.arm_setpoint(now, cycle);
+            self.arm_setpoint(cycle);
             let mut t = JointTarget::default();
             let mut ok = true;
             for i in 0..DOF {

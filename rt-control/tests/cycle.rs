@@ -202,7 +202,7 @@ struct Outcome {
 
 /// Runs `cycles` cycles; `late_at` adds a 300 ms gap before that cycle;
 /// `drop_from` stops node 1's feedback from that cycle on.
-fn run(cycles: u64, late_at: Option<u64>, drop_from: Option<u64>) -> Outcome {
+fn run(cycles: u64, late: Option<(u64, u64)>, drop_from: Option<u64>) -> Outcome {
     let cfg = RobotConfig::from_yaml_str(RobotConfig::EXAMPLE_YAML, "example").unwrap();
     let mut opts = RunOptions {
         initial_pose: Pose2::default(),
@@ -226,10 +226,12 @@ fn run(cycles: u64, late_at: Option<u64>, drop_from: Option<u64>) -> Outcome {
     let mut allocations = 0;
     let mut now = 0u64;
     for cycle in 0..cycles {
-        let mut late = 0;
-        if late_at == Some(cycle) {
-            now += 300_000_000;
-            late = 300_000_000;
+        let mut late_ns = 0;
+        if let Some((at, by)) = late
+            && at == cycle
+        {
+            now += by;
+            late_ns = by;
         }
         if drop_from == Some(cycle) {
             peer.drop_tpdo_node1 = true;
@@ -238,7 +240,7 @@ fn run(cycles: u64, late_at: Option<u64>, drop_from: Option<u64>) -> Outcome {
         let inp = CycleInput {
             cycle,
             now_ns: now,
-            late_ns: late,
+            late_ns,
             can: &can_rx,
             arm: &arm_rx,
             arm_error: false,
@@ -298,7 +300,7 @@ fn full_mission_allocates_nothing_and_is_deterministic() {
 
 #[test]
 fn late_cycle_triggers_a_controlled_stop_without_allocating() {
-    let r = run(1500, Some(800), None);
+    let r = run(1500, Some((800, 300_000_000)), None);
     assert_eq!(r.allocations, 0);
     let f: Vec<_> = r
         .controller
@@ -310,6 +312,27 @@ fn late_cycle_triggers_a_controlled_stop_without_allocating() {
     assert!(f.contains(&Fault::LateCycle), "{f:?}");
     assert_eq!(r.controller.phase(), Phase::Stopped);
     assert!(r.controller.metrics().late_cycles >= 1);
+}
+
+#[test]
+fn a_tolerable_late_cycle_slows_the_path_instead_of_jumping() {
+    // 40 ms late while the arm line runs (the line starts after the base
+    // goal): below the late-cycle stop limit, so the mission must finish
+    // without an IK jump or tracking fault.
+    let base = run(4000, None, None);
+    let probe = run(2600, None, None);
+    assert_eq!(probe.controller.steps_done(), 1, "the line is running at cycle 2600");
+    assert_eq!(probe.controller.metrics().arm_lines_done, 0);
+    let r = run(4000, Some((2600, 40_000_000)), None);
+    assert_eq!(r.allocations, 0);
+    assert!(
+        r.controller.report().history().is_empty(),
+        "{:?}",
+        r.controller.report().history()
+    );
+    assert_eq!(r.controller.metrics().arm_lines_done, 1);
+    assert!(r.controller.metrics().late_cycles >= 1);
+    assert_ne!(base.hashes, r.hashes);
 }
 
 #[test]
