@@ -38,9 +38,11 @@
 //! slide along its axis and the roll about it), a sphere three rotations.
 //! With `degeneracy_ratio` > 0 such directions (eigenvalue below that ratio
 //! of the largest) are reported with their physical reading, and when
-//! `constrain_degenerate` is set the update is confined to the well
-//! constrained subspace, so that the estimate keeps its initial value along
-//! the weak directions instead of sliding to an arbitrary one. The matrix
+//! `constrain_degenerate` is set the update is confined to the subspace
+//! above `freeze_ratio`, so that the estimate keeps its initial value along
+//! directions the surfaces do not constrain at all instead of sliding to an
+//! arbitrary one; weak but real constraints (a gentle curvature) are still
+//! solved, and reported. The matrix
 //! is computed from target normals in both modes (point-to-point residuals
 //! constrain every direction numerically and would hide the problem).
 //!
@@ -119,9 +121,13 @@ pub struct IcpConfig {
     pub translation_tolerance: f64,
     /// Or when the RMSE changes relatively by less than this.
     pub relative_rmse_tolerance: f64,
-    /// Eigenvalue ratio below which a direction is weak (0 disables).
+    /// Eigenvalue ratio below which a direction is reported weak (0
+    /// disables the report).
     pub degeneracy_ratio: f64,
-    /// Keep the estimate fixed along weak directions.
+    /// Eigenvalue ratio below which a direction is held at its starting
+    /// value (the surfaces do not constrain it at all).
+    pub freeze_ratio: f64,
+    /// Hold the estimate along directions below `freeze_ratio`.
     pub constrain_degenerate: bool,
 }
 
@@ -138,14 +144,25 @@ impl Default for IcpConfig {
             translation_tolerance: 1e-7,
             relative_rmse_tolerance: 1e-7,
             degeneracy_ratio: DEFAULT_DEGENERACY_RATIO,
+            freeze_ratio: DEFAULT_FREEZE_RATIO,
             constrain_degenerate: true,
         }
     }
 }
 
-/// Default eigenvalue ratio for weak directions (calibrated: see the
-/// low-feature study in `docs/registration.md`).
-pub const DEFAULT_DEGENERACY_RATIO: f64 = 0.02;
+/// Default eigenvalue ratio for weak directions. Measured smallest ratios:
+/// Stanford bunny pairs 0.04–0.11, correct pairs of the 5 m blade
+/// 0.015–0.1, a gently wavy sheet 0.012; a 4 m barrel section below 5e-5
+/// (its slide and roll); a plane with a few degrees of normal noise about
+/// 1e-3. 0.005 sits a factor three below the weakest well-constrained case
+/// and two orders above the barrel.
+pub const DEFAULT_DEGENERACY_RATIO: f64 = 0.005;
+
+/// Default eigenvalue ratio below which ICP holds a direction at its
+/// starting value: the barrel's slide and roll (about 1e-5) are held, its
+/// weak twist about the surface normal (about 2e-3, constrained by the
+/// gentle curvature) is still solved, and reported.
+pub const DEFAULT_FREEZE_RATIO: f64 = 0.001;
 
 /// The target of ICP: an index over its points and, for point-to-plane and
 /// for the degeneracy test, its unit normals.
@@ -201,6 +218,11 @@ pub struct WeakDirection {
     pub axis_point: [f64; 3],
     /// For a screw, the slide along the axis per radian.
     pub pitch: f64,
+    /// The unit eigenvector itself, `[ω L, t]`: a rotation `ω` about the
+    /// source centroid (scaled by the length scale `L`) and a translation.
+    pub twist: [f64; 6],
+    /// Whether ICP held the estimate along it (below the freeze ratio).
+    pub held: bool,
 }
 
 /// The reading of a weak direction.
@@ -593,8 +615,8 @@ pub fn icp(
         #[allow(clippy::cast_precision_loss)]
         let rmse = (pass.sse / pass.pairs as f64).sqrt();
         // The update as a scaled twist ξ = [ω L, t] about `center`.
-        let weak_mask = if want_h && config.constrain_degenerate && config.degeneracy_ratio > 0.0 {
-            Some(eigen_split(&pass.matrix(), config.degeneracy_ratio))
+        let weak_mask = if want_h && config.constrain_degenerate && config.freeze_ratio > 0.0 {
+            Some(eigen_split(&pass.matrix(), config.freeze_ratio))
         } else {
             None
         };
@@ -675,8 +697,14 @@ pub fn icp(
     } else {
         0.0
     };
-    let degeneracy = (has_normals && pass.plane_pairs >= MIN_PAIRS)
-        .then(|| analyse(&pass, center, length, config.degeneracy_ratio));
+    let degeneracy = (has_normals && pass.plane_pairs >= MIN_PAIRS).then(|| {
+        let freeze = if config.constrain_degenerate {
+            config.freeze_ratio
+        } else {
+            0.0
+        };
+        analyse(&pass, center, length, config.degeneracy_ratio, freeze)
+    });
     let normal_matrix = (has_normals && pass.plane_pairs >= MIN_PAIRS).then(|| {
         // Undo the 1/L scaling of the rotation columns.
         let h = pass.matrix();
@@ -777,7 +805,7 @@ fn twist_about(step: &Rigid, c: [f64; 3], length: f64) -> Vector6<f64> {
     )
 }
 
-fn analyse(pass: &Pass, center: [f64; 3], length: f64, ratio: f64) -> Degeneracy {
+fn analyse(pass: &Pass, center: [f64; 3], length: f64, ratio: f64, freeze: f64) -> Degeneracy {
     #[allow(clippy::cast_precision_loss)]
     let h = pass.matrix() / pass.plane_pairs.max(1) as f64;
     let eig = SymmetricEigen::new(h);
@@ -835,6 +863,8 @@ fn analyse(pass: &Pass, center: [f64; 3], length: f64, ratio: f64) -> Degeneracy
                 rotation_share: share,
                 axis_point,
                 pitch,
+                twist: std::array::from_fn(|k| v[k]),
+                held: freeze > 0.0 && relative[rank] < freeze,
             });
         }
     }

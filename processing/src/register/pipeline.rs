@@ -17,7 +17,8 @@
 //! A result is `failed` (never a silent identity) when the coarse stage finds
 //! no consensus, ICP finds no overlap, or the final fitness is below
 //! `min_fitness`; it is `degenerate` when ICP's normal matrix has weak
-//! directions, which are then reported and held at their coarse value.
+//! directions, which are then reported (and, where the surfaces do not
+//! constrain them at all, held at their coarse value).
 //! Input that cannot be registered at all (empty, a single point,
 //! collinear, non-finite) is an error.
 //!
@@ -165,8 +166,11 @@ pub struct RegisterConfig {
     pub source_viewpoint: Option<[f64; 3]>,
     /// Where the target was scanned from (target frame).
     pub target_viewpoint: Option<[f64; 3]>,
-    /// Weak-direction eigenvalue ratio (0 disables the test).
+    /// Weak-direction eigenvalue ratio (0 disables the report).
     pub degeneracy_ratio: f64,
+    /// Directions below this eigenvalue ratio are held at the coarse (or
+    /// initial) value by ICP.
+    pub freeze_ratio: f64,
     /// Seed for RANSAC.
     pub seed: u64,
 }
@@ -193,6 +197,7 @@ impl Default for RegisterConfig {
             source_viewpoint: None,
             target_viewpoint: None,
             degeneracy_ratio: icp::DEFAULT_DEGENERACY_RATIO,
+            freeze_ratio: icp::DEFAULT_FREEZE_RATIO,
             seed: 0x5eed,
         }
     }
@@ -869,6 +874,7 @@ pub fn register_prepared(
         max_distance: if config.initial.is_some() { 4.0 } else { 2.0 } * voxel_size,
         min_distance: voxel_size,
         degeneracy_ratio: config.degeneracy_ratio,
+        freeze_ratio: config.freeze_ratio,
         ..IcpConfig::default()
     };
     let coarse_target = IcpTarget {
@@ -906,6 +912,7 @@ pub fn register_prepared(
             max_distance: (3.0 * stage1.inlier_rmse).clamp(floor, (2.0 * voxel_size).max(floor)),
             min_distance: floor,
             degeneracy_ratio: config.degeneracy_ratio,
+            freeze_ratio: config.freeze_ratio,
             ..IcpConfig::default()
         };
         let fine_target = IcpTarget {

@@ -1,0 +1,118 @@
+//! Multi-view registration of all ten Stanford bunny scans, each moved by a
+//! seeded random rigid transform, against the published poses; and the
+//! `register-multi` command line.
+
+#[cfg(test)]
+mod tests {
+    use std::process::Command;
+
+    use mobiscan_processing::cloud::PointCloud;
+    use mobiscan_processing::io::{ReadOptions, read_cloud};
+    use mobiscan_processing::register::eval::{
+        PoseError, about_center, centroid, parse_bun_conf, random_rigid, transformed,
+    };
+    use mobiscan_processing::register::multi::{MultiConfig, register_multi};
+    use mobiscan_processing::register::transform::{Rigid, parse_matrix};
+    use mobiscan_shared::data::DataDir;
+
+    const VIEWS: [&str; 10] = [
+        "bun000", "bun045", "bun090", "bun180", "bun270", "bun315", "chin", "ear_back", "top2",
+        "top3",
+    ];
+
+    #[test]
+    fn all_ten_scans_recover_every_published_pose() {
+        let Some(conf) = DataDir::locate().require("stanford_bunny_scans/bun.conf") else {
+            return;
+        };
+        let dir = conf.parent().unwrap();
+        let poses = parse_bun_conf(&std::fs::read_to_string(&conf).unwrap()).unwrap();
+        let world_from = |name: &str| {
+            let file = format!("{name}.ply");
+            poses.iter().find(|(f, _)| *f == file).unwrap().1
+        };
+        let mut views: Vec<PointCloud> = Vec::new();
+        let mut truths: Vec<Rigid> = Vec::new();
+        for (k, name) in VIEWS.iter().enumerate() {
+            let cloud = read_cloud(dir.join(format!("{name}.ply")), &ReadOptions::default())
+                .unwrap()
+                .cloud;
+            // Every view but the reference is moved arbitrarily.
+            let moved_by = if k == 0 {
+                Rigid::identity()
+            } else {
+                about_center(&random_rigid(k as u64 * 31 + 5, 0.3), centroid(&cloud))
+            };
+            views.push(transformed(&cloud, &moved_by));
+            truths.push(world_from(name) * moved_by.inverse());
+        }
+        let result = register_multi(&views, &MultiConfig::default()).unwrap();
+        let reference = truths[0];
+        let mut lines = Vec::new();
+        let mut bad = Vec::new();
+        for (k, name) in VIEWS.iter().enumerate() {
+            let want = reference.inverse() * truths[k];
+            let got = result.world_from_view[k].unwrap_or_else(|| panic!("{name} was not placed"));
+            let e = PoseError::between(&got, &want, centroid(&views[k]));
+            lines.push(format!(
+                "{name}: {:.3}° {:.3} mm",
+                e.rotation_deg,
+                e.displacement * 1e3
+            ));
+            if !e.within(0.5, 0.001) {
+                bad.push(name);
+            }
+        }
+        eprintln!("{}", lines.join("\n"));
+        assert!(
+            bad.is_empty(),
+            "outside 0.5° / 1 mm: {bad:?}\n{}",
+            lines.join("\n")
+        );
+        assert!(result.edges.iter().filter(|e| e.used).count() >= 9);
+    }
+
+    #[test]
+    fn command_line_writes_poses_and_the_merged_cloud() {
+        let Some(conf) = DataDir::locate().require("stanford_bunny_scans/bun.conf") else {
+            return;
+        };
+        let dir = conf.parent().unwrap();
+        let out = tempfile::tempdir().unwrap();
+        let names = ["bun000", "bun045", "bun315"];
+        let status = Command::new(env!("CARGO_BIN_EXE_processing"))
+            .arg("register-multi")
+            .args(names.iter().map(|n| dir.join(format!("{n}.ply"))))
+            .arg("--out")
+            .arg(out.path())
+            .arg("--json")
+            .output()
+            .unwrap();
+        assert!(
+            status.status.success(),
+            "{}",
+            String::from_utf8_lossy(&status.stderr)
+        );
+        let json: serde_json::Value = serde_json::from_slice(&status.stdout).unwrap();
+        assert_eq!(json["views"].as_array().unwrap().len(), 3);
+        let poses = parse_bun_conf(&std::fs::read_to_string(&conf).unwrap()).unwrap();
+        let world_from = |name: &str| {
+            let file = format!("{name}.ply");
+            poses.iter().find(|(f, _)| *f == file).unwrap().1
+        };
+        for (k, name) in names.iter().enumerate() {
+            let file = out.path().join(format!("{k:02}_{name}.txt"));
+            let pose = parse_matrix(&std::fs::read_to_string(&file).unwrap()).unwrap();
+            let cloud = read_cloud(dir.join(format!("{name}.ply")), &ReadOptions::default())
+                .unwrap()
+                .cloud;
+            let e = PoseError::between(&pose, &world_from(name), centroid(&cloud));
+            assert!(e.within(0.5, 0.001), "{name}: {e:?}");
+        }
+        let merged = read_cloud(out.path().join("merged.ply"), &ReadOptions::default())
+            .unwrap()
+            .cloud;
+        assert!(merged.len() > 100_000);
+        assert!(out.path().join("poses.json").exists());
+    }
+}
