@@ -652,8 +652,28 @@ fn rt_config_errors_name_the_key() {
 
 #[test]
 fn rt_free_running_against_realtime_sim() {
-    // Real clocks on both sides (generous: only the outcome is checked).
-    let r = run_pair(&[], &["--goal", "0.5,0,0", "--max-seconds", "12"], false);
+    // Real clocks on both sides. Timeouts are made generous (this machine
+    // may stall a process for 100 ms and more); only the outcome is checked.
+    let text = std::fs::read_to_string(config())
+        .unwrap()
+        .replace("late_cycle_stop_ms: 250.0", "late_cycle_stop_ms: 2000.0")
+        .replace(
+            "max_extrapolation_cycles: 25",
+            "max_extrapolation_cycles: 500",
+        )
+        .replace("heartbeat_timeout_ms: 200", "heartbeat_timeout_ms: 2000")
+        .replace("sdo_timeout_ms: 50", "sdo_timeout_ms: 500")
+        .replace("timeout_ms: 40 ", "timeout_ms: 1000 ")
+        .replace("timeout_ms: 300", "timeout_ms: 2000");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("generous.yaml");
+    std::fs::write(&cfg, text).unwrap();
+    let r = run_pair_with(
+        &cfg,
+        &[],
+        &["--goal", "0.5,0,0", "--max-seconds", "12"],
+        false,
+    );
     assert_eq!(r.rt["bus_phase"], "operational", "{}", r.rt_stderr);
     assert_eq!(r.rt["timing"]["cycle_allocations"], 0);
     assert_eq!(r.sim["drives_ever_enabled"], 2, "{}", r.sim);
