@@ -519,16 +519,34 @@ mod tests {
     #[test]
     fn documented_vectors() {
         assert_eq!(
-            wire(&Frame { seq: 7, ack: 3, msg: Message::Enable }),
+            wire(&Frame {
+                seq: 7,
+                ack: 3,
+                msg: Message::Enable
+            }),
             vec![0x06, 0x02, 0x07, 0x03, 0x0B, 0x08, 0x00]
         );
         assert_eq!(
-            wire(&Frame { seq: 0, ack: 0, msg: Message::Hello }),
+            wire(&Frame {
+                seq: 0,
+                ack: 0,
+                msg: Message::Hello
+            }),
             vec![0x02, 0x01, 0x01, 0x03, 0xFB, 0xAC, 0x00]
         );
-        let t = JointTarget { position_urad: [1_000_000, -500_000, 250_000, 0, 0, 0], velocity_urad_s: [0; 6] };
-        let w = wire(&Frame { seq: 0x2A, ack: 0x11, msg: Message::JointTarget(t) });
-        let mut expect = vec![0x07, 0x10, 0x2A, 0x11, 0x40, 0x42, 0x0F, 0x08, 0xE0, 0x5E, 0xF8, 0xFF, 0x90, 0xD0, 0x03];
+        let t = JointTarget {
+            position_urad: [1_000_000, -500_000, 250_000, 0, 0, 0],
+            velocity_urad_s: [0; 6],
+        };
+        let w = wire(&Frame {
+            seq: 0x2A,
+            ack: 0x11,
+            msg: Message::JointTarget(t),
+        });
+        let mut expect = vec![
+            0x07, 0x10, 0x2A, 0x11, 0x40, 0x42, 0x0F, 0x08, 0xE0, 0x5E, 0xF8, 0xFF, 0x90, 0xD0,
+            0x03,
+        ];
         expect.extend(std::iter::repeat_n(0x01, 36));
         expect.extend([0x03, 0x93, 0xD9, 0x00]);
         assert_eq!(w, expect);
