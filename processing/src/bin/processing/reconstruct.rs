@@ -21,10 +21,10 @@ pub(crate) struct ReconstructArgs {
     #[arg(long)]
     out: PathBuf,
     /// Voxel size, in the cloud's units (default: twice the surface spacing).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     voxel: Option<f64>,
     /// Truncation distance, in voxels.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true)]
     truncation: f64,
     /// Every point was seen from this scanner position (x,y,z in the cloud's
     /// frame): fuse along the rays instead of along normals.
