@@ -321,7 +321,11 @@ fn a_tolerable_late_cycle_slows_the_path_instead_of_jumping() {
     // without an IK jump or tracking fault.
     let base = run(4000, None, None);
     let probe = run(2600, None, None);
-    assert_eq!(probe.controller.steps_done(), 1, "the line is running at cycle 2600");
+    assert_eq!(
+        probe.controller.steps_done(),
+        1,
+        "the line is running at cycle 2600"
+    );
     assert_eq!(probe.controller.metrics().arm_lines_done, 0);
     let r = run(4000, Some((2600, 40_000_000)), None);
     assert_eq!(r.allocations, 0);
