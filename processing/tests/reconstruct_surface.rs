@@ -225,6 +225,9 @@ fn a_scanned_blade_comes_back_within_a_voxel() {
         "mean |d| {mean} vs voxel {}",
         stats.voxel
     );
+    // The scan's dust and stray returns leave small pieces that are dropped.
+    assert_eq!(stats.components, 1, "{stats:?}");
+    assert!(stats.components_dropped > 0, "{stats:?}");
     // The mesh covers the blade: its area is within 10 % of the true area.
     assert!(
         (stats.area / truth.area() - 1.0).abs() < 0.1,
