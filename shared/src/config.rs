@@ -24,12 +24,12 @@ use crate::mobile::BaseKinematics;
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The file could not be read.
-    #[error("{file}: {source}")]
+    #[error("{file}: {cause}")]
     Io {
         /// File name.
         file: String,
-        /// The I/O error.
-        source: std::io::Error,
+        /// The I/O error (shown in the message, not chained).
+        cause: std::io::Error,
     },
     /// YAML syntax, a wrong type, a missing or unknown key.
     #[error("{file}: key `{key}`: {message}")]
@@ -462,9 +462,9 @@ impl RobotConfig {
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Io {
             file: file.clone(),
-            source,
+            cause,
         })?;
         Self::from_yaml_str(&text, &file)
     }

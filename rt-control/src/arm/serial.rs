@@ -23,12 +23,12 @@ pub struct SerialLinkBuilder {
 
 /// Why the port did not open.
 #[derive(Debug, thiserror::Error)]
-#[error("cannot open serial port {path}: {source}")]
+#[error("cannot open serial port {path}: {cause}")]
 pub struct OpenError {
     /// Device path.
     pub path: String,
-    /// Cause.
-    pub source: serialport::Error,
+    /// Cause (shown in the message, not chained).
+    pub cause: serialport::Error,
 }
 
 impl SerialLinkBuilder {
@@ -44,9 +44,9 @@ impl SerialLinkBuilder {
             .stop_bits(serialport::StopBits::One)
             .flow_control(serialport::FlowControl::None)
             .open_native()
-            .map_err(|source| OpenError {
+            .map_err(|cause| OpenError {
                 path: self.path.clone(),
-                source,
+                cause,
             })?;
         Ok(SerialLink { port })
     }

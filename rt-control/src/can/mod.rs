@@ -50,22 +50,22 @@ pub enum RecvError {
 #[derive(Debug, thiserror::Error)]
 pub enum OpenError {
     /// Socket creation/bind failed.
-    #[error("cannot open CAN backend {what}: {source}")]
+    #[error("cannot open CAN backend {what}: {cause}")]
     Io {
         /// What was being opened.
         what: String,
-        /// The OS error.
-        source: std::io::Error,
+        /// The OS error (shown in the message, not chained).
+        cause: std::io::Error,
     },
     /// A replay log line that does not parse.
-    #[error("{file}:{line}: {source}")]
+    #[error("{file}:{line}: {cause}")]
     Log {
         /// Log file.
         file: String,
         /// 1-based line.
         line: usize,
         /// What is wrong.
-        source: FrameError,
+        cause: FrameError,
     },
 }
 

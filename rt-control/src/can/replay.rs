@@ -52,9 +52,9 @@ impl ReplayBusBuilder {
             (Some(t), _) => t,
             (None, Some(p)) => {
                 let name = p.display().to_string();
-                let text = std::fs::read_to_string(&p).map_err(|source| OpenError::Io {
+                let text = std::fs::read_to_string(&p).map_err(|cause| OpenError::Io {
                     what: name.clone(),
-                    source,
+                    cause,
                 })?;
                 (text, name)
             }
@@ -66,12 +66,11 @@ impl ReplayBusBuilder {
             if line.is_empty() || line.starts_with('#') {
                 continue;
             }
-            let (t_us, f) =
-                CanFrame::parse_candump_line(line).map_err(|source| OpenError::Log {
-                    file: name.clone(),
-                    line: i + 1,
-                    source,
-                })?;
+            let (t_us, f) = CanFrame::parse_candump_line(line).map_err(|cause| OpenError::Log {
+                file: name.clone(),
+                line: i + 1,
+                cause,
+            })?;
             if !is_master_tx(&f) {
                 frames.push((t_us, f));
             }

@@ -39,9 +39,9 @@ impl SimBusBuilder {
     /// # Errors
     /// [`OpenError::Io`].
     pub fn create(self) -> Result<SimBus, OpenError> {
-        let io = |source| OpenError::Io {
+        let io = |cause| OpenError::Io {
             what: format!("sim bus {}", self.local.display()),
-            source,
+            cause,
         };
         if self.local.exists() {
             std::fs::remove_file(&self.local).map_err(io)?;

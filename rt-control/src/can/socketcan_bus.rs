@@ -25,9 +25,9 @@ impl SocketCanBusBuilder {
     /// # Errors
     /// [`OpenError::Io`] (e.g. no such interface, AF_CAN unsupported).
     pub fn create(self) -> Result<SocketCanBus, OpenError> {
-        let io = |source| OpenError::Io {
+        let io = |cause| OpenError::Io {
             what: format!("socketcan {}", self.iface),
-            source,
+            cause,
         };
         let sock = socketcan::CanSocket::open(&self.iface).map_err(io)?;
         sock.set_nonblocking(true).map_err(io)?;
