@@ -14,7 +14,7 @@ registration itself is timed. Task kinds:
   radius 2v, 30), FPFH (hybrid radius 5v, 100), RANSAC on feature matches
   with the mutual filter, edge-length (0.9) and distance checkers, then
   point-to-plane ICP on the downsampled clouds and on the fine clouds.
-  Keys: source, target, fine_source, voxel, ransac_distance,
+  Keys: source, target, fine_source, fine_target (optional), voxel, ransac_distance,
   ransac_iterations, confidence, coarse_icp_distance, fine_icp_distance,
   spacing, seed.
 - "small_gicp": small_gicp's align() on preprocessed clouds (normals or
@@ -48,6 +48,8 @@ def run_open3d_global(task, threads):
     src, _ = load_points(task["source"])
     tgt, _ = load_points(task["target"])
     fine, _ = load_points(task["fine_source"])
+    # The fine target the Rust pipeline uses (thinned), when given.
+    fine_target = load_points(task["fine_target"])[0] if task.get("fine_target") else None
     v = task["voxel"]
     o3d.utility.random.seed(int(task.get("seed", 0)))
     t0 = time.perf_counter()
@@ -55,7 +57,7 @@ def run_open3d_global(task, threads):
     t_down = tgt.voxel_down_sample(v)
     for p in (s_down, t_down):
         p.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
-    t_full = o3d.geometry.PointCloud(tgt)
+    t_full = fine_target if fine_target is not None else o3d.geometry.PointCloud(tgt)
     t_full.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(20))
     t1 = time.perf_counter()
     fs = reg.compute_fpfh_feature(s_down, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * v, max_nn=100))
