@@ -63,7 +63,7 @@ pub type LidarBuf = HVec<u8, MAX_DATAGRAM>;
 pub enum Command {
     /// Clear latched faults if their causes are gone.
     Reset,
-    /// End the run.
+    /// End the run: controlled stop, drives off, then exit.
     Quit,
     /// A command that did not parse (counted).
     Invalid,
@@ -316,6 +316,7 @@ pub struct Controller {
     t0: Option<u64>,
     prev_now: Option<u64>,
     cycle_dt: f64,
+    quit_requested: bool,
 }
 
 /// Why a controller could not be built from the configuration.
@@ -477,6 +478,7 @@ impl Controller {
             t0: None,
             prev_now: None,
             cycle_dt: d.dt,
+            quit_requested: false,
         })
     }
 
@@ -560,7 +562,7 @@ impl Controller {
         for c in inp.commands.iter().chain(scripted.iter()) {
             match c {
                 Command::Reset => reset = true,
-                Command::Quit => self.finished = true,
+                Command::Quit => self.quit_requested = true,
                 Command::Invalid => self.report.bad_input(BadInput::BadCommand, 0),
             }
         }
@@ -627,8 +629,13 @@ impl Controller {
         if reset {
             self.try_reset(now);
         }
-        if self.report.any_fault() && !self.stop.active {
-            self.begin_stop(cycle);
+        if (self.report.any_fault() || self.quit_requested) && !self.stop.active {
+            if self.master.operational() {
+                self.begin_stop(cycle);
+            } else if self.quit_requested {
+                // Nothing is powered: end at once.
+                self.finished = true;
+            }
         }
         let target = self.advance(now, cycle);
         // ---- write
@@ -883,6 +890,10 @@ impl Controller {
             }
             Phase::Stopped => {
                 self.done_cycles += 1;
+                // On quit, end once the drives have been sent "off" a few times.
+                if self.quit_requested && self.done_cycles > 5 {
+                    self.finished = true;
+                }
                 let scripted_pending = self.next_scripted < self.scripted.len();
                 if self.opts_exit && self.done_cycles > 50 && !scripted_pending {
                     self.finished = true;

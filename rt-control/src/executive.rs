@@ -38,7 +38,30 @@ use crate::trace::TraceWriter;
 use heapless::Vec as HVec;
 use std::net::UdpSocket;
 use std::os::unix::net::UnixDatagram;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::SyncSender;
+
+static TERMINATE: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_terminate(_sig: libc::c_int) {
+    TERMINATE.store(true, Ordering::Relaxed);
+}
+
+/// Installs SIGTERM/SIGINT handlers that turn into a [`Command::Quit`] at
+/// the next cycle (controlled stop, drives off, then the run ends).
+pub fn install_signal_handlers() {
+    // SAFETY: the handler only stores to an atomic (async-signal-safe).
+    unsafe {
+        libc::signal(
+            libc::SIGTERM,
+            on_terminate as *const () as libc::sighandler_t,
+        );
+        libc::signal(
+            libc::SIGINT,
+            on_terminate as *const () as libc::sighandler_t,
+        );
+    }
+}
 
 /// Executive settings.
 #[derive(Debug, Clone, Copy)]
@@ -258,6 +281,9 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                     }
                 }
                 cmds.clear();
+                if TERMINATE.swap(false, Ordering::Relaxed) {
+                    let _ = cmds.push(Command::Quit);
+                }
                 if let Some(sock) = &self.ctl {
                     let mut buf = [0u8; 64];
                     while !cmds.is_full() {

@@ -432,6 +432,7 @@ fn run(args: &RunArgs) -> Result<()> {
         tracing::warn!("{w}");
     }
     let (events, logger) = spawn_logger();
+    mobiscan_rt_control::executive::install_signal_handlers();
     let ecfg = ExecutiveConfig {
         period_ns,
         max_cycles,

@@ -607,6 +607,79 @@ fn rt_candump_log_replays_through_the_master() {
 }
 
 #[test]
+fn rt_sigterm_stops_the_robot_before_exiting() {
+    // Free-running, as under systemd: SIGTERM mid-motion must end in a
+    // controlled stop with the drives switched off, then exit 0.
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_udp_port().to_string();
+    let mut sim = Command::new(bin("sim"))
+        .args(["run", "--config"])
+        .arg(config())
+        .arg("--dir")
+        .arg(dir.path())
+        .args(["--lidar-port", &port])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while !dir.path().join("sim-ready").exists() {
+        assert!(t0.elapsed() < Duration::from_secs(20));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let rt = Command::new(bin("rt-control"))
+        .args(["run", "--config"])
+        .arg(config())
+        .arg("--sim-dir")
+        .arg(dir.path())
+        .args([
+            "--lidar-bind",
+            &format!("127.0.0.1:{port}"),
+            "--json",
+            "--no-rt",
+            "--goal",
+            "20,0,0",
+        ])
+        .args(["--max-seconds", "60"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until the base moves (the simulator's ground truth is only
+    // available at its exit, so poll rt-control's progress by time).
+    std::thread::sleep(Duration::from_secs(3));
+    let pid = rt.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let out = rt.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["phase"], "stopped", "{err}");
+    assert!(
+        v["metrics"]["stop_cycles"].as_u64().is_some(),
+        "a controlled stop ran: {err}"
+    );
+    assert!(v["faults_latched"].as_array().unwrap().is_empty() || v["phase"] == "stopped");
+    let _ = Command::new(bin("sim"))
+        .arg("ctl")
+        .arg(dir.path())
+        .arg("quit")
+        .status();
+    let sim_out = sim.wait_with_output().unwrap();
+    let s: Value = serde_json::from_slice(&sim_out.stdout).unwrap();
+    assert!(f(&s["truth"]["base_final_speed"]) < 1e-3, "{}", s["truth"]);
+    for d in s["drives"].as_array().unwrap() {
+        assert_ne!(d["state"], "OperationEnabled", "drive left enabled: {d}");
+    }
+}
+
+#[test]
 fn rt_config_errors_name_the_key() {
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(config()).unwrap();
