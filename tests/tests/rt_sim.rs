@@ -612,7 +612,7 @@ fn rt_sigterm_stops_the_robot_before_exiting() {
     // controlled stop with the drives switched off, then exit 0.
     let dir = tempfile::tempdir().unwrap();
     let port = free_udp_port().to_string();
-    let mut sim = Command::new(bin("sim"))
+    let sim = Command::new(bin("sim"))
         .args(["run", "--config"])
         .arg(config())
         .arg("--dir")
