@@ -2,6 +2,8 @@
 //! labelled synthetic scan of a part they were not calibrated on (the
 //! built-in turbine blade section), without losing surface.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use mobiscan_processing::denoise::auto::{AutoSorConfig, auto_parameters, score};
 use mobiscan_processing::denoise::{SorMode, SorParams, statistical_outlier_removal};
 use mobiscan_processing::mesh::shapes::{BladeSpec, turbine_blade};

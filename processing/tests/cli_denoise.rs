@@ -1,6 +1,8 @@
 //! `processing denoise` as a user runs it: JSON figures, kept indices, bad
 //! input, and agreement with PCL and Open3D where they are installed.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

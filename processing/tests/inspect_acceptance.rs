@@ -5,6 +5,8 @@
 //! noise within 10 %, coverage must match what the scanner could see, and a
 //! second random displacement must move no deviation by 1 µm.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use mobiscan_processing::cloud::PointCloud;
 use mobiscan_processing::inspect::distance::SignedDistance;
 use mobiscan_processing::inspect::{InspectConfig, Inspection, inspect};

@@ -3,6 +3,8 @@
 //! clear message, and `report.html` renders its pictures in a real browser
 //! (headless Chromium, where installed).
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

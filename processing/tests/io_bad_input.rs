@@ -1,6 +1,8 @@
 //! Bad input: a one-line error naming the file and the byte or line, no
 //! panic, no allocation for counts a file cannot hold.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use mobiscan_processing::io::{Position, ReadOptions, read_cloud, read_cloud_bytes};
 
 fn err(name: &str, bytes: &[u8]) -> String {

@@ -1,6 +1,8 @@
 //! Every real scan in the test data loads, and round-trips through every
 //! format and encoding mobiscan writes.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use mobiscan_processing::cloud::PointCloud;
 use mobiscan_processing::io::{Encoding, ReadOptions, WriteOptions, read_cloud, write_cloud};
 use mobiscan_shared::data::DataDir;

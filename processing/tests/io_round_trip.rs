@@ -1,5 +1,7 @@
 //! Property tests: whatever cloud is written reads back the same.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use mobiscan_processing::cloud::PointCloud;
 use mobiscan_processing::io::{Encoding, ReadOptions, WriteOptions, read_cloud, write_cloud};
 use proptest::prelude::*;

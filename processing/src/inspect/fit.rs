@@ -59,9 +59,9 @@ pub struct FitConfig {
 impl Default for FitConfig {
     fn default() -> Self {
         Self {
-            fine_points: 200_000,
-            coarse_points: 3_000,
-            coarse_iterations: 20,
+            fine_points: 60_000,
+            coarse_points: 1_500,
+            coarse_iterations: 12,
             max_iterations: 100,
             trim_sigmas: 3.0,
             tolerance: 1e-10,
@@ -172,7 +172,7 @@ pub fn best_fit(
             break;
         }
     }
-    let middle = subsample(points, config.coarse_points * 8);
+    let middle = subsample(points, config.coarse_points * 5);
     let mut finalists: Vec<(f64, Isometry)> = distinct
         .par_iter()
         .map(|start| {
@@ -229,6 +229,14 @@ pub fn best_fit(
     Ok(result)
 }
 
+/// A point-to-plane residual: the moved point, the normal at its closest
+/// point, and the signed distance along it.
+struct Residual {
+    moved: [f64; 3],
+    normal: [f64; 3],
+    value: f64,
+}
+
 struct Step {
     pose: Isometry,
     rms: f64,
@@ -244,7 +252,7 @@ fn icp_step(
     sdf: &SignedDistance,
     trim_sigmas: f64,
 ) -> Option<Step> {
-    let samples: Vec<([f64; 3], [f64; 3], [f64; 3], f64)> = points
+    let samples: Vec<Residual> = points
         .par_iter()
         .map(|p| {
             let moved = pose * nalgebra::Point3::new(p[0], p[1], p[2]);
@@ -254,10 +262,14 @@ fn icp_step(
             let r = (moved[0] - s.closest[0]) * n[0]
                 + (moved[1] - s.closest[1]) * n[1]
                 + (moved[2] - s.closest[2]) * n[2];
-            (moved, s.closest, n, r)
+            Residual {
+                moved,
+                normal: n,
+                value: r,
+            }
         })
         .collect();
-    let mut abs: Vec<f64> = samples.iter().map(|s| s.3.abs()).collect();
+    let mut abs: Vec<f64> = samples.iter().map(|s| s.value.abs()).collect();
     let mid = abs.len() / 2;
     let (_, median, _) = abs.select_nth_unstable_by(mid, f64::total_cmp);
     // |r| of a normal residual has median 0.6745 σ.
@@ -267,12 +279,17 @@ fn icp_step(
     let mut atb = Vector6::<f64>::zeros();
     let mut kept = 0usize;
     let mut sum_sq = 0.0;
-    for (moved, _, n, r) in &samples {
+    for Residual {
+        moved,
+        normal,
+        value: r,
+    } in &samples
+    {
         if r.abs() > cut {
             continue;
         }
         let p = Vector3::from(*moved);
-        let n = Vector3::from(*n);
+        let n = Vector3::from(*normal);
         let c = p.cross(&n);
         let row = Vector6::new(c.x, c.y, c.z, n.x, n.y, n.z);
         ata += row * row.transpose();

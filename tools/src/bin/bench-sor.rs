@@ -166,7 +166,7 @@ fn main() -> Result<()> {
 }
 
 fn human(n: usize) -> String {
-    if n >= 1_000_000 && n % 1_000_000 == 0 {
+    if n >= 1_000_000 && n.is_multiple_of(1_000_000) {
         format!("{}M", n / 1_000_000)
     } else {
         n.to_string()
@@ -361,7 +361,7 @@ fn print_table(rows: &[Value]) {
             r["std_ratio"],
             f(&r["mobiscan_seconds"], 3),
             f(&r["peer_seconds"], 3),
-            f(&r["speedup"], 1).replace('–', "–") + if r["speedup"].is_null() { "" } else { "×" },
+            f(&r["speedup"], 1) + if r["speedup"].is_null() { "" } else { "×" },
             r["identical"]
                 .as_bool()
                 .map_or("–", |b| if b { "yes" } else { "NO" }),
