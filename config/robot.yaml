@@ -86,3 +86,40 @@ safety:
   warning_time: 1.0
   warning_speed_scale: 0.3
   min_points: 2
+
+# Tracker, line scanner, mounting and hand-eye (docs/frames.md).
+# Poses are [x, y, z, roll, pitch, yaw] (m, rad).
+sensors:
+  tracker:
+    udp_bind: 127.0.0.1:7502  # tracker pose datagrams (MST1, ~1 kHz)
+    latency_ms: 2.0           # fixed transport latency (datasheet)
+    world_from_tracker: [3.0, -2.0, 2.5, 0.0, 0.0, 2.0]
+  scanner:
+    udp_bind: 127.0.0.1:7503  # profile datagrams (MSP1, ~300 Hz x ~4000 points)
+    latency_ms: 1.0           # exposure midpoint -> datagram, fixed part
+    max_pose_gap_ms: 5.0      # bracketing tracker samples further apart: pose lost
+    max_wait_ms: 40.0         # a frame waits this long for a later tracker sample
+    max_extrapolation_ms: 5.0 # then it is extrapolated (flagged, never fused)
+  base_from_arm: [0.2, 0.0, 0.5, 0.0, 0.0, 0.0]
+  flange_from_scanner: [0.0, 0.0, 0.05, 0.0, 0.0, 0.0]
+  marker_from_scanner: [0.0, 0.06, -0.03, 0.0, 0.0, 0.0]   # hand-eye (processing handeye)
+  clock_window_ms: 250.0      # device-clock min-filter window
+
+# Shared-memory hand-off (iceoryx2) and fusion in `processing serve`.
+pipeline:
+  publish: true
+  state_rate_hz: 50.0
+  voxel_m: 0.002
+  min_range_m: 0.05
+  max_range_m: 1.0
+  isolated_jump_m: 0.004      # a point this far from both profile neighbours is dust
+  workers: 2
+  queue_depth: 64
+  out_dir: fused
+
+# MCAP recording (`rt-control run --record LOG.mcap`).
+recording:
+  chunk_bytes: 4194304        # a crash loses at most the chunk in progress
+  flush_ms: 500               # ... and at most this much time
+  queue: 512                  # messages queued to the recorder thread before drops
+  compress: true              # zstd chunks

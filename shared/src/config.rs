@@ -79,6 +79,164 @@ pub struct RobotConfig {
     pub lidar: LidarConfig,
     /// Safety functions.
     pub safety: SafetyConfig,
+    /// Tracker, line scanner, mounting and hand-eye (optional section).
+    #[serde(default)]
+    pub sensors: SensorsConfig,
+    /// Shared-memory hand-off and fusion in processing (optional section).
+    #[serde(default)]
+    pub pipeline: PipelineConfig,
+    /// MCAP recording (optional section).
+    #[serde(default)]
+    pub recording: RecordingConfig,
+}
+
+/// A pose as `[x, y, z, roll, pitch, yaw]` (m, rad; fixed axes x, y, z).
+pub type PoseXyzRpy = [f64; 6];
+
+/// Tracker and line scanner.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorsConfig {
+    /// Optical tracker.
+    pub tracker: TrackerConfig,
+    /// Laser line scanner.
+    pub scanner: ScannerConfig,
+    /// Arm base on the mobile base (`base_from_arm`).
+    pub base_from_arm: PoseXyzRpy,
+    /// Scanner on the flange (`flange_from_scanner`, the simulator's mount).
+    pub flange_from_scanner: PoseXyzRpy,
+    /// Hand-eye: scanner in the tracker marker frame (`marker_from_scanner`).
+    pub marker_from_scanner: PoseXyzRpy,
+    /// Clock map min-filter window, ms.
+    pub clock_window_ms: f64,
+}
+
+impl Default for SensorsConfig {
+    fn default() -> Self {
+        Self {
+            tracker: TrackerConfig::default(),
+            scanner: ScannerConfig::default(),
+            base_from_arm: [0.2, 0.0, 0.5, 0.0, 0.0, 0.0],
+            flange_from_scanner: [0.0, 0.0, 0.05, 0.0, 0.0, 0.0],
+            marker_from_scanner: [0.0, 0.06, -0.03, 0.0, 0.0, 0.0],
+            clock_window_ms: 250.0,
+        }
+    }
+}
+
+/// Optical tracker.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackerConfig {
+    /// Receive tracker datagrams here (empty: no tracker).
+    pub udp_bind: String,
+    /// Fixed transport latency (datasheet), ms.
+    pub latency_ms: f64,
+    /// The tracker in the cell (`world_from_tracker`).
+    pub world_from_tracker: PoseXyzRpy,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            udp_bind: "127.0.0.1:7502".into(),
+            latency_ms: 2.0,
+            world_from_tracker: [3.0, -2.0, 2.5, 0.0, 0.0, 2.0],
+        }
+    }
+}
+
+/// Laser line scanner.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScannerConfig {
+    /// Receive profile datagrams here (empty: no scanner).
+    pub udp_bind: String,
+    /// Fixed latency from exposure midpoint to datagram (datasheet), ms.
+    pub latency_ms: f64,
+    /// Bracketing tracker samples further apart than this: pose lost, ms.
+    pub max_pose_gap_ms: f64,
+    /// How long a frame may wait for a tracker sample after its exposure, ms.
+    pub max_wait_ms: f64,
+    /// Extrapolation beyond the newest sample allowed (then flagged, never fused), ms.
+    pub max_extrapolation_ms: f64,
+}
+
+impl Default for ScannerConfig {
+    fn default() -> Self {
+        Self {
+            udp_bind: "127.0.0.1:7503".into(),
+            latency_ms: 1.0,
+            max_pose_gap_ms: 5.0,
+            max_wait_ms: 40.0,
+            max_extrapolation_ms: 5.0,
+        }
+    }
+}
+
+/// Shared-memory hand-off and the processing pipeline.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineConfig {
+    /// Publish frames, state and events over iceoryx2.
+    pub publish: bool,
+    /// Robot state publication rate, Hz.
+    pub state_rate_hz: f64,
+    /// Fusion voxel edge, m.
+    pub voxel_m: f64,
+    /// Points nearer than this to the scanner are dropped, m.
+    pub min_range_m: f64,
+    /// Points farther than this from the scanner are dropped, m.
+    pub max_range_m: f64,
+    /// A point farther than this from both profile neighbours is dust, m.
+    pub isolated_jump_m: f64,
+    /// Filter worker threads in processing.
+    pub workers: usize,
+    /// Queue depth between pipeline stages, frames.
+    pub queue_depth: usize,
+    /// Where `processing serve` writes the fused cloud.
+    pub out_dir: String,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            publish: true,
+            state_rate_hz: 50.0,
+            voxel_m: 0.002,
+            min_range_m: 0.05,
+            max_range_m: 1.0,
+            isolated_jump_m: 0.004,
+            workers: 2,
+            queue_depth: 64,
+            out_dir: "fused".into(),
+        }
+    }
+}
+
+/// MCAP recording (`rt-control run --record`).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordingConfig {
+    /// Chunk size, bytes (a crash loses at most the chunk in progress).
+    pub chunk_bytes: u64,
+    /// Close the chunk in progress at least this often, ms.
+    pub flush_ms: u64,
+    /// Messages queued to the recorder before drops are counted.
+    pub queue: usize,
+    /// zstd-compress chunks.
+    pub compress: bool,
+}
+
+impl Default for RecordingConfig {
+    fn default() -> Self {
+        Self {
+            chunk_bytes: 4 << 20,
+            flush_ms: 500,
+            queue: 512,
+            compress: true,
+        }
+    }
 }
 
 /// Cycle executive settings.
@@ -709,6 +867,71 @@ impl RobotConfig {
                 "must be in (0, 1]".into(),
             ));
         }
+        let se = &self.sensors;
+        for (key, addr) in [
+            ("sensors.tracker.udp_bind", &se.tracker.udp_bind),
+            ("sensors.scanner.udp_bind", &se.scanner.udp_bind),
+        ] {
+            if !addr.is_empty() && addr.parse::<std::net::SocketAddr>().is_err() {
+                return Err(bad(key, format!("not an address:port: {addr:?}")));
+            }
+        }
+        for (key, v) in [
+            ("sensors.base_from_arm", &se.base_from_arm),
+            ("sensors.flange_from_scanner", &se.flange_from_scanner),
+            ("sensors.marker_from_scanner", &se.marker_from_scanner),
+            (
+                "sensors.tracker.world_from_tracker",
+                &se.tracker.world_from_tracker,
+            ),
+        ] {
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(bad(key, "must be six finite numbers".into()));
+            }
+        }
+        non_negative("sensors.tracker.latency_ms", se.tracker.latency_ms)?;
+        non_negative("sensors.scanner.latency_ms", se.scanner.latency_ms)?;
+        positive(
+            "sensors.scanner.max_pose_gap_ms",
+            se.scanner.max_pose_gap_ms,
+        )?;
+        positive("sensors.scanner.max_wait_ms", se.scanner.max_wait_ms)?;
+        non_negative(
+            "sensors.scanner.max_extrapolation_ms",
+            se.scanner.max_extrapolation_ms,
+        )?;
+        positive("sensors.clock_window_ms", se.clock_window_ms)?;
+        let p = &self.pipeline;
+        positive("pipeline.state_rate_hz", p.state_rate_hz)?;
+        positive("pipeline.voxel_m", p.voxel_m)?;
+        non_negative("pipeline.min_range_m", p.min_range_m)?;
+        if !(p.max_range_m.is_finite() && p.max_range_m > p.min_range_m) {
+            return Err(bad(
+                "pipeline.max_range_m",
+                "must exceed pipeline.min_range_m".into(),
+            ));
+        }
+        positive("pipeline.isolated_jump_m", p.isolated_jump_m)?;
+        if !(1..=64).contains(&p.workers) {
+            return Err(bad("pipeline.workers", "must be 1..=64".into()));
+        }
+        if !(1..=4096).contains(&p.queue_depth) {
+            return Err(bad("pipeline.queue_depth", "must be 1..=4096".into()));
+        }
+        let r = &self.recording;
+        if r.chunk_bytes < 4096 {
+            return Err(bad("recording.chunk_bytes", "must be >= 4096".into()));
+        }
+        if r.flush_ms == 0 || r.queue == 0 {
+            return Err(bad(
+                if r.flush_ms == 0 {
+                    "recording.flush_ms"
+                } else {
+                    "recording.queue"
+                },
+                "must be > 0".into(),
+            ));
+        }
         Ok(())
     }
 
@@ -764,6 +987,16 @@ impl RobotConfig {
         f64::from(self.base.encoder_counts_per_rev) * self.base.gear_ratio / core::f64::consts::TAU
     }
 
+    /// `world_from_tracker`.
+    pub fn world_from_tracker(&self) -> crate::pose::Pose3 {
+        crate::pose::Pose3::from_xyz_rpy(self.sensors.tracker.world_from_tracker)
+    }
+
+    /// `marker_from_scanner` (hand-eye).
+    pub fn marker_from_scanner(&self) -> crate::pose::Pose3 {
+        crate::pose::Pose3::from_xyz_rpy(self.sensors.marker_from_scanner)
+    }
+
     /// Cycle period in nanoseconds.
     pub fn period_ns(&self) -> u64 {
         (self.cycle.period_ms * 1e6).round() as u64
@@ -810,6 +1043,23 @@ mod tests {
         let text = example().replace("  estop_node: 16", "  estop_nod: 3\n  estop_node: 16");
         let e = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap_err();
         assert!(e.to_string().contains("estop_nod"), "{e}");
+    }
+
+    #[test]
+    fn sensor_sections_are_optional_and_checked() {
+        let text: String = example()
+            .split("\nsensors:")
+            .next()
+            .unwrap_or_default()
+            .to_string();
+        let c = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap();
+        assert_eq!(c.sensors, SensorsConfig::default());
+        let text = example().replace("max_pose_gap_ms: 5.0", "max_pose_gap_ms: -5.0");
+        let e = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap_err();
+        assert_eq!(e.key(), Some("sensors.scanner.max_pose_gap_ms"), "{e}");
+        let text = example().replace("voxel_m: 0.002", "voxel_mm: 2");
+        let e = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap_err();
+        assert!(e.to_string().contains("voxel_mm"), "{e}");
     }
 
     #[test]

@@ -8,7 +8,10 @@
 //! Wire codecs used by both ends of a link live here too, each tested
 //! against byte-exact vectors from its standard: [`canopen`] (CiA 301 /
 //! CiA 402), [`arm_protocol`] (COBS + CRC-16/CCITT-FALSE, see
-//! `docs/arm-protocol.md`), [`lidar`] (the scan datagram).
+//! `docs/arm-protocol.md`), [`lidar`] (the scan datagram), [`sensors`]
+//! (tracker and line-scanner datagrams). [`frame`] is the shared-memory
+//! frame contract (see `docs/frames.md`); [`pose`] and [`timesync`] hold
+//! pose interpolation and the device-to-host clock map.
 //!
 //! ```
 //! use mobiscan_shared::data::DataDir;
@@ -24,7 +27,11 @@ pub mod cobs;
 pub mod config;
 pub mod crc;
 pub mod data;
+pub mod frame;
 pub mod kinematics;
 pub mod lidar;
 pub mod lockstep;
 pub mod mobile;
+pub mod pose;
+pub mod sensors;
+pub mod timesync;
