@@ -7,14 +7,18 @@
 //! - [`spatial`]: spatial ordering and the all-k-nearest-neighbour engine.
 //! - [`denoise`]: Statistical Outlier Removal, with automatic parameters.
 //! - [`synth`]: seeded synthetic scans with labelled outliers, for evaluation.
+//! - [`geometry`]: resolution, voxel downsampling, normals, ISS key points.
+//! - [`register`]: RMFD / FPFH coarse registration, ICP, multi-view pose graphs.
+//! - [`inspect`]: best fit to the design model, deviations, coverage, the report.
+//! - [`reconstruct`]: TSDF fusion and surface extraction.
 
 pub mod cloud;
 pub mod denoise;
-pub mod io;
-pub mod mesh;
-pub mod spatial;
-pub mod synth;
 pub mod geometry;
 pub mod inspect;
-pub mod register;
+pub mod io;
+pub mod mesh;
 pub mod reconstruct;
+pub mod register;
+pub mod spatial;
+pub mod synth;
