@@ -64,7 +64,7 @@ mod tests {
                 index: 17
             }
         );
-        let mut bad_init = config.clone();
+        let mut bad_init = config;
         bad_init.initial = Some(nalgebra::Isometry3::translation(f64::NAN, 0.0, 0.0));
         assert!(matches!(
             register(&good, &good, &bad_init).unwrap_err(),

@@ -287,10 +287,11 @@ mod tests {
         assert!(PoseError::between(&t, &truth, c).within(DEGREES, METRES));
     }
 
-    /// A longer sweep: 100 trials per pair and method (run with
-    /// `--ignored`; prints the table the benchmark README quotes).
+    /// A longer sweep: 50 trials per pair and method (run with
+    /// `--ignored --nocapture`; prints the table `docs/registration.md`
+    /// quotes).
     #[test]
-    #[ignore = "long: about 5 minutes on 2 cores"]
+    #[ignore = "long: about 8 minutes on 2 cores"]
     fn sweep_all_methods() {
         let Some(bunny) = Bunny::locate() else {
             return;
@@ -309,8 +310,11 @@ mod tests {
         ];
         for method in [Method::Rmfd, Method::Fpfh, Method::RmfdPaper] {
             for (src, tgt) in pairs {
-                let (ok, _) = trials(&bunny, src, tgt, 100, method);
-                println!("{method} {src}->{tgt}: {ok}/100");
+                let (ok, failures) = trials(&bunny, src, tgt, 50, method);
+                println!("{method} {src}->{tgt}: {ok}/50");
+                for f in failures.iter().take(3) {
+                    println!("    {f}");
+                }
             }
         }
     }

@@ -582,6 +582,8 @@ pub fn icp(
     let mut iterations = 0;
     let mut converged = false;
     let mut previous: Option<(f64, usize)> = None;
+    // The exact pass that confirmed convergence, for the final figures.
+    let mut confirming: Option<(Pass, [f64; 3])> = None;
     while iterations < config.max_iterations {
         let center = super::transform::apply(&transform, centroid);
         let pass = run_pass(
@@ -663,6 +665,9 @@ pub fn icp(
             // before declaring convergence.
             if was_exact {
                 converged = true;
+                // Its pairs were found at the estimate before this last,
+                // negligible update, with the same rejection distance.
+                confirming = Some((pass, center));
                 break;
             }
             exact = true;
@@ -672,23 +677,30 @@ pub fn icp(
             exact = since_exact >= 8;
         }
     }
-    // Final figures at the final estimate.
-    let center = super::transform::apply(&transform, centroid);
-    let pass = run_pass(
-        &PassSetup {
-            source,
-            target,
-            transform,
-            center,
-            inv_length: 1.0 / length,
-            d2: distance * distance,
-            want_plane: has_normals,
-            want_pairs: false,
-            exact: true,
-            motion: 0.0,
-        },
-        &mut tracks,
-    );
+    // Final figures at the final estimate (from the confirming pass when it
+    // has everything they need).
+    let (pass, center) = match confirming {
+        Some((pass, center)) if !has_normals || want_h => (pass, center),
+        _ => {
+            let center = super::transform::apply(&transform, centroid);
+            let pass = run_pass(
+                &PassSetup {
+                    source,
+                    target,
+                    transform,
+                    center,
+                    inv_length: 1.0 / length,
+                    d2: distance * distance,
+                    want_plane: has_normals,
+                    want_pairs: false,
+                    exact: true,
+                    motion: 0.0,
+                },
+                &mut tracks,
+            );
+            (pass, center)
+        }
+    };
     #[allow(clippy::cast_precision_loss)]
     let fitness = pass.pairs as f64 / source.len() as f64;
     #[allow(clippy::cast_precision_loss)]

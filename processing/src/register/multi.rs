@@ -294,10 +294,16 @@ pub fn register_multi(
     // 4. Re-register every pair by ICP from the prediction.
     for _ in 0..config.refine_rounds {
         let t0 = Instant::now();
+        // Pairs the prediction makes overlap (a cheap test on the coarse
+        // clouds spares ICP on pairs that see different sides).
         let candidates: Vec<(usize, usize, Rigid)> = all_pairs
-            .iter()
+            .par_iter()
             .filter_map(|&(i, j)| match (&poses[i], &poses[j]) {
-                (Some(ti), Some(tj)) => Some((i, j, tj.inverse() * ti)),
+                (Some(ti), Some(tj)) => {
+                    let predicted = tj.inverse() * ti;
+                    let share = prepared[i].overlap_with(&prepared[j], &predicted, 2.0 * voxel);
+                    (share >= 0.5 * config.min_edge_fitness).then_some((i, j, predicted))
+                }
                 _ => None,
             })
             .collect();

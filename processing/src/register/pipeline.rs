@@ -457,6 +457,28 @@ impl PreparedView {
     pub fn origin(&self) -> [f64; 3] {
         self.origin
     }
+
+    /// Share of this view's coarse points within `distance` of `target`'s
+    /// coarse points when moved by `target_from_self` (frames): a cheap
+    /// overlap estimate before running ICP on a predicted pose.
+    pub fn overlap_with(&self, target: &Self, target_from_self: &Rigid, distance: f64) -> f64 {
+        let Ok(index) = PointIndex::build(&target.coarse) else {
+            return 0.0;
+        };
+        let local = local_from_frame(target_from_self, self.origin, target.origin);
+        let d2 = distance * distance;
+        let near = self
+            .coarse
+            .iter()
+            .filter(|p| {
+                let q = crate::geometry::to_f32(super::transform::apply(&local, to_f64(**p)));
+                index.nearest(&q).is_some_and(|(_, e)| f64::from(e) <= d2)
+            })
+            .count();
+        #[allow(clippy::cast_precision_loss)]
+        let share = near as f64 / self.coarse.len().max(1) as f64;
+        share
+    }
 }
 
 fn validate(cloud: &PointCloud, which: &'static str) -> Result<(), RegisterError> {

@@ -91,6 +91,10 @@ struct Outcome {
     ok: bool,
     rotation_deg: f64,
     displacement: f64,
+    /// Distance between the translation parts (frame-origin dependent).
+    translation: f64,
+    /// ICP iterations, where known.
+    iterations: f64,
     preprocess: f64,
     coarse: f64,
     icp: f64,
@@ -122,11 +126,18 @@ fn summarise(name: &str, outcomes: &[Outcome]) -> Value {
         "success": ok,
         "rotation_deg_median_ok": good(|o| o.rotation_deg),
         "displacement_mm_median_ok": good(|o| o.displacement * 1e3),
+        "translation_mm_median_ok": good(|o| o.translation * 1e3),
+        "translation_mm_max_ok": outcomes
+            .iter()
+            .filter(|o| o.ok)
+            .map(|o| o.translation * 1e3)
+            .fold(f64::NAN, f64::max),
         "preprocess_s": col(|o| o.preprocess),
         "coarse_s": col(|o| o.coarse),
         "icp_s": col(|o| o.icp),
         "coarse_plus_icp_s": col(|o| o.coarse + o.icp),
         "total_s": col(|o| o.total),
+        "iterations": col(|o| o.iterations),
     })
 }
 
@@ -299,6 +310,9 @@ fn main() -> Result<()> {
                         ok: r.status != Status::Failed && e.within(DEGREES, METRES),
                         rotation_deg: e.rotation_deg,
                         displacement: e.displacement,
+                        translation: e.translation,
+                        #[allow(clippy::cast_precision_loss)]
+                        iterations: r.iterations as f64,
                         preprocess: r.seconds.preprocess,
                         coarse: r.seconds.coarse(),
                         icp: r.seconds.icp,
@@ -380,9 +394,11 @@ fn main() -> Result<()> {
             let s = &line["seconds"];
             let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
             open3d_global.push(Outcome {
+                iterations: f64::NAN,
                 ok: e.within(DEGREES, METRES),
                 rotation_deg: e.rotation_deg,
                 displacement: e.displacement,
+                translation: e.translation,
                 preprocess: f("preprocess"),
                 coarse: f("coarse"),
                 icp: f("icp"),
@@ -462,10 +478,14 @@ fn main() -> Result<()> {
             let outcome = match found {
                 Ok(o) => {
                     let e = PoseError::between(&o.transform, &t.truth, c);
+                    #[allow(clippy::cast_precision_loss)]
+                    let iterations = o.iterations as f64;
                     Outcome {
+                        iterations,
                         ok: e.within(DEGREES, METRES),
                         rotation_deg: e.rotation_deg,
                         displacement: e.displacement,
+                        translation: e.translation,
                         preprocess: prep,
                         icp: seconds,
                         total: prep + seconds,
@@ -473,6 +493,7 @@ fn main() -> Result<()> {
                     }
                 }
                 Err(_) => Outcome {
+                    iterations: f64::NAN,
                     rotation_deg: f64::NAN,
                     displacement: f64::NAN,
                     preprocess: prep,
@@ -524,9 +545,11 @@ fn main() -> Result<()> {
         let s = &line["seconds"];
         let f = |key: &str| s[key].as_f64().unwrap_or(f64::NAN);
         let outcome = Outcome {
+            iterations: line["iterations"].as_f64().unwrap_or(f64::NAN),
             ok: e.within(DEGREES, METRES),
             rotation_deg: e.rotation_deg,
             displacement: e.displacement,
+            translation: e.translation,
             preprocess: f("preprocess"),
             icp: f("icp"),
             total: f("total"),
@@ -634,35 +657,37 @@ fn print_tables(report: &Value) {
         report["trials_per_pair"]
     );
     println!(
-        "{:<30} {:>9} {:>9} {:>9} {:>10} {:>9} {:>9} {:>11} {:>9}",
+        "{:<30} {:>9} {:>7} {:>8} {:>15} {:>10} {:>9} {:>7} {:>11} {:>8}",
         "method",
         "success",
         "rot °",
         "disp mm",
+        "|Δt| mm med/max",
         "preproc s",
         "coarse s",
         "ICP s",
         "coarse+ICP",
         "total s"
     );
+    let f = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
     for row in report["global"].as_array().into_iter().flatten() {
         if row["trials"].as_u64() == Some(0) {
             continue;
         }
         println!(
-            "{:<30} {:>4}/{:<4} {:>9.3} {:>9.3} {:>10.3} {:>9.3} {:>9.3} {:>11.3} {:>9.3}",
+            "{:<30} {:>4}/{:<4} {:>7.3} {:>8.3} {:>7.2}/{:<7.2} {:>10.3} {:>9.3} {:>7.3} {:>11.3} {:>8.3}",
             row["method"].as_str().unwrap_or(""),
             count(&row["success"]),
             count(&row["trials"]),
-            row["rotation_deg_median_ok"].as_f64().unwrap_or(f64::NAN),
-            row["displacement_mm_median_ok"]
-                .as_f64()
-                .unwrap_or(f64::NAN),
-            row["preprocess_s"].as_f64().unwrap_or(f64::NAN),
-            row["coarse_s"].as_f64().unwrap_or(f64::NAN),
-            row["icp_s"].as_f64().unwrap_or(f64::NAN),
-            row["coarse_plus_icp_s"].as_f64().unwrap_or(f64::NAN),
-            row["total_s"].as_f64().unwrap_or(f64::NAN),
+            f(&row["rotation_deg_median_ok"]),
+            f(&row["displacement_mm_median_ok"]),
+            f(&row["translation_mm_median_ok"]),
+            f(&row["translation_mm_max_ok"]),
+            f(&row["preprocess_s"]),
+            f(&row["coarse_s"]),
+            f(&row["icp_s"]),
+            f(&row["coarse_plus_icp_s"]),
+            f(&row["total_s"]),
         );
     }
     for p in report["pairs"].as_array().into_iter().flatten() {
@@ -678,21 +703,20 @@ fn print_tables(report: &Value) {
         "\nICP from the same initial guess (2°, 3 mm), same fine clouds, distance 3 spacings, ≤ 40 iterations"
     );
     println!(
-        "{:<38} {:>9} {:>9} {:>9} {:>12} {:>9}",
-        "method", "success", "rot °", "disp mm", "prepare s", "ICP s"
+        "{:<38} {:>9} {:>9} {:>9} {:>12} {:>9} {:>11}",
+        "method", "success", "rot °", "disp mm", "prepare s", "ICP s", "iterations"
     );
     for row in report["icp"].as_array().into_iter().flatten() {
         println!(
-            "{:<38} {:>4}/{:<4} {:>9.3} {:>9.3} {:>12.4} {:>9.4}",
+            "{:<38} {:>4}/{:<4} {:>9.3} {:>9.3} {:>12.4} {:>9.4} {:>11.1}",
             row["method"].as_str().unwrap_or(""),
             count(&row["success"]),
             count(&row["trials"]),
-            row["rotation_deg_median_ok"].as_f64().unwrap_or(f64::NAN),
-            row["displacement_mm_median_ok"]
-                .as_f64()
-                .unwrap_or(f64::NAN),
-            row["preprocess_s"].as_f64().unwrap_or(f64::NAN),
-            row["icp_s"].as_f64().unwrap_or(f64::NAN),
+            f(&row["rotation_deg_median_ok"]),
+            f(&row["displacement_mm_median_ok"]),
+            f(&row["preprocess_s"]),
+            f(&row["icp_s"]),
+            f(&row["iterations"]),
         );
     }
     if let Some(rows) = report["study"].as_array() {

@@ -4,9 +4,13 @@
 //! sim run --config config/robot.yaml --dir DIR [--lockstep] [--lidar-port P]
 //!         [--fault-at SECONDS:COMMAND]... [--obstacle X,Y,R]... [--start X,Y,THETA]
 //!         [--arm-start Q1,..,Q6] [--max-seconds S] [--candump FILE]
+//!         [--sensors [--tracker-addr A] [--scanner-addr A] [--points N] [--scanner-hz HZ]
+//!          [--occlusion-rate R] [--dust-rate R] [--truth-out FILE]]
 //! sim ctl DIR COMMAND     (drive-fault N | heartbeat-loss N | heartbeat-restore N | serial-unplug |
 //!                          serial-replug | serial-garbage | obstacle X Y R | estop-press |
-//!                          estop-release | quit)
+//!                          estop-release | tracker-occlude MS | tracker-silent MS |
+//!                          tracker-clock-jump MS | scanner-clock-jump MS | udp-duplicate N |
+//!                          udp-truncate N | quit)
 //! ```
 //! At exit the ground-truth summary is printed as one JSON object on
 //! stdout and written to DIR/sim-summary.json.
@@ -29,6 +33,8 @@ struct Cli {
     cmd: Cmd,
 }
 
+// Parsed once at start-up; boxing the big variant would buy nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand, Debug)]
 enum Cmd {
     /// Run the simulator.
@@ -66,6 +72,30 @@ enum Cmd {
         /// Noise seed.
         #[arg(long, default_value_t = 7)]
         seed: u64,
+        /// Simulate the optical tracker and the line scanner (free-running only).
+        #[arg(long)]
+        sensors: bool,
+        /// Tracker datagrams to this address (default: sensors.tracker.udp_bind).
+        #[arg(long)]
+        tracker_addr: Option<String>,
+        /// Profile datagrams to this address (default: sensors.scanner.udp_bind).
+        #[arg(long)]
+        scanner_addr: Option<String>,
+        /// Points per profile.
+        #[arg(long, default_value_t = 4000)]
+        points: usize,
+        /// Profiles per second.
+        #[arg(long, default_value_t = 300.0)]
+        scanner_hz: f64,
+        /// Random tracker occlusions per second.
+        #[arg(long, default_value_t = 0.0)]
+        occlusion_rate: f64,
+        /// Dust outliers per point.
+        #[arg(long, default_value_t = 0.002)]
+        dust_rate: f64,
+        /// Write per-profile ground truth (JSON lines: seq, host time, pose, dust indices).
+        #[arg(long)]
+        truth_out: Option<PathBuf>,
     },
     /// Send a command to a running simulator.
     Ctl {
@@ -118,6 +148,14 @@ fn real_main() -> Result<()> {
             max_seconds,
             candump,
             seed,
+            sensors,
+            tracker_addr,
+            scanner_addr,
+            points,
+            scanner_hz,
+            occlusion_rate,
+            dust_rate,
+            truth_out,
         } => {
             let cfg = RobotConfig::load(&config)?;
             let port = match lidar_port {
@@ -173,6 +211,21 @@ fn real_main() -> Result<()> {
                 candump,
                 lidar_period_ns: 100_000_000,
                 seed,
+                sensors: sensors.then(|| mobiscan_tools::sim::sensors::SensorOptions {
+                    tracker_addr: tracker_addr
+                        .unwrap_or_else(|| cfg.sensors.tracker.udp_bind.clone()),
+                    scanner_addr: scanner_addr
+                        .unwrap_or_else(|| cfg.sensors.scanner.udp_bind.clone()),
+                    scanner_hz: scanner_hz.clamp(1.0, 2000.0),
+                    points: points.clamp(2, mobiscan_shared::sensors::PROFILE_MAX_POINTS),
+                    tracker_latency_ns: (cfg.sensors.tracker.latency_ms * 1e6) as u64,
+                    scanner_latency_ns: (cfg.sensors.scanner.latency_ms * 1e6) as u64,
+                    occlusion_rate,
+                    dust_rate,
+                    truth_out,
+                    seed: seed ^ 0x5EED,
+                    ..Default::default()
+                }),
             };
             let mut sim = Sim::create(cfg, opts)?;
             let summary = sim.run()?;

@@ -17,6 +17,7 @@
 
 pub mod arm;
 pub mod node;
+pub mod sensors;
 pub mod world;
 
 use anyhow::{Context, Result, bail};
@@ -30,6 +31,8 @@ use std::net::UdpSocket;
 use std::os::fd::RawFd;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use arm::{ArmParams, SimArm};
@@ -57,6 +60,18 @@ pub enum FaultCommand {
     EStopPress,
     /// E-stop released.
     EStopRelease,
+    /// The tracker loses sight of the marker for this many ms.
+    TrackerOcclude(f64),
+    /// The tracker sends nothing for this many ms (pose gap).
+    TrackerSilent(f64),
+    /// The tracker's device clock jumps by this many ms.
+    TrackerClockJump(f64),
+    /// The scanner's device clock jumps by this many ms.
+    ScannerClockJump(f64),
+    /// The next N sensor datagrams are sent twice.
+    UdpDuplicate(u32),
+    /// The next N profile datagrams are cut short.
+    UdpTruncate(u32),
     /// End the simulation.
     Quit,
 }
@@ -102,6 +117,12 @@ impl FaultCommand {
             }),
             Some("estop-press") => Self::EStopPress,
             Some("estop-release") => Self::EStopRelease,
+            Some("tracker-occlude") => Self::TrackerOcclude(num(1)?.abs()),
+            Some("tracker-silent") => Self::TrackerSilent(num(1)?.abs()),
+            Some("tracker-clock-jump") => Self::TrackerClockJump(num(1)?),
+            Some("scanner-clock-jump") => Self::ScannerClockJump(num(1)?),
+            Some("udp-duplicate") => Self::UdpDuplicate(num(1)?.abs() as u32),
+            Some("udp-truncate") => Self::UdpTruncate(num(1)?.abs() as u32),
             Some("quit") => Self::Quit,
             _ => bail!("unknown simulator command {s:?}"),
         })
@@ -151,6 +172,8 @@ pub struct SimOptions {
     pub lidar_period_ns: u64,
     /// Seed for noise.
     pub seed: u64,
+    /// Simulate the tracker and line scanner (free-running mode only).
+    pub sensors: Option<sensors::SensorOptions>,
 }
 
 struct Pty {
@@ -315,6 +338,10 @@ pub struct Sim {
     truth: Truth,
     fault_pose: Option<Pose2>,
     quit: bool,
+    sensor_rig: Option<(sensors::Rig, Arc<sensors::Part>)>,
+    sensor_truth: Arc<Mutex<sensors::TruthState>>,
+    sensor_faults: Arc<Mutex<sensors::SensorFaults>>,
+    sensor_stats: Arc<Mutex<sensors::SensorStats>>,
 }
 
 impl std::fmt::Debug for Sim {
@@ -390,7 +417,31 @@ impl Sim {
         let mut faults = opts.faults.clone();
         faults.sort_by_key(|(t, _)| *t);
         let opts = SimOptions { faults, ..opts };
+        let sensor_rig = match &opts.sensors {
+            Some(_) => {
+                let se = &cfg.sensors;
+                let iso = |v| mobiscan_shared::pose::Pose3::from_xyz_rpy(v).to_isometry();
+                let rig = sensors::Rig {
+                    arm: cfg.arm_model()?,
+                    base_from_arm: iso(se.base_from_arm),
+                    flange_from_scanner: iso(se.flange_from_scanner),
+                    marker_from_scanner: iso(se.marker_from_scanner),
+                    world_from_tracker: iso(se.tracker.world_from_tracker),
+                };
+                let s0 = sensors::TruthState {
+                    base: [opts.start.x, opts.start.y, opts.start.theta],
+                    q: opts.arm_start,
+                };
+                let part = sensors::Part::panel_facing(&rig.world_from_scanner(&s0), 0.25)?;
+                Some((rig, Arc::new(part)))
+            }
+            None => None,
+        };
         Ok(Self {
+            sensor_rig,
+            sensor_truth: Arc::new(Mutex::new(sensors::TruthState::default())),
+            sensor_faults: Arc::new(Mutex::new(sensors::SensorFaults::default())),
+            sensor_stats: Arc::new(Mutex::new(sensors::SensorStats::default())),
             kin: cfg.base_kinematics(),
             counts_per_rad,
             pose: opts.start,
@@ -555,6 +606,34 @@ impl Sim {
                 is_fault = false;
                 self.quit = true;
             }
+            FaultCommand::TrackerOcclude(_)
+            | FaultCommand::TrackerSilent(_)
+            | FaultCommand::TrackerClockJump(_)
+            | FaultCommand::ScannerClockJump(_)
+            | FaultCommand::UdpDuplicate(_)
+            | FaultCommand::UdpTruncate(_) => {
+                is_fault = false;
+                let now = sensors::mono_ns();
+                if let Ok(mut f) = self.sensor_faults.lock() {
+                    match cmd {
+                        FaultCommand::TrackerOcclude(ms) => {
+                            f.occluded_until = now + (ms * 1e6) as u64;
+                        }
+                        FaultCommand::TrackerSilent(ms) => {
+                            f.tracker_silent_until = now + (ms * 1e6) as u64;
+                        }
+                        FaultCommand::TrackerClockJump(ms) => {
+                            f.tracker_jump_ns += (ms * 1e6) as i64
+                        }
+                        FaultCommand::ScannerClockJump(ms) => {
+                            f.scanner_jump_ns += (ms * 1e6) as i64
+                        }
+                        FaultCommand::UdpDuplicate(n) => f.duplicate += n,
+                        FaultCommand::UdpTruncate(n) => f.truncate += n,
+                        _ => {}
+                    }
+                }
+            }
         }
         if is_fault {
             self.truth.last_fault_s = Some(self.now_ns as f64 * 1e-9);
@@ -635,6 +714,10 @@ impl Sim {
                 let m = self.truth.min_obstacle_clearance_m.get_or_insert(c);
                 *m = m.min(c);
             }
+        }
+        if let Ok(mut t) = self.sensor_truth.lock() {
+            t.base = [self.pose.x, self.pose.y, self.pose.theta];
+            t.q = self.arm.q;
         }
         let mut out = Vec::new();
         let now = self.now_ns;
@@ -721,10 +804,37 @@ impl Sim {
         }
         self.send_frames(&out);
         self.announce()?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut sensor_thread = None;
+        if let (Some((rig, part)), Some(so)) = (&self.sensor_rig, &self.opts.sensors) {
+            if self.opts.lockstep {
+                eprintln!("sim: sensors run only in free-running mode; ignored in lockstep");
+            } else {
+                if let Ok(mut t) = self.sensor_truth.lock() {
+                    t.base = [self.pose.x, self.pose.y, self.pose.theta];
+                    t.q = self.arm.q;
+                }
+                sensor_thread = Some(sensors::spawn(
+                    rig.clone(),
+                    part.clone(),
+                    so.clone(),
+                    sensors::SensorShared {
+                        truth: self.sensor_truth.clone(),
+                        faults: self.sensor_faults.clone(),
+                        stats: self.sensor_stats.clone(),
+                        stop: stop.clone(),
+                    },
+                )?);
+            }
+        }
         if self.opts.lockstep {
             self.run_lockstep()?;
         } else {
             self.run_realtime();
+        }
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for h in sensor_thread.into_iter().flatten() {
+            let _ = h.join();
         }
         if let Some(w) = &mut self.candump {
             let _ = w.flush();
@@ -830,6 +940,7 @@ impl Sim {
                 "unplugged": self.serial_unplugged,
             },
             "obstacles": self.cell.obstacles,
+            "sensors": self.sensor_stats.lock().map(|s| *s).unwrap_or_default(),
             "estop_closed": self.nodes.iter().find(|n| n.kind == NodeKind::EStop).map(|n| n.estop_closed),
             "drives_ever_enabled": self.nodes.iter().filter(|n| n.visited.contains(&DriveState::OperationEnabled)).count(),
             "nodes_operational": self.nodes.iter().filter(|n| n.nmt_visited.contains(&NmtState::Operational)).count(),

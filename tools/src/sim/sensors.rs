@@ -1,0 +1,779 @@
+//! The simulated optical tracker and laser line scanner: their own thread,
+//! their own device clocks (offset + drift, injectable jumps), UDP
+//! datagrams in the `mobiscan_shared::sensors` formats.
+//!
+//! - Tracker (~1 kHz): the true `tracker_from_marker` (base pose + arm FK +
+//!   mount + hand-eye, through the fixed `world_from_tracker`) with
+//!   Gaussian noise, a fixed transport latency plus exponential jitter,
+//!   random line-of-sight occlusions (status "not visible").
+//! - Scanner (~300 Hz × ~4000 points): a fan of rays in the scanner's x–z
+//!   plane ray-cast against the part mesh from the scanner's true pose;
+//!   range noise along the ray, dropouts that grow with the incidence angle,
+//!   and dust outliers (returns in front of the surface) whose indices are
+//!   written as ground truth on request, together with each frame's true
+//!   host exposure time and `world_from_scanner`.
+//!
+//! Ray casting uses parry3d-f64's BVH; consecutive rays of a profile
+//! usually hit the same triangle, so each ray first tries the previous
+//! ray's triangle (exact Möller–Trumbore test) and every 16th ray is cast
+//! through the BVH regardless, so an occluding edge is found within 16 rays.
+//! The simulator depends only on `mobiscan-shared` (and parry), never on
+//! processing.
+//!
+//! ```
+//! use mobiscan_tools::sim::sensors::{Part, ScannerModel};
+//! use nalgebra::{Isometry3, Vector3};
+//! let world_from_scanner = Isometry3::identity();
+//! let part = Part::panel_facing(&world_from_scanner, 0.25).unwrap();
+//! let mut model = ScannerModel::default();
+//! let hits = model.cast_profile(&part, &world_from_scanner);
+//! assert!(hits.iter().filter(|h| h.is_some()).count() > 3900);
+//! let r = hits[2000].unwrap();
+//! assert!((r - 0.25).abs() < 0.03);
+//! ```
+
+use anyhow::{Context, Result};
+use mobiscan_shared::pose::Pose3;
+use mobiscan_shared::sensors::{
+    PROFILE_MAX_LEN, ProfileHeader, ProfilePoint, TRACKER_LEN, TrackerPacket, encode_profile,
+};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use parry3d_f64::math::Vector as PVec;
+use parry3d_f64::query::{Ray, RayCast};
+use parry3d_f64::shape::TriMesh;
+use std::collections::VecDeque;
+use std::io::Write;
+use std::net::UdpSocket;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// `CLOCK_MONOTONIC` in ns (the host clock rt-control also uses).
+pub fn mono_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    (ts.tv_sec as u64) * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Small seeded generator (xorshift64*, Box–Muller normals).
+#[derive(Debug, Clone)]
+pub struct Rng(u64);
+
+impl Rng {
+    /// Seeded.
+    pub fn new(seed: u64) -> Self {
+        Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+    }
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        (self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Standard normal.
+    pub fn normal(&mut self) -> f64 {
+        let u1 = self.uniform().max(1e-300);
+        let u2 = self.uniform();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+/// The part in the cell: a triangle mesh in world coordinates.
+#[derive(Debug)]
+pub struct Part {
+    mesh: TriMesh,
+    tris: Vec<[Vector3<f64>; 3]>,
+    /// Triangles sharing an edge with each triangle.
+    neighbours: Vec<[u32; 3]>,
+}
+
+impl Part {
+    /// A 1.5 m × 1.0 m wavy panel (±20 mm waves, 30 000 triangles) facing
+    /// the scanner pose `world_from_scanner` at `standoff` metres along its
+    /// optical axis.
+    ///
+    /// # Errors
+    /// The mesh could not be built.
+    pub fn panel_facing(world_from_scanner: &Isometry3<f64>, standoff: f64) -> Result<Self> {
+        let world_from_part = world_from_scanner
+            * Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, standoff),
+                UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+            );
+        let (nx, ny) = (150usize, 100usize);
+        let mut verts = Vec::with_capacity((nx + 1) * (ny + 1));
+        for j in 0..=ny {
+            for i in 0..=nx {
+                let x = -0.75 + 1.5 * i as f64 / nx as f64;
+                // A third of a cell off centre: the scan plane of a scanner
+                // square to the panel never runs exactly along a grid line.
+                let y = -0.5 + (j as f64 + 1.0 / 3.0) / ny as f64;
+                let z = 0.02
+                    * (std::f64::consts::TAU * x / 0.5).sin()
+                    * (std::f64::consts::TAU * y / 0.7).cos();
+                verts.push(world_from_part * Point3::new(x, y, z));
+            }
+        }
+        let mut idx = Vec::with_capacity(nx * ny * 2);
+        let id = |i: usize, j: usize| (j * (nx + 1) + i) as u32;
+        for j in 0..ny {
+            for i in 0..nx {
+                idx.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+                idx.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+            }
+        }
+        Self::from_mesh(&verts, &idx)
+    }
+
+    /// From world-frame vertices and triangles.
+    ///
+    /// # Errors
+    /// The mesh could not be built.
+    pub fn from_mesh(verts: &[Point3<f64>], idx: &[[u32; 3]]) -> Result<Self> {
+        let tris = idx
+            .iter()
+            .map(|t| t.map(|i| verts[i as usize].coords))
+            .collect();
+        let pv = verts.iter().map(|p| PVec::new(p.x, p.y, p.z)).collect();
+        let mesh = TriMesh::new(pv, idx.to_vec()).context("part mesh")?;
+        let mut edges: std::collections::HashMap<(u32, u32), Vec<u32>> = Default::default();
+        for (t, tri) in idx.iter().enumerate() {
+            for k in 0..3 {
+                let (a, b) = (tri[k], tri[(k + 1) % 3]);
+                edges
+                    .entry((a.min(b), a.max(b)))
+                    .or_default()
+                    .push(t as u32);
+            }
+        }
+        let neighbours = idx
+            .iter()
+            .enumerate()
+            .map(|(t, tri)| {
+                let mut n = [u32::MAX; 3];
+                for k in 0..3 {
+                    let (a, b) = (tri[k], tri[(k + 1) % 3]);
+                    if let Some(v) = edges.get(&(a.min(b), a.max(b))) {
+                        n[k] = v
+                            .iter()
+                            .copied()
+                            .find(|&o| o != t as u32)
+                            .unwrap_or(u32::MAX);
+                    }
+                }
+                n
+            })
+            .collect();
+        Ok(Self {
+            mesh,
+            tris,
+            neighbours,
+        })
+    }
+
+    /// The hit on triangle `tri` or one of its neighbours (and theirs).
+    fn cast_near(&self, tri: u32, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<(f64, u32)> {
+        if let Some(r) = self.cast_tri(tri, o, d) {
+            return Some((r, tri));
+        }
+        let n1 = self.neighbours.get(tri as usize)?;
+        for &a in n1 {
+            if let Some(r) = self.cast_tri(a, o, d) {
+                return Some((r, a));
+            }
+        }
+        for &a in n1 {
+            for &b in self.neighbours.get(a as usize).into_iter().flatten() {
+                if b != tri
+                    && let Some(r) = self.cast_tri(b, o, d)
+                {
+                    return Some((r, b));
+                }
+            }
+        }
+        None
+    }
+
+    fn cast(&self, o: &Vector3<f64>, d: &Vector3<f64>, max: f64) -> Option<(f64, u32)> {
+        let ray = Ray::new(PVec::new(o.x, o.y, o.z), PVec::new(d.x, d.y, d.z));
+        let hit = self.mesh.cast_local_ray_and_get_normal(&ray, max, false)?;
+        let f = match hit.feature {
+            parry3d_f64::shape::FeatureId::Face(f) => f,
+            _ => 0,
+        } % self.tris.len().max(1) as u32;
+        Some((hit.time_of_impact, f))
+    }
+
+    /// Möller–Trumbore against one triangle.
+    fn cast_tri(&self, tri: u32, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<f64> {
+        let [a, b, c] = self.tris.get(tri as usize)?;
+        let e1 = b - a;
+        let e2 = c - a;
+        let p = d.cross(&e2);
+        let det = e1.dot(&p);
+        if det.abs() < 1e-15 {
+            return None;
+        }
+        let inv = 1.0 / det;
+        let s = o - a;
+        // A ray through a shared edge or vertex must hit one of the
+        // triangles there: accept a hair outside the barycentric bounds.
+        const EDGE: f64 = 1e-9;
+        let u = s.dot(&p) * inv;
+        if !(-EDGE..=1.0 + EDGE).contains(&u) {
+            return None;
+        }
+        let q = s.cross(&e1);
+        let v = d.dot(&q) * inv;
+        if v < -EDGE || u + v > 1.0 + EDGE {
+            return None;
+        }
+        let t = e2.dot(&q) * inv;
+        (t > 0.0).then_some(t)
+    }
+
+    /// Unit normal of a triangle.
+    fn normal(&self, tri: u32) -> Vector3<f64> {
+        self.tris
+            .get(tri as usize)
+            .map_or(Vector3::z(), |[a, b, c]| {
+                (b - a)
+                    .cross(&(c - a))
+                    .try_normalize(1e-18)
+                    .unwrap_or(Vector3::z())
+            })
+    }
+}
+
+/// Line-scanner geometry and error model.
+#[derive(Debug, Clone)]
+pub struct ScannerModel {
+    /// Points per profile.
+    pub points: usize,
+    /// Half opening angle of the laser fan, rad.
+    pub half_angle: f64,
+    /// Measuring range, m.
+    pub min_range: f64,
+    /// Measuring range, m.
+    pub max_range: f64,
+    /// Range noise σ along the ray, m.
+    pub range_sigma: f64,
+    /// Incidence angle where dropouts start, rad.
+    pub dropout_start: f64,
+    /// Incidence angle where every return drops out, rad.
+    pub dropout_full: f64,
+    /// Probability of a dust return per point.
+    pub dust_rate: f64,
+    last_tri: Option<u32>,
+    normals: Vec<Option<Vector3<f64>>>,
+    dirs: Vec<Vector3<f64>>,
+}
+
+impl Default for ScannerModel {
+    fn default() -> Self {
+        Self {
+            points: 4000,
+            half_angle: 15f64.to_radians(),
+            min_range: 0.1,
+            max_range: 0.45,
+            range_sigma: 30e-6,
+            dropout_start: 60f64.to_radians(),
+            dropout_full: 85f64.to_radians(),
+            dust_rate: 0.002,
+            last_tri: None,
+            normals: Vec::new(),
+            dirs: Vec::new(),
+        }
+    }
+}
+
+impl ScannerModel {
+    /// Direction of ray `i` in the scanner frame.
+    pub fn ray_in_scanner(&self, i: usize) -> Vector3<f64> {
+        let n = self.points.max(2);
+        let a = -self.half_angle + 2.0 * self.half_angle * i as f64 / (n - 1) as f64;
+        Vector3::new(a.sin(), 0.0, a.cos())
+    }
+
+    /// Exact ranges of every ray (no noise), `None` for no hit.
+    pub fn cast_profile(
+        &mut self,
+        part: &Part,
+        world_from_scanner: &Isometry3<f64>,
+    ) -> Vec<Option<f64>> {
+        let o = world_from_scanner.translation.vector;
+        self.last_tri = None;
+        self.normals.clear();
+        if self.dirs.len() != self.points {
+            self.dirs = (0..self.points).map(|i| self.ray_in_scanner(i)).collect();
+        }
+        (0..self.points)
+            .map(|i| {
+                let d = world_from_scanner.rotation * self.dirs[i];
+                let coherent = if i % 128 == 0 {
+                    None
+                } else {
+                    self.last_tri.and_then(|t| part.cast_near(t, &o, &d))
+                };
+                let hit = coherent.or_else(|| part.cast(&o, &d, self.max_range));
+                self.last_tri = hit.map(|h| h.1);
+                let hit = hit.filter(|(r, _)| *r >= self.min_range && *r <= self.max_range);
+                self.normals.push(hit.map(|(_, t)| part.normal(t)));
+                hit.map(|(r, _)| r)
+            })
+            .collect()
+    }
+
+    /// A noisy profile: points (µm), and the indices of dust outliers.
+    pub fn measure(
+        &mut self,
+        part: &Part,
+        world_from_scanner: &Isometry3<f64>,
+        rng: &mut Rng,
+        out: &mut Vec<ProfilePoint>,
+        dust: &mut Vec<u32>,
+    ) {
+        out.clear();
+        dust.clear();
+        let ranges = self.cast_profile(part, world_from_scanner);
+        for (i, r) in ranges.iter().enumerate() {
+            let Some(r) = *r else { continue };
+            let d_s = self.dirs[i];
+            let d_w = world_from_scanner.rotation * d_s;
+            let n = self.normals[i].unwrap_or(Vector3::z());
+            let inc = n.dot(&-d_w).abs().clamp(0.0, 1.0).acos();
+            let p_drop = ((inc - self.dropout_start) / (self.dropout_full - self.dropout_start))
+                .clamp(0.0, 1.0);
+            if rng.uniform() < p_drop {
+                continue;
+            }
+            let (range, is_dust) = if rng.uniform() < self.dust_rate {
+                (r * (0.3 + 0.6 * rng.uniform()), true)
+            } else {
+                (r + self.range_sigma * rng.normal(), false)
+            };
+            let p = d_s * range;
+            let intensity = (255.0 * inc.cos()).clamp(1.0, 255.0) as u8;
+            if is_dust {
+                dust.push(out.len() as u32);
+            }
+            out.push(ProfilePoint {
+                x_um: (p.x * 1e6).round() as i32,
+                z_um: (p.z * 1e6).round() as i32,
+                intensity,
+                flags: u8::from(intensity < 20),
+            });
+        }
+    }
+}
+
+/// The robot's true state, written by the physics loop.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TruthState {
+    /// `world_from_base`: x, y, theta.
+    pub base: [f64; 3],
+    /// Arm joints, rad.
+    pub q: [f64; 6],
+}
+
+/// A device clock: `device = (host − t0)·(1 + drift) + offset + jumps`.
+#[derive(Debug, Clone, Copy)]
+pub struct DeviceClock {
+    /// Host time the clock counts from, ns.
+    pub t0: u64,
+    /// ns.
+    pub offset_ns: u64,
+    /// Fractional rate error.
+    pub drift: f64,
+    /// Accumulated jumps, ns (may be negative).
+    pub jump_ns: i64,
+}
+
+impl DeviceClock {
+    /// Device time at host time `h`.
+    pub fn at(&self, h: u64) -> u64 {
+        let d = h.saturating_sub(self.t0) as f64 * (1.0 + self.drift);
+        (d as i64 + self.offset_ns as i64 + self.jump_ns).max(0) as u64
+    }
+}
+
+/// Faults the sensor thread applies.
+#[derive(Debug, Clone, Default)]
+pub struct SensorFaults {
+    /// Marker hidden until this host time.
+    pub occluded_until: u64,
+    /// Tracker clock jump to apply, ns.
+    pub tracker_jump_ns: i64,
+    /// Scanner clock jump to apply, ns.
+    pub scanner_jump_ns: i64,
+    /// Send the next N datagrams twice.
+    pub duplicate: u32,
+    /// Truncate the next N profile datagrams.
+    pub truncate: u32,
+    /// Stop the tracker (all packets lost) until this host time.
+    pub tracker_silent_until: u64,
+}
+
+/// Sensor simulation settings.
+#[derive(Debug, Clone)]
+pub struct SensorOptions {
+    /// Tracker datagrams go here.
+    pub tracker_addr: String,
+    /// Profile datagrams go here.
+    pub scanner_addr: String,
+    /// Tracker rate, Hz.
+    pub tracker_hz: f64,
+    /// Profile rate, Hz.
+    pub scanner_hz: f64,
+    /// Points per profile.
+    pub points: usize,
+    /// Tracker fixed latency, ns (matches the datasheet value in the config).
+    pub tracker_latency_ns: u64,
+    /// Scanner fixed latency, ns.
+    pub scanner_latency_ns: u64,
+    /// Random occlusions per second.
+    pub occlusion_rate: f64,
+    /// Dust rate per point.
+    pub dust_rate: f64,
+    /// Ground truth (one JSON line per profile: seq, host time, pose, dust indices).
+    pub truth_out: Option<PathBuf>,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl Default for SensorOptions {
+    fn default() -> Self {
+        Self {
+            tracker_addr: "127.0.0.1:7502".into(),
+            scanner_addr: "127.0.0.1:7503".into(),
+            tracker_hz: 1000.0,
+            scanner_hz: 300.0,
+            points: 4000,
+            tracker_latency_ns: 2_000_000,
+            scanner_latency_ns: 1_000_000,
+            occlusion_rate: 0.0,
+            dust_rate: 0.002,
+            truth_out: None,
+            seed: 11,
+        }
+    }
+}
+
+/// Counters reported in the simulator summary.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct SensorStats {
+    /// Tracker datagrams sent.
+    pub tracker_sent: u64,
+    /// Of which "not visible".
+    pub tracker_occluded: u64,
+    /// Profiles sent.
+    pub profiles_sent: u64,
+    /// Points sent.
+    pub points_sent: u64,
+    /// Dust outliers sent.
+    pub dust_sent: u64,
+    /// Duplicated datagrams sent.
+    pub duplicated: u64,
+    /// Truncated datagrams sent.
+    pub truncated: u64,
+    /// Largest time a profile took to ray-cast, µs.
+    pub max_cast_us: u64,
+    /// Total ray-casting time, µs.
+    pub cast_us_total: u64,
+}
+
+/// The fixed geometry the sensors need.
+#[derive(Debug, Clone)]
+pub struct Rig {
+    /// Arm model.
+    pub arm: mobiscan_shared::kinematics::Arm,
+    /// `base_from_arm`.
+    pub base_from_arm: Isometry3<f64>,
+    /// `flange_from_scanner`.
+    pub flange_from_scanner: Isometry3<f64>,
+    /// True `marker_from_scanner`.
+    pub marker_from_scanner: Isometry3<f64>,
+    /// `world_from_tracker`.
+    pub world_from_tracker: Isometry3<f64>,
+}
+
+impl Rig {
+    /// True `world_from_scanner`.
+    pub fn world_from_scanner(&self, s: &TruthState) -> Isometry3<f64> {
+        let world_from_base = Isometry3::from_parts(
+            Translation3::new(s.base[0], s.base[1], 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, s.base[2]),
+        );
+        world_from_base
+            * self.base_from_arm
+            * self.arm.base_from_flange(&s.q)
+            * self.flange_from_scanner
+    }
+
+    /// True `tracker_from_marker`.
+    pub fn tracker_from_marker(&self, s: &TruthState) -> Isometry3<f64> {
+        self.world_from_tracker.inverse()
+            * self.world_from_scanner(s)
+            * self.marker_from_scanner.inverse()
+    }
+}
+
+struct Pending {
+    due: u64,
+    bytes: Vec<u8>,
+}
+
+fn sleep_until(t: u64) {
+    let now = mono_ns();
+    if t > now {
+        std::thread::sleep(Duration::from_nanos((t - now).min(2_000_000)));
+    }
+}
+
+/// Everything the sensor threads share.
+#[derive(Debug, Clone)]
+pub struct SensorShared {
+    /// The robot's true state.
+    pub truth: Arc<Mutex<TruthState>>,
+    /// Injected faults.
+    pub faults: Arc<Mutex<SensorFaults>>,
+    /// Counters.
+    pub stats: Arc<Mutex<SensorStats>>,
+    /// Set to end the threads.
+    pub stop: Arc<AtomicBool>,
+}
+
+/// Starts the tracker and scanner threads (they run until `shared.stop`).
+///
+/// # Errors
+/// Socket or file errors at start.
+pub fn spawn(
+    rig: Rig,
+    part: Arc<Part>,
+    opts: SensorOptions,
+    shared: SensorShared,
+) -> Result<Vec<std::thread::JoinHandle<()>>> {
+    let t0 = mono_ns();
+    let tracker_clock = DeviceClock {
+        t0,
+        offset_ns: 7_000_000_000,
+        drift: 50e-6,
+        jump_ns: 0,
+    };
+    let scanner_clock = DeviceClock {
+        t0,
+        offset_ns: 123_000_000_000,
+        drift: -30e-6,
+        jump_ns: 0,
+    };
+    let mut truth_out = match &opts.truth_out {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let tsock = UdpSocket::bind("127.0.0.1:0")?;
+    let ssock = UdpSocket::bind("127.0.0.1:0")?;
+    let mut handles = Vec::new();
+    {
+        let (rig, opts, sh) = (rig.clone(), opts.clone(), shared.clone());
+        let mut clock = tracker_clock;
+        handles.push(
+            std::thread::Builder::new()
+                .name("sim-tracker".into())
+                .spawn(move || {
+                    let mut rng = Rng::new(opts.seed);
+                    let period = (1e9 / opts.tracker_hz) as u64;
+                    let mut next = t0 + period;
+                    let mut seq = 0u32;
+                    let mut queue: VecDeque<Pending> = VecDeque::new();
+                    let mut occluded_until = 0u64;
+                    let mut silent_until = 0u64;
+                    let mut dup = 0u32;
+                    while !sh.stop.load(Ordering::Relaxed) {
+                        let now = mono_ns();
+                        if let Ok(mut f) = sh.faults.lock() {
+                            occluded_until =
+                                occluded_until.max(std::mem::take(&mut f.occluded_until));
+                            silent_until =
+                                silent_until.max(std::mem::take(&mut f.tracker_silent_until));
+                            clock.jump_ns += std::mem::take(&mut f.tracker_jump_ns);
+                            dup += std::mem::take(&mut f.duplicate);
+                        }
+                        if now >= next {
+                            let t = next;
+                            next = (next + period).max(now);
+                            if opts.occlusion_rate > 0.0
+                                && rng.uniform() < opts.occlusion_rate * period as f64 * 1e-9
+                            {
+                                occluded_until = t + (20e6 + 130e6 * rng.uniform()) as u64;
+                            }
+                            let s = sh.truth.lock().map(|s| *s).unwrap_or_default();
+                            let true_pose = rig.tracker_from_marker(&s);
+                            let visible = t >= occluded_until;
+                            let noisy = Isometry3::from_parts(
+                                Translation3::from(
+                                    true_pose.translation.vector
+                                        + Vector3::new(rng.normal(), rng.normal(), rng.normal())
+                                            * 20e-6,
+                                ),
+                                UnitQuaternion::from_scaled_axis(
+                                    Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 20e-6,
+                                ) * true_pose.rotation,
+                            );
+                            let p = TrackerPacket {
+                                seq,
+                                device_time_ns: clock.at(t),
+                                visible,
+                                quality: if visible {
+                                    0.9 + 0.1 * rng.uniform() as f32
+                                } else {
+                                    0.0
+                                },
+                                tracker_from_marker: Pose3::from_isometry(&noisy),
+                            };
+                            seq = seq.wrapping_add(1);
+                            let mut b = [0u8; TRACKER_LEN];
+                            p.encode(&mut b);
+                            if let Ok(mut st) = sh.stats.lock() {
+                                st.tracker_sent += 1;
+                                st.tracker_occluded += u64::from(!visible);
+                            }
+                            if silent_until <= t {
+                                let jitter = (-(rng.uniform().max(1e-12)).ln() * 200e3) as u64;
+                                queue.push_back(Pending {
+                                    due: t + opts.tracker_latency_ns + jitter,
+                                    bytes: b.to_vec(),
+                                });
+                            }
+                        }
+                        send_due(&tsock, &opts.tracker_addr, &mut queue, &mut dup, &sh.stats);
+                        sleep_until(
+                            queue
+                                .iter()
+                                .map(|p| p.due)
+                                .chain([next])
+                                .min()
+                                .unwrap_or(next),
+                        );
+                    }
+                })?,
+        );
+    }
+    {
+        let sh = shared;
+        let mut clock = scanner_clock;
+        handles.push(
+            std::thread::Builder::new()
+                .name("sim-scanner".into())
+                .spawn(move || {
+                    let mut rng = Rng::new(opts.seed ^ 0xABCD);
+                    let mut model = ScannerModel {
+                        points: opts.points,
+                        dust_rate: opts.dust_rate,
+                        ..ScannerModel::default()
+                    };
+                    let period = (1e9 / opts.scanner_hz) as u64;
+                    let mut next = t0 + period;
+                    let mut seq = 0u32;
+                    let mut queue: VecDeque<Pending> = VecDeque::new();
+                    let mut pts = Vec::new();
+                    let mut dust = Vec::new();
+                    let mut buf = vec![0u8; PROFILE_MAX_LEN];
+                    let mut dup = 0u32;
+                    let mut trunc = 0u32;
+                    while !sh.stop.load(Ordering::Relaxed) {
+                        let now = mono_ns();
+                        if let Ok(mut f) = sh.faults.lock() {
+                            clock.jump_ns += std::mem::take(&mut f.scanner_jump_ns);
+                            trunc += std::mem::take(&mut f.truncate);
+                        }
+                        if now >= next {
+                            let t = now;
+                            next = (next + period).max(now);
+                            let s = sh.truth.lock().map(|s| *s).unwrap_or_default();
+                            let w = rig.world_from_scanner(&s);
+                            let c0 = mono_ns();
+                            model.measure(&part, &w, &mut rng, &mut pts, &mut dust);
+                            let cast_us = (mono_ns() - c0) / 1000;
+                            let header = ProfileHeader {
+                                seq,
+                                device_time_ns: clock.at(t),
+                                exposure_ns: 200_000,
+                                count: pts.len() as u16,
+                            };
+                            seq = seq.wrapping_add(1);
+                            if let Ok(mut n) = encode_profile(&header, &pts, &mut buf) {
+                                let mut st = sh.stats.lock().map(|s| *s).unwrap_or_default();
+                                if trunc > 0 {
+                                    trunc -= 1;
+                                    n = n.saturating_sub(7);
+                                    st.truncated += 1;
+                                }
+                                let jitter = (-(rng.uniform().max(1e-12)).ln() * 100e3) as u64;
+                                queue.push_back(Pending {
+                                    due: t.max(mono_ns()) + opts.scanner_latency_ns + jitter,
+                                    bytes: buf[..n].to_vec(),
+                                });
+                                st.profiles_sent += 1;
+                                st.points_sent += pts.len() as u64;
+                                st.dust_sent += dust.len() as u64;
+                                st.max_cast_us = st.max_cast_us.max(cast_us);
+                                st.cast_us_total += cast_us;
+                                if let Ok(mut g) = sh.stats.lock() {
+                                    *g = SensorStats {
+                                        tracker_sent: g.tracker_sent,
+                                        tracker_occluded: g.tracker_occluded,
+                                        duplicated: g.duplicated,
+                                        ..st
+                                    };
+                                }
+                            }
+                            if let Some(wr) = &mut truth_out {
+                                let p = Pose3::from_isometry(&w);
+                                let _ = writeln!(
+                                    wr,
+                                    "{{\"seq\":{},\"host_time_ns\":{},\"world_from_scanner\":{{\"translation\":{:?},\"rotation\":{:?}}},\"points\":{},\"dust\":{:?}}}",
+                                    header.seq, t, p.translation, p.rotation, pts.len(), dust
+                                );
+                            }
+                        }
+                        send_due(&ssock, &opts.scanner_addr, &mut queue, &mut dup, &sh.stats);
+                        sleep_until(queue.iter().map(|p| p.due).chain([next]).min().unwrap_or(next));
+                    }
+                    if let Some(w) = &mut truth_out {
+                        let _ = w.flush();
+                    }
+                })?,
+        );
+    }
+    Ok(handles)
+}
+
+fn send_due(
+    sock: &UdpSocket,
+    addr: &str,
+    queue: &mut VecDeque<Pending>,
+    dup: &mut u32,
+    stats: &Mutex<SensorStats>,
+) {
+    let now = mono_ns();
+    queue.make_contiguous().sort_by_key(|p| p.due);
+    while queue.front().is_some_and(|p| p.due <= now) {
+        let Some(p) = queue.pop_front() else { break };
+        let _ = sock.send_to(&p.bytes, addr);
+        if *dup > 0 {
+            *dup -= 1;
+            let _ = sock.send_to(&p.bytes, addr);
+            if let Ok(mut s) = stats.lock() {
+                s.duplicated += 1;
+            }
+        }
+    }
+}
