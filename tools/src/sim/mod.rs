@@ -623,10 +623,10 @@ impl Sim {
                             f.tracker_silent_until = now + (ms * 1e6) as u64;
                         }
                         FaultCommand::TrackerClockJump(ms) => {
-                            f.tracker_jump_ns += (ms * 1e6) as i64
+                            f.tracker_jump_ns += (ms * 1e6) as i64;
                         }
                         FaultCommand::ScannerClockJump(ms) => {
-                            f.scanner_jump_ns += (ms * 1e6) as i64
+                            f.scanner_jump_ns += (ms * 1e6) as i64;
                         }
                         FaultCommand::UdpDuplicate(n) => f.duplicate += n,
                         FaultCommand::UdpTruncate(n) => f.truncate += n,
