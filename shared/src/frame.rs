@@ -113,7 +113,16 @@ pub struct FrameHeader {
     pub pose_quality: f32,
     /// Time between the bracketing tracker samples, µs (0 if none).
     pub pose_gap_us: u32,
+    /// Mission step index the frame was taken in (the station/sweep it
+    /// belongs to; processing splits frames per station on it).
+    /// [`NO_STEP`] outside any mission step.
+    pub step: u32,
+    /// Reserved (0): keeps the header a multiple of 8 bytes.
+    pub reserved: u32,
 }
+
+/// [`FrameHeader::step`] of a frame taken outside any mission step.
+pub const NO_STEP: u32 = u32::MAX;
 
 impl FrameHeader {
     /// Whether the frame may be fused: interpolated pose, settled clocks,
@@ -258,7 +267,7 @@ mod tests {
     #[test]
     fn layout_is_stable() {
         assert_eq!(size_of::<Pose3>(), 56);
-        assert_eq!(size_of::<FrameHeader>(), 176);
+        assert_eq!(size_of::<FrameHeader>(), 184);
         assert_eq!(align_of::<FrameHeader>(), 8);
         assert_eq!(size_of::<MissionEvent>(), 16);
         let h = FrameHeader {

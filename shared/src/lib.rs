@@ -31,7 +31,13 @@ pub mod frame;
 pub mod kinematics;
 pub mod lidar;
 pub mod lockstep;
+#[cfg(feature = "config")]
+pub mod mission;
 pub mod mobile;
+#[cfg(feature = "config")]
+pub mod plan;
 pub mod pose;
+#[cfg(feature = "record")]
+pub mod record;
 pub mod sensors;
 pub mod timesync;
