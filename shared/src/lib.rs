@@ -28,6 +28,8 @@ pub mod config;
 pub mod crc;
 pub mod data;
 pub mod frame;
+#[cfg(feature = "ipc")]
+pub mod ipc;
 pub mod kinematics;
 pub mod lidar;
 pub mod lockstep;

@@ -1,0 +1,155 @@
+//! Opening the iceoryx2 services of the frame contract with the one set of
+//! QoS both processes must agree on (feature `ipc`). rt-control publishes,
+//! processing subscribes; both call these functions so a mismatch in
+//! buffer sizes or overflow policy cannot happen.
+//!
+//! - [`node`]: a node with iceoryx2's own signal handling off (the
+//!   processes handle SIGINT/SIGTERM themselves) after removing the stale
+//!   resources of dead nodes (a `kill -9`ed peer), so a restarted process
+//!   reconnects.
+//! - [`frames_service`] (`[ScanPoint]` slice + [`FrameHeader`] user header),
+//!   [`lidar_service`], [`state_service`], [`events_service`].
+//!
+//! ```
+//! use mobiscan_shared::ipc;
+//! use mobiscan_shared::frame::{FrameHeader, ScanPoint, MAX_POINTS};
+//! let node = ipc::node("mobiscan-ipc-doc").unwrap();
+//! let svc = ipc::frames_service(&node, "mobiscan/doc/frames").unwrap();
+//! let publisher = svc.publisher_builder().initial_max_slice_len(MAX_POINTS).create().unwrap();
+//! let subscriber = svc.subscriber_builder().create().unwrap();
+//! let mut sample = publisher.loan_slice_uninit(2).unwrap();
+//! sample.user_header_mut().frame_id = 9;
+//! let sample = sample.write_from_fn(|i| ScanPoint { intensity: i as u16, ..ScanPoint::default() });
+//! sample.send().unwrap();
+//! let got = subscriber.receive().unwrap().unwrap();
+//! assert_eq!(got.user_header().frame_id, 9);
+//! assert_eq!(got.payload()[1].intensity, 1);
+//! ```
+
+use crate::frame::{FrameHeader, LidarScanMsg, MissionEvent, RobotState, ScanPoint, service};
+use iceoryx2::prelude::*;
+
+/// The iceoryx2 service flavour used (inter-process, one thread per port).
+pub type Ipc = ipc::Service;
+
+/// The frames service.
+pub type FramesService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [ScanPoint], FrameHeader>;
+/// A small single-value service.
+pub type ValueService<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
+
+/// Why a node or service could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcOpenError {
+    /// The node could not be created.
+    #[error("iceoryx2 node {name}: {msg}")]
+    Node {
+        /// Node name.
+        name: String,
+        /// The cause.
+        msg: String,
+    },
+    /// The service could not be opened or created (e.g. a peer created it
+    /// with other settings).
+    #[error("iceoryx2 service {name}: {msg}")]
+    Service {
+        /// Service name.
+        name: String,
+        /// The cause.
+        msg: String,
+    },
+}
+
+/// Creates a node named `name` after cleaning up dead nodes' resources.
+///
+/// # Errors
+/// [`IpcOpenError::Node`].
+pub fn node(name: &str) -> Result<Node<Ipc>, IpcOpenError> {
+    let err = |msg: String| IpcOpenError::Node {
+        name: name.to_string(),
+        msg,
+    };
+    let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+    let node = NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(|e| err(e.to_string()))?;
+    // A peer killed with -9 leaves its ports in the services; remove them
+    // so the connection counts and queues are those of live processes.
+    let _ = node.try_cleanup_dead_nodes();
+    Ok(node)
+}
+
+fn service_name(name: &str) -> Result<ServiceName, IpcOpenError> {
+    ServiceName::new(name).map_err(|e| IpcOpenError::Service {
+        name: name.to_string(),
+        msg: format!("{e:?}"),
+    })
+}
+
+/// Opens or creates the frames service `name` (normally [`service::FRAMES`]).
+///
+/// # Errors
+/// [`IpcOpenError::Service`].
+pub fn frames_service(node: &Node<Ipc>, name: &str) -> Result<FramesService, IpcOpenError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<[ScanPoint]>()
+        .user_header::<FrameHeader>()
+        .enable_safe_overflow(service::SAFE_OVERFLOW)
+        .subscriber_max_buffer_size(service::FRAMES_SUBSCRIBER_BUFFER)
+        .subscriber_max_borrowed_samples(service::FRAMES_MAX_BORROWED)
+        .history_size(service::FRAMES_HISTORY)
+        .max_subscribers(service::MAX_SUBSCRIBERS)
+        .max_publishers(service::MAX_PUBLISHERS)
+        .max_nodes(service::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| IpcOpenError::Service {
+            name: name.to_string(),
+            msg: e.to_string(),
+        })
+}
+
+fn value_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    name: &str,
+) -> Result<ValueService<T>, IpcOpenError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .enable_safe_overflow(service::SAFE_OVERFLOW)
+        .subscriber_max_buffer_size(service::SMALL_SUBSCRIBER_BUFFER)
+        .history_size(0)
+        .max_subscribers(service::MAX_SUBSCRIBERS)
+        .max_publishers(service::MAX_PUBLISHERS)
+        .max_nodes(service::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| IpcOpenError::Service {
+            name: name.to_string(),
+            msg: e.to_string(),
+        })
+}
+
+/// Opens or creates the LiDAR service ([`service::LIDAR`]).
+///
+/// # Errors
+/// [`IpcOpenError::Service`].
+pub fn lidar_service(node: &Node<Ipc>) -> Result<ValueService<LidarScanMsg>, IpcOpenError> {
+    value_service(node, service::LIDAR)
+}
+
+/// Opens or creates the robot-state service ([`service::ROBOT_STATE`]).
+///
+/// # Errors
+/// [`IpcOpenError::Service`].
+pub fn state_service(node: &Node<Ipc>) -> Result<ValueService<RobotState>, IpcOpenError> {
+    value_service(node, service::ROBOT_STATE)
+}
+
+/// Opens or creates the mission-event service ([`service::MISSION_EVENTS`]).
+///
+/// # Errors
+/// [`IpcOpenError::Service`].
+pub fn events_service(node: &Node<Ipc>) -> Result<ValueService<MissionEvent>, IpcOpenError> {
+    value_service(node, service::MISSION_EVENTS)
+}
