@@ -1,0 +1,643 @@
+//! The mission file (`config/missions/*.yaml`): what to scan, where it is,
+//! with which scanner and robot, in which cell; validated on load with
+//! errors that name the key (`docs/planning.md` documents every key).
+//!
+//! Units are metres, radians and seconds unless a key says otherwise
+//! (`max_incidence_deg`). Unknown keys are errors. Relative paths resolve
+//! against the folder holding the mission file; a path starting with
+//! `data:` resolves against the test-data root ([`crate::data::DataDir`]:
+//! `$MOBISCAN_DATA`, default `../shared/data`).
+//!
+//! ```
+//! use mobiscan_shared::mission::{Mission, ModelSource};
+//! let yaml = r#"
+//! part: { model: { builtin: blade }, pose: [2.0, 0.0, 1.1, 0.0, 1.5707963, 0.0] }
+//! scanner: { standoff: 0.3, line_length: 0.2, depth_of_field: 0.15, max_incidence_deg: 60, point_spacing: 0.001 }
+//! robot: { config: ../robot.yaml }
+//! cell: { min: [-1.0, -3.0], max: [5.0, 3.0], start: [0.0, -2.0, 0.0] }
+//! "#;
+//! let mission = Mission::from_yaml_str(yaml, "example.yaml", ".".as_ref()).unwrap();
+//! assert!(matches!(mission.part.model, ModelSource::Builtin(_)));
+//! let err = Mission::from_yaml_str(&yaml.replace("standoff", "stand_off"), "bad.yaml", ".".as_ref()).unwrap_err();
+//! assert!(err.to_string().contains("scanner"), "{err}");
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::config::ConfigError;
+
+/// A whole mission.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Mission {
+    /// A name for logs and the plan (default: the file stem).
+    #[serde(default)]
+    pub name: String,
+    /// The component: design model and approximate pose.
+    pub part: PartSpec,
+    /// Inspection tolerances and how well the part's pose is known.
+    #[serde(default)]
+    pub tolerances: Tolerances,
+    /// The line scanner.
+    pub scanner: ScannerModel,
+    /// The robot (configuration file plus planning margins).
+    pub robot: RobotSpec,
+    /// The cell: bounds, start pose, known fixtures.
+    pub cell: CellSpec,
+    /// The LiDAR survey that builds the occupancy grid.
+    #[serde(default)]
+    pub survey: SurveySpec,
+    /// Coverage planning parameters.
+    #[serde(default)]
+    pub planning: PlanningSpec,
+    /// Optional base stations to prefer (`[x, y, theta]` in the world).
+    #[serde(default)]
+    pub stations: Vec<[f64; 3]>,
+    /// Where results go.
+    #[serde(default)]
+    pub outputs: Outputs,
+    /// The folder relative paths resolve against (set by the loader).
+    #[serde(skip)]
+    pub base_dir: PathBuf,
+}
+
+/// The component.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PartSpec {
+    /// Design model: `{ builtin: blade }` or `{ file: PATH.stl|PATH.obj }`.
+    pub model: ModelSource,
+    /// Model units to metres (e.g. 0.001 for a model in millimetres).
+    #[serde(default = "one")]
+    pub scale: f64,
+    /// `world_from_part` as `[x, y, z, roll, pitch, yaw]` (m, rad, fixed
+    /// axes x, y, z), applied after scaling.
+    pub pose: [f64; 6],
+}
+
+/// Where the design model comes from.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelSource {
+    /// A generated part (no file needed).
+    Builtin(BuiltinPart),
+    /// An STL or OBJ file.
+    File(String),
+}
+
+/// Generated parts.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum BuiltinPart {
+    /// The 2 m wind-turbine blade section (NACA profiles, twist, taper).
+    Blade,
+}
+
+/// Tolerances.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Tolerances {
+    /// Allowed surface deviation for the inspection, m.
+    pub surface: f64,
+    /// How far the real part may sit from `part.pose`, m: the arm keeps
+    /// this much extra clearance and the base keeps out of this margin.
+    pub placement: f64,
+}
+
+impl Default for Tolerances {
+    fn default() -> Self {
+        Self {
+            surface: 0.5e-3,
+            placement: 0.03,
+        }
+    }
+}
+
+/// The line scanner.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ScannerModel {
+    /// Distance from the scanner origin to the middle of the measuring
+    /// range along its optical axis (+z of the scanner frame), m.
+    pub standoff: f64,
+    /// Laser-line length at the stand-off (along scanner x), m.
+    pub line_length: f64,
+    /// Depth of field centred on the stand-off, m.
+    pub depth_of_field: f64,
+    /// Largest angle between the beam and the surface normal, degrees.
+    pub max_incidence_deg: f64,
+    /// Point spacing along the line at the stand-off, m.
+    pub point_spacing: f64,
+    /// Length of one sweep (a line-scan pass along scanner y), m.
+    #[serde(default = "default_sweep_length")]
+    pub sweep_length: f64,
+    /// Sweep speed, m/s.
+    #[serde(default = "default_sweep_speed")]
+    pub sweep_speed: f64,
+    /// Radius of the capsule around the scanner body (flange to scanner
+    /// origin) used for collision checks, m.
+    #[serde(default = "default_body_radius")]
+    pub body_radius: f64,
+}
+
+/// The robot.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSpec {
+    /// The robot configuration (arm model, base footprint, LiDAR and
+    /// scanner mounting), e.g. `../robot.yaml`.
+    pub config: String,
+    /// Radius of the capsules around the arm links, m.
+    #[serde(default = "default_link_radius")]
+    pub link_radius: f64,
+    /// Smallest distance kept between the arm (capsules) and the part, m.
+    #[serde(default = "default_clearance")]
+    pub clearance: f64,
+    /// Time the base is given to settle at a station before sweeping, s.
+    #[serde(default = "default_settle")]
+    pub settle_s: f64,
+    /// Arm joints while driving and the IK seed (rad).
+    #[serde(default = "default_home")]
+    pub home: [f64; 6],
+}
+
+/// A circular fixture or obstacle on the floor.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CircleObstacle {
+    /// Centre x, m.
+    pub x: f64,
+    /// Centre y, m.
+    pub y: f64,
+    /// Radius, m.
+    pub r: f64,
+}
+
+/// The cell.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CellSpec {
+    /// Lower corner `[x, y]` of the floor area, m (walls stand on its edges).
+    pub min: [f64; 2],
+    /// Upper corner `[x, y]`, m.
+    pub max: [f64; 2],
+    /// Base pose at the start of the mission `[x, y, theta]`.
+    pub start: [f64; 3],
+    /// Known obstacles (used by the simulated survey when no scan log is given).
+    #[serde(default)]
+    pub obstacles: Vec<CircleObstacle>,
+}
+
+/// The LiDAR survey.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SurveySpec {
+    /// A scan log ([`SurveyLog`] YAML) of LiDAR scans at known base poses.
+    /// Without it the planner simulates the survey loop in-process from the
+    /// cell's walls, obstacles and the part's footprint.
+    pub scans: Option<String>,
+    /// Occupancy-grid cell size, m.
+    pub resolution: f64,
+    /// Distance between simulated survey scans along the loop, m.
+    pub spacing: f64,
+    /// Simulated LiDAR: beams per scan and field of view (degrees).
+    pub beams: u16,
+    /// Simulated LiDAR field of view, degrees.
+    pub fov_deg: f64,
+    /// Simulated LiDAR maximum range, m.
+    pub range_max: f64,
+}
+
+impl Default for SurveySpec {
+    fn default() -> Self {
+        Self {
+            scans: None,
+            resolution: 0.05,
+            spacing: 0.5,
+            beams: 540,
+            fov_deg: 270.0,
+            range_max: 20.0,
+        }
+    }
+}
+
+/// Coverage planning.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlanningSpec {
+    /// Share of the design surface area the plan must cover.
+    pub coverage_target: f64,
+    /// Share of every sweep's area also seen by another sweep (registration).
+    pub overlap: f64,
+    /// Area-weighted surface samples used to measure coverage.
+    pub samples: usize,
+    /// Spacing of candidate view centres over the surface, m (default: a
+    /// third of the line length).
+    pub candidate_spacing: Option<f64>,
+    /// Tilt of the tilted candidate views from the normal, degrees.
+    pub tilt_deg: f64,
+    /// Spacing of candidate base stations, m.
+    pub station_spacing: f64,
+    /// Random seed (surface sampling).
+    pub seed: u64,
+}
+
+impl Default for PlanningSpec {
+    fn default() -> Self {
+        Self {
+            coverage_target: 0.98,
+            overlap: 0.15,
+            samples: 4000,
+            candidate_spacing: None,
+            tilt_deg: 30.0,
+            station_spacing: 0.25,
+            seed: 1,
+        }
+    }
+}
+
+/// Outputs.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Outputs {
+    /// The plan file (`processing plan --out` overrides it).
+    pub plan: String,
+    /// Folder for the mission's results (clouds, report).
+    pub dir: String,
+}
+
+impl Default for Outputs {
+    fn default() -> Self {
+        Self {
+            plan: "plan.yaml".into(),
+            dir: "out".into(),
+        }
+    }
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn default_sweep_length() -> f64 {
+    0.3
+}
+fn default_sweep_speed() -> f64 {
+    0.05
+}
+fn default_body_radius() -> f64 {
+    0.05
+}
+fn default_link_radius() -> f64 {
+    0.05
+}
+fn default_clearance() -> f64 {
+    0.02
+}
+fn default_settle() -> f64 {
+    2.0
+}
+fn default_home() -> [f64; 6] {
+    [0.0, -0.6, 1.2, 0.0, 0.9, 0.0]
+}
+
+/// A recorded LiDAR survey: scans taken at known base poses.
+///
+/// ```
+/// use mobiscan_shared::mission::SurveyLog;
+/// let log = SurveyLog::from_yaml_str(
+///     "scans: [{ base_pose: [0, 0, 0], angle_min: -1.0, angle_increment: 1.0, range_max: 10, ranges: [2.0, 0.0, 3.5] }]",
+///     "survey.yaml",
+/// ).unwrap();
+/// assert_eq!(log.scans[0].ranges.len(), 3);
+/// ```
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct SurveyLog {
+    /// `base_from_lidar` `[x, y, yaw]`; default: the robot configuration's.
+    #[serde(default)]
+    pub base_from_lidar: Option<[f64; 3]>,
+    /// The scans in the order taken.
+    pub scans: Vec<SurveyScan>,
+}
+
+/// One LiDAR scan at a known base pose.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SurveyScan {
+    /// `world_from_base` `[x, y, theta]` when the scan was taken.
+    pub base_pose: [f64; 3],
+    /// First beam angle in the LiDAR frame, rad.
+    pub angle_min: f64,
+    /// Angle between beams, rad.
+    pub angle_increment: f64,
+    /// Maximum range, m.
+    pub range_max: f64,
+    /// Ranges, m; 0 = no return.
+    pub ranges: Vec<f64>,
+}
+
+impl SurveyLog {
+    /// Loads and validates a survey log.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the key.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let path = path.as_ref();
+        let file = path.display().to_string();
+        let text = read_text(path)?;
+        Self::from_yaml_str(&text, &file)
+    }
+
+    /// Parses and validates YAML text; `file` names it in errors.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the key.
+    pub fn from_yaml_str(text: &str, file: &str) -> Result<Self, ConfigError> {
+        let log: Self = parse_yaml(text, file)?;
+        let bad = |key: String, message: &str| ConfigError::Invalid {
+            file: file.to_string(),
+            key,
+            message: message.to_string(),
+        };
+        if log.scans.is_empty() {
+            return Err(bad("scans".into(), "needs at least one scan"));
+        }
+        for (i, s) in log.scans.iter().enumerate() {
+            if !s.base_pose.iter().all(|v| v.is_finite()) {
+                return Err(bad(format!("scans[{i}].base_pose"), "must be finite"));
+            }
+            if !(s.angle_min.is_finite() && s.angle_increment.is_finite()) {
+                return Err(bad(format!("scans[{i}].angle_min"), "must be finite"));
+            }
+            if !(s.range_max.is_finite() && s.range_max > 0.0) {
+                return Err(bad(format!("scans[{i}].range_max"), "must be positive"));
+            }
+            if let Some(j) = s.ranges.iter().position(|r| !r.is_finite() || *r < 0.0) {
+                return Err(bad(
+                    format!("scans[{i}].ranges[{j}]"),
+                    "must be a non-negative number (0 = no return)",
+                ));
+            }
+        }
+        Ok(log)
+    }
+}
+
+/// Reads a file, naming it in the error.
+pub(crate) fn read_text(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|cause| ConfigError::Io {
+        file: path.display().to_string(),
+        cause,
+    })
+}
+
+/// Deserialises YAML, reporting the key path of the first error.
+pub(crate) fn parse_yaml<T: DeserializeOwned>(text: &str, file: &str) -> Result<T, ConfigError> {
+    let mut failed_path: Option<String> = None;
+    let parsed: Result<T, serde_saphyr::Error> =
+        serde_saphyr::with_deserializer_from_str(text, |de| {
+            serde_path_to_error::deserialize::<_, T>(de).map_err(|e| {
+                failed_path = Some(e.path().to_string());
+                e.into_inner()
+            })
+        });
+    parsed.map_err(|e| ConfigError::Parse {
+        file: file.to_string(),
+        key: failed_path
+            .filter(|p| p != ".")
+            .unwrap_or_else(|| "(document)".into()),
+        message: e
+            .to_string()
+            .lines()
+            .next()
+            .unwrap_or("parse error")
+            .to_string(),
+    })
+}
+
+impl Mission {
+    /// Loads and validates a mission; relative paths then resolve against
+    /// the file's folder.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the key.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let path = path.as_ref();
+        let file = path.display().to_string();
+        let text = read_text(path)?;
+        let base = path.parent().unwrap_or_else(|| Path::new("."));
+        let mut mission = Self::from_yaml_str(&text, &file, base)?;
+        if mission.name.is_empty() {
+            mission.name = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+        }
+        Ok(mission)
+    }
+
+    /// Parses and validates YAML text; `file` names it in errors and
+    /// `base_dir` is where relative paths resolve.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the key.
+    pub fn from_yaml_str(text: &str, file: &str, base_dir: &Path) -> Result<Self, ConfigError> {
+        let mut mission: Self = parse_yaml(text, file)?;
+        mission.base_dir = base_dir.to_path_buf();
+        mission.validate(file)?;
+        Ok(mission)
+    }
+
+    /// Resolves a path from the mission: `data:REL` under the test-data
+    /// root, absolute as is, otherwise against the mission's folder.
+    pub fn resolve(&self, path: &str) -> PathBuf {
+        if let Some(rest) = path.strip_prefix("data:") {
+            return crate::data::DataDir::locate().root().join(rest);
+        }
+        let p = Path::new(path);
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.base_dir.join(p)
+        }
+    }
+
+    fn validate(&self, file: &str) -> Result<(), ConfigError> {
+        let bad = |key: &str, message: String| ConfigError::Invalid {
+            file: file.to_string(),
+            key: key.to_string(),
+            message,
+        };
+        let positive = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must be a positive number, got {v}")))
+            }
+        };
+        let non_negative = |key: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must be a non-negative number, got {v}")))
+            }
+        };
+        let finite = |key: &str, v: &[f64]| {
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                Err(bad(key, "must be finite numbers".into()))
+            }
+        };
+        if let ModelSource::File(path) = &self.part.model {
+            let ext = Path::new(path)
+                .extension()
+                .map(|e| e.to_string_lossy().to_ascii_lowercase());
+            if !matches!(ext.as_deref(), Some("stl" | "obj")) {
+                return Err(bad(
+                    "part.model.file",
+                    format!("{path:?}: give an .stl or .obj file"),
+                ));
+            }
+        }
+        positive("part.scale", self.part.scale)?;
+        finite("part.pose", &self.part.pose)?;
+        positive("tolerances.surface", self.tolerances.surface)?;
+        non_negative("tolerances.placement", self.tolerances.placement)?;
+        let s = &self.scanner;
+        positive("scanner.standoff", s.standoff)?;
+        positive("scanner.line_length", s.line_length)?;
+        positive("scanner.depth_of_field", s.depth_of_field)?;
+        if s.depth_of_field >= 2.0 * s.standoff {
+            return Err(bad(
+                "scanner.depth_of_field",
+                format!(
+                    "{} m reaches behind the scanner: keep it below twice scanner.standoff ({} m)",
+                    s.depth_of_field, s.standoff
+                ),
+            ));
+        }
+        if !(s.max_incidence_deg.is_finite()
+            && s.max_incidence_deg > 0.0
+            && s.max_incidence_deg < 90.0)
+        {
+            return Err(bad(
+                "scanner.max_incidence_deg",
+                format!("must be in (0, 90) degrees, got {}", s.max_incidence_deg),
+            ));
+        }
+        positive("scanner.point_spacing", s.point_spacing)?;
+        if s.point_spacing >= s.line_length {
+            return Err(bad(
+                "scanner.point_spacing",
+                "must be smaller than scanner.line_length".into(),
+            ));
+        }
+        positive("scanner.sweep_length", s.sweep_length)?;
+        positive("scanner.sweep_speed", s.sweep_speed)?;
+        positive("scanner.body_radius", s.body_radius)?;
+        let r = &self.robot;
+        if r.config.is_empty() {
+            return Err(bad(
+                "robot.config",
+                "give the robot configuration file".into(),
+            ));
+        }
+        positive("robot.link_radius", r.link_radius)?;
+        non_negative("robot.clearance", r.clearance)?;
+        non_negative("robot.settle_s", r.settle_s)?;
+        finite("robot.home", &r.home)?;
+        let c = &self.cell;
+        finite("cell.min", &c.min)?;
+        finite("cell.max", &c.max)?;
+        finite("cell.start", &c.start)?;
+        if !(c.min[0] < c.max[0] && c.min[1] < c.max[1]) {
+            return Err(bad("cell.max", "must exceed cell.min in x and in y".into()));
+        }
+        let inside = |x: f64, y: f64| x > c.min[0] && x < c.max[0] && y > c.min[1] && y < c.max[1];
+        if !inside(c.start[0], c.start[1]) {
+            return Err(bad(
+                "cell.start",
+                format!(
+                    "({}, {}) lies outside the cell ({:?}..{:?}): move the start inside",
+                    c.start[0], c.start[1], c.min, c.max
+                ),
+            ));
+        }
+        for (i, o) in c.obstacles.iter().enumerate() {
+            finite(&format!("cell.obstacles[{i}]"), &[o.x, o.y])?;
+            positive(&format!("cell.obstacles[{i}].r"), o.r)?;
+        }
+        let v = &self.survey;
+        positive("survey.resolution", v.resolution)?;
+        if v.resolution > 0.5 {
+            return Err(bad(
+                "survey.resolution",
+                "must be at most 0.5 m (the base needs a finer grid)".into(),
+            ));
+        }
+        let cells = ((c.max[0] - c.min[0]) / v.resolution) * ((c.max[1] - c.min[1]) / v.resolution);
+        if cells > 16.0e6 {
+            return Err(bad(
+                "survey.resolution",
+                format!("gives {cells:.0} grid cells: use a coarser resolution"),
+            ));
+        }
+        positive("survey.spacing", v.spacing)?;
+        if v.beams < 8 || usize::from(v.beams) > crate::lidar::MAX_BEAMS {
+            return Err(bad(
+                "survey.beams",
+                format!("must be 8..={}", crate::lidar::MAX_BEAMS),
+            ));
+        }
+        if !(v.fov_deg.is_finite() && v.fov_deg > 0.0 && v.fov_deg <= 360.0) {
+            return Err(bad("survey.fov_deg", "must be in (0, 360]".into()));
+        }
+        positive("survey.range_max", v.range_max)?;
+        let p = &self.planning;
+        if !(p.coverage_target.is_finite() && p.coverage_target > 0.0 && p.coverage_target <= 1.0) {
+            return Err(bad(
+                "planning.coverage_target",
+                format!("must be in (0, 1], got {}", p.coverage_target),
+            ));
+        }
+        if !(p.overlap.is_finite() && (0.0..0.9).contains(&p.overlap)) {
+            return Err(bad(
+                "planning.overlap",
+                format!("must be in [0, 0.9), got {}", p.overlap),
+            ));
+        }
+        if !(200..=200_000).contains(&p.samples) {
+            return Err(bad(
+                "planning.samples",
+                format!("must be 200..=200000, got {}", p.samples),
+            ));
+        }
+        if let Some(sp) = p.candidate_spacing {
+            positive("planning.candidate_spacing", sp)?;
+        }
+        if !(p.tilt_deg.is_finite() && (0.0..80.0).contains(&p.tilt_deg)) {
+            return Err(bad(
+                "planning.tilt_deg",
+                "must be in [0, 80) degrees".into(),
+            ));
+        }
+        positive("planning.station_spacing", p.station_spacing)?;
+        for (i, st) in self.stations.iter().enumerate() {
+            finite(&format!("stations[{i}]"), st)?;
+            if !inside(st[0], st[1]) {
+                return Err(bad(
+                    &format!("stations[{i}]"),
+                    "lies outside the cell: move the hint inside cell.min..cell.max".into(),
+                ));
+            }
+        }
+        if self.outputs.plan.is_empty() {
+            return Err(bad("outputs.plan", "must not be empty".into()));
+        }
+        Ok(())
+    }
+}
