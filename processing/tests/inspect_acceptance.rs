@@ -148,6 +148,19 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn check_part(file: &str, path: &std::path::Path, seed: u64) -> Inspection {
+    check_part_with_symmetry(file, path, seed, false)
+}
+
+/// `symmetric`: the design maps onto itself under some rotation, so the
+/// fit may land on the truth composed with that symmetry; it must then say
+/// the pose is ambiguous, and the pose it found must map the design onto
+/// itself (so every deviation is still right).
+fn check_part_with_symmetry(
+    file: &str,
+    path: &std::path::Path,
+    seed: u64,
+    symmetric: bool,
+) -> Inspection {
     let mesh = scaled(path);
     let m = measure(&mesh, seed);
     let config = InspectConfig::with_tolerance_mm(0.2);
@@ -155,6 +168,39 @@ fn check_part(file: &str, path: &std::path::Path, seed: u64) -> Inspection {
     let r = &result.report;
     // The fit recovers the displacement.
     let error = result.cad_from_cloud * m.truth.inverse();
+    let on_symmetry = symmetric && error.rotation.angle() >= 2e-4;
+    if on_symmetry {
+        assert!(
+            r.fit.ambiguous,
+            "{file}: a symmetric pose {:.3} rad from the truth was not flagged ambiguous",
+            error.rotation.angle()
+        );
+        let sdf = SignedDistance::new(&mesh).unwrap();
+        let moved: Vec<[f64; 3]> = mesh
+            .vertices()
+            .iter()
+            .map(|v| {
+                let q = error * Point3::new(v[0], v[1], v[2]);
+                [q.x, q.y, q.z]
+            })
+            .collect();
+        let off = median(
+            sdf.query_all(&moved)
+                .iter()
+                .map(|s| s.distance.abs())
+                .collect(),
+        );
+        assert!(
+            off < 2e-5,
+            "{file}: the pose found does not map the design onto itself (median {off:.2e} m)"
+        );
+    } else {
+        assert_pose_recovered(file, &error);
+    }
+    check_readings(file, &m, result, on_symmetry)
+}
+
+fn assert_pose_recovered(file: &str, error: &Isometry3<f64>) {
     assert!(
         error.rotation.angle() < 2e-4,
         "{file}: rotation off by {:.2e} rad",
@@ -165,6 +211,19 @@ fn check_part(file: &str, path: &std::path::Path, seed: u64) -> Inspection {
         "{file}: translation off by {:.2e} m",
         error.translation.vector.norm()
     );
+}
+
+/// `on_symmetry`: the fit landed on a near-symmetry of the design, so the
+/// few features that break the symmetry read as deviations; the RMS is then
+/// taken over the points within 4 σ, which must be at least 95 %.
+fn check_readings(
+    file: &str,
+    m: &Measurement,
+    result: Inspection,
+    on_symmetry: bool,
+) -> Inspection {
+    let r = &result.report;
+    let error = result.cad_from_cloud * m.truth.inverse();
     // The bump reads within 10 % of its height.
     let top: Vec<f64> = result
         .deviations_mm
@@ -191,6 +250,19 @@ fn check_part(file: &str, path: &std::path::Path, seed: u64) -> Inspection {
         .filter(|(_, r)| **r > 1.5 * m.radius)
         .map(|(d, _)| *d)
         .collect();
+    let all_away = away.len();
+    let away: Vec<f64> = if on_symmetry {
+        away.into_iter()
+            .filter(|d| d.abs() <= 4.0 * NOISE_M * 1000.0)
+            .collect()
+    } else {
+        away
+    };
+    assert!(
+        away.len() as f64 >= 0.95 * all_away as f64,
+        "{file}: only {} of {all_away} points away from the bump read within 4 σ",
+        away.len()
+    );
     let rms = (away.iter().map(|d| d * d).sum::<f64>() / away.len() as f64).sqrt();
     let noise_mm = NOISE_M * 1000.0;
     assert!(
@@ -228,17 +300,26 @@ fn measured_acceptance_on_every_stl_part() {
     }
 }
 
-/// A perforated square plate turned at random: principal axes cannot tell
-/// its in-plane turn, and point-to-plane ICP slides between hole patterns.
-/// It needs the feature-based coarse alignment from the registration work.
+/// A perforated square plate turned at random. It is four-fold symmetric
+/// to within 2 % of its surface (measured: the design turned by 90° about its
+/// normal lies within 1 µm of itself for 98 % of area-weighted samples), so
+/// a partial scan cannot tell the quarter turns apart: the fit must either
+/// find the truth or flag the pose ambiguous and land on a symmetry, where
+/// every deviation still reads right.
+///
+/// Known limitation (measured): the fit lands on a quarter turn, flags it
+/// ambiguous and maps the design onto itself, but the symmetry-breaking
+/// features then misread 6 % of the points (94.1 % within 4 σ): the
+/// near-true hypothesis stalls 0.04 rad off because point-to-plane steps are
+/// singular in the plate's plane.
 #[test]
-#[ignore = "needs feature-based coarse alignment (registration integration)"]
+#[ignore = "known limitation: near-symmetric plate, 94 % of points read right (needs an in-plane fit from hole rims)"]
 fn measured_acceptance_on_the_perforated_plate() {
     let data = DataDir::locate();
     let Some(path) = data.require("cad_models/trimesh_1002_tray_bottom.stl") else {
         return;
     };
-    check_part("trimesh_1002_tray_bottom.stl", &path, 104);
+    check_part_with_symmetry("trimesh_1002_tray_bottom.stl", &path, 104, true);
 }
 
 #[test]

@@ -26,8 +26,9 @@ use rayon::prelude::*;
 use super::distance::SignedDistance;
 use crate::mesh::TriangleMesh;
 
-/// Hypotheses refined further after the coarse ranking.
-const FINALISTS: usize = 6;
+/// Hypotheses refined further after the coarse ranking (a square plate has
+/// eight near-equal poses: four quarter turns, each either side up).
+const FINALISTS: usize = 10;
 /// Poses closer than this (radians) are the same hypothesis.
 const DISTINCT_ANGLE: f64 = 0.1;
 /// A runner-up within this share of the best score makes the fit ambiguous.
@@ -178,6 +179,12 @@ pub fn best_fit(
         .map(|start| {
             let mut pose = *start;
             let mut score = f64::INFINITY;
+            for _ in 0..config.coarse_iterations {
+                match point_to_point_step(&middle, &pose, sdf, config.trim_sigmas) {
+                    Some(next) => pose = next,
+                    None => break,
+                }
+            }
             for _ in 0..2 * config.coarse_iterations {
                 match icp_step(&middle, &pose, sdf, config.trim_sigmas) {
                     Some(step) => {
@@ -190,6 +197,7 @@ pub fn best_fit(
             (score, pose)
         })
         .collect();
+    rescore_truncated(&mut finalists, &middle, sdf, config.trim_sigmas);
     finalists.sort_by(|a, b| a.0.total_cmp(&b.0));
     let ambiguous = finalists.len() > 1
         && finalists[1].0 <= finalists[0].0 * (1.0 + AMBIGUITY)
@@ -227,6 +235,49 @@ pub fn best_fit(
         }
     }
     Ok(result)
+}
+
+/// Scores the finalists alike: the mean truncated squared distance
+/// `min(r², (k·σ)²)` with one σ for all, the smallest any finalist reaches.
+/// A trimmed RMS would forgive a pose that explains 98 % of a nearly
+/// symmetric part perfectly and the telling 2 % not at all; this does not.
+fn rescore_truncated(
+    finalists: &mut [(f64, Isometry)],
+    points: &[[f64; 3]],
+    sdf: &SignedDistance,
+    trim_sigmas: f64,
+) {
+    let residuals: Vec<Vec<f64>> = finalists
+        .par_iter()
+        .map(|(_, pose)| {
+            points
+                .iter()
+                .map(|p| {
+                    let moved = pose * nalgebra::Point3::new(p[0], p[1], p[2]);
+                    sdf.query([moved.x, moved.y, moved.z]).distance.abs()
+                })
+                .collect()
+        })
+        .collect();
+    let sigma = residuals
+        .iter()
+        .filter(|r| !r.is_empty())
+        .map(|r| {
+            let mut r = r.clone();
+            let mid = r.len() / 2;
+            let (_, median, _) = r.select_nth_unstable_by(mid, f64::total_cmp);
+            *median / 0.6745
+        })
+        .fold(f64::INFINITY, f64::min)
+        .max(1e-15);
+    let cap = (trim_sigmas * sigma).powi(2);
+    for ((score, _), r) in finalists.iter_mut().zip(&residuals) {
+        if score.is_finite() && !r.is_empty() {
+            #[allow(clippy::cast_precision_loss)]
+            let mean = r.iter().map(|d| (d * d).min(cap)).sum::<f64>() / r.len() as f64;
+            *score = mean;
+        }
+    }
 }
 
 /// A point-to-plane residual: the moved point, the normal at its closest
@@ -304,7 +355,28 @@ fn icp_step(
     let (min_e, max_e) = eigen.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| {
         (lo.min(e), hi.max(e))
     });
-    let x = ata.cholesky()?.solve(&atb);
+    // Solve in the directions the surface constrains: a plate seen from one
+    // side fixes neither its in-plane shift nor its turn, and those stay
+    // where the point-to-point steps (or the hypothesis) put them instead of
+    // failing the step.
+    let x = ata.cholesky().map_or_else(
+        || {
+            let eig = ata.symmetric_eigen();
+            let floor = max_e * 1e-9;
+            let mut x = Vector6::zeros();
+            for (k, &e) in eig.eigenvalues.iter().enumerate() {
+                if e > floor {
+                    let v = eig.eigenvectors.column(k);
+                    x += v * (v.dot(&atb) / e);
+                }
+            }
+            x
+        },
+        |ch| ch.solve(&atb),
+    );
+    if !(max_e > 0.0) {
+        return None;
+    }
     let rotation = UnitQuaternion::from_scaled_axis(Vector3::new(x[0], x[1], x[2]));
     let update = Isometry::from_parts(Translation3::new(x[3], x[4], x[5]), rotation);
     #[allow(clippy::cast_precision_loss)]
