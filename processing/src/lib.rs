@@ -11,6 +11,7 @@
 //! - [`register`]: RMFD / FPFH coarse registration, ICP, multi-view pose graphs.
 //! - [`inspect`]: best fit to the design model, deviations, coverage, the report.
 //! - [`reconstruct`]: TSDF fusion and surface extraction.
+//! - [`pipeline`]: the live/replay frame pipeline (validate, filter, world, voxel fusion).
 
 pub mod cloud;
 pub mod denoise;
@@ -18,6 +19,7 @@ pub mod geometry;
 pub mod inspect;
 pub mod io;
 pub mod mesh;
+pub mod pipeline;
 pub mod reconstruct;
 pub mod register;
 pub mod spatial;

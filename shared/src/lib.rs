@@ -42,4 +42,6 @@ pub mod pose;
 #[cfg(feature = "record")]
 pub mod record;
 pub mod sensors;
+#[cfg(feature = "systemd")]
+pub mod systemd;
 pub mod timesync;

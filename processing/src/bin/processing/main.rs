@@ -8,6 +8,8 @@ mod inspect;
 mod reconstruct;
 mod register;
 mod register_multi;
+mod replay;
+mod serve;
 
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -35,6 +37,10 @@ enum Command {
     Register(register::RegisterArgs),
     /// Bring overlapping views into one frame (pairwise edges + pose graph).
     RegisterMulti(register_multi::RegisterMultiArgs),
+    /// Fuse live frames from iceoryx2 shared memory (validate, filter, world, voxel map).
+    Serve(serve::ServeArgs),
+    /// Run the serve pipeline post hoc on a recorded frame log (MCAP).
+    Replay(replay::ReplayArgs),
 }
 
 fn main() {
@@ -52,6 +58,8 @@ fn main() {
         Command::Reconstruct(args) => reconstruct::run(&args),
         Command::Register(args) => register::run(&args),
         Command::RegisterMulti(args) => register_multi::run(&args),
+        Command::Serve(args) => serve::run(&args),
+        Command::Replay(args) => replay::run(&args),
     };
     if let Err(error) = result {
         // One line: the chain of causes, outermost first.

@@ -1,0 +1,184 @@
+//! `processing serve --config robot.yaml`: frames from iceoryx2 shared
+//! memory through the pipeline; on MISSION_COMPLETE or SIGINT/SIGTERM, the
+//! global SOR and the fused cloud in `--out DIR`.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use serde_json::{Value, json};
+
+use mobiscan_processing::pipeline::ipc::{FrameReceiver, ServiceNames};
+use mobiscan_processing::pipeline::output::{OutputOptions, write_outputs_with};
+use mobiscan_processing::pipeline::{FrameData, Fusion, Pipeline, PipelineParams};
+use mobiscan_shared::config::RobotConfig;
+use mobiscan_shared::frame::event_kind;
+
+#[derive(Args, Debug)]
+pub(crate) struct ServeArgs {
+    /// Robot configuration (pipeline.* section).
+    #[arg(long)]
+    config: PathBuf,
+    /// Output directory (default: pipeline.out_dir).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the summary as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Exit after the first MISSION_COMPLETE (scripted use).
+    #[arg(long)]
+    exit_on_complete: bool,
+    /// Skip the global SOR before writing.
+    #[arg(long)]
+    no_sor: bool,
+    /// Prefix for the iceoryx2 service names (tests and benchmarks running side by side).
+    #[arg(long, default_value = "")]
+    service_prefix: String,
+    /// Seconds between progress logs (tracing, target `pipeline`).
+    #[arg(long, default_value_t = 1.0)]
+    log_interval: f64,
+    /// Stop after this many seconds (as if SIGTERM arrived).
+    #[arg(long)]
+    max_seconds: Option<f64>,
+}
+
+static TERMINATE: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_terminate(_sig: libc::c_int) {
+    TERMINATE.store(true, Ordering::Relaxed);
+}
+
+fn install_signal_handlers() {
+    // SAFETY: the handler only stores to an atomic (async-signal-safe).
+    unsafe {
+        libc::signal(
+            libc::SIGTERM,
+            on_terminate as *const () as libc::sighandler_t,
+        );
+        libc::signal(
+            libc::SIGINT,
+            on_terminate as *const () as libc::sighandler_t,
+        );
+    }
+}
+
+/// Finishes a pipeline, writes the outputs and reports (shared with replay).
+pub(crate) fn finish_and_write<F: FrameData>(
+    pipeline: Pipeline<F>,
+    out: &Path,
+    sor: bool,
+    json_out: bool,
+    extra: &Value,
+) -> Result<Fusion> {
+    let fusion = pipeline.finish().context("pipeline")?;
+    let written = write_outputs_with(
+        out,
+        &fusion,
+        &OutputOptions {
+            sor,
+            stations: true,
+        },
+        extra,
+    )?;
+    let mut summary = fusion.summary();
+    if let Some(o) = summary.as_object_mut() {
+        o.insert("output".into(), written.json());
+        if let Some(extra) = extra.as_object() {
+            for (k, v) in extra {
+                o.insert(k.clone(), v.clone());
+            }
+        }
+    }
+    if json_out {
+        println!("{summary}");
+    } else {
+        let s = &summary;
+        eprintln!(
+            "{}: fused {} of {} frames ({} rejected), {} points into {} voxels, {} after SOR; latency p50 {} ms, p99 {} ms",
+            out.join("fused.ply").display(),
+            s["frames"]["fused"],
+            s["frames"]["received"],
+            s["frames"]["rejected"],
+            s["points"]["fused"],
+            written.voxels,
+            written.fused_points,
+            s["latency_ms"]["p50"],
+            s["latency_ms"]["p99"],
+        );
+    }
+    Ok(fusion)
+}
+
+pub(crate) fn run(args: &ServeArgs) -> Result<()> {
+    let config = RobotConfig::load(&args.config)?;
+    let params = PipelineParams::from_config(&config.pipeline);
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(&config.pipeline.out_dir));
+    install_signal_handlers();
+    let names = ServiceNames::with_prefix(&args.service_prefix);
+    let receiver = FrameReceiver::try_open(&names)?;
+    let (cleaned, cleanup_failed) = receiver.cleanup();
+    if cleaned > 0 || cleanup_failed > 0 {
+        tracing::info!(
+            target: "pipeline",
+            "removed stale iceoryx2 resources of {cleaned} dead node(s) ({cleanup_failed} failed)"
+        );
+    }
+    let started = Instant::now();
+    let mut pipeline = Pipeline::try_start(&params)?;
+    let mut last_log = Instant::now();
+    let mut missions = 0u64;
+    let mut events_seen = 0u64;
+    let log_every = Duration::from_secs_f64(args.log_interval.max(0.05));
+    let deadline = args.max_seconds.map(Duration::from_secs_f64);
+    loop {
+        let mut busy = false;
+        let mut complete = false;
+        while let Some(event) = receiver.receive_event()? {
+            events_seen += 1;
+            busy = true;
+            tracing::debug!(target: "pipeline", "event kind {} value {}", event.kind, event.value);
+            if event.kind == event_kind::MISSION_COMPLETE {
+                complete = true;
+            }
+        }
+        // Frames of the mission that completed may still sit in the queue:
+        // take everything waiting before closing the mission.
+        while let Some(frame) = receiver.receive_frame()? {
+            busy = true;
+            pipeline.submit(frame)?;
+        }
+        let stop =
+            TERMINATE.load(Ordering::Relaxed) || deadline.is_some_and(|d| started.elapsed() >= d);
+        if complete || stop {
+            missions += u64::from(complete);
+            let extra = json!({
+                "source": "iceoryx2",
+                "services": {"frames": names.frames, "events": names.events},
+                "stale_nodes_cleaned": cleaned,
+                "mission_complete": complete,
+                "events": events_seen,
+                "seconds": started.elapsed().as_secs_f64(),
+            });
+            let done = std::mem::replace(&mut pipeline, Pipeline::try_start(&params)?);
+            finish_and_write(done, &out, !args.no_sor, args.json, &extra)?;
+            if stop || args.exit_on_complete {
+                return Ok(());
+            }
+            tracing::info!(target: "pipeline", "mission {missions} written to {}; serving the next", out.display());
+            continue;
+        }
+        if last_log.elapsed() >= log_every {
+            last_log = Instant::now();
+            tracing::info!(target: "pipeline", "{}", pipeline.stats().json(pipeline.capacities()));
+        }
+        if !busy {
+            // Nothing waiting: poll again shortly (a frame every ~3.3 ms at 300 Hz).
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+}

@@ -1,0 +1,651 @@
+//! The frame pipeline of `processing serve` and `processing replay`:
+//! validate → per-frame filtering → transform to world → accumulate into a
+//! voxel-hashed map, each stage its own thread(s) on crossbeam bounded
+//! channels, with per-stage counters and queue depths.
+//!
+//! The pipeline is generic over where frames come from ([`FrameData`]): a
+//! live iceoryx2 sample is processed in place, straight from shared memory,
+//! and released as soon as the transform stage is done with it; a replayed
+//! frame from a log is an [`OwnedFrame`]. Everything after the source is the
+//! same code, and fusion is exact integer accumulation
+//! ([`voxel`]), so live and replay fuse the same frames to the same bits.
+//!
+//! Back-pressure: every queue is bounded. When the pipeline falls behind,
+//! [`Pipeline::submit`] blocks the caller (the receive loop), the iceoryx2
+//! subscriber queue fills, and the publisher in rt-control discards and
+//! counts the frames it cannot deliver: rt-control never waits for us.
+//!
+//! ```
+//! use mobiscan_processing::pipeline::{OwnedFrame, Pipeline, PipelineParams};
+//! use mobiscan_shared::frame::{FrameHeader, ScanPoint, flags};
+//! use mobiscan_shared::pose::Pose3;
+//! let pipeline = Pipeline::try_start(&PipelineParams::default()).unwrap();
+//! for id in 0..10u64 {
+//!     let points: Vec<ScanPoint> = (0..100)
+//!         .map(|i| ScanPoint { point_in_scanner: [i as f32 * 1e-3, 0.0, 0.3], ..ScanPoint::default() })
+//!         .collect();
+//!     let header = FrameHeader {
+//!         frame_id: id,
+//!         flags: flags::INTERPOLATED,
+//!         point_count: points.len() as u32,
+//!         pose_quality: 1.0,
+//!         world_from_scanner: Pose3::from_xyz_rpy([0.0, id as f64 * 0.01, 0.0, 0.0, 0.0, 0.0]),
+//!         ..FrameHeader::default()
+//!     };
+//!     pipeline.submit(OwnedFrame { header, points }).unwrap();
+//! }
+//! let fusion = pipeline.finish().unwrap();
+//! assert_eq!(fusion.fused_ids.len(), 10);
+//! assert_eq!(fusion.map.points(), 1000);
+//! ```
+
+pub mod filter;
+pub mod ipc;
+pub mod output;
+pub mod stats;
+pub mod validate;
+pub mod voxel;
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use crossbeam::channel::{self, Sender};
+use mobiscan_shared::config::PipelineConfig;
+use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, NO_STEP, ScanPoint, flags, service};
+use nalgebra::Point3;
+
+use filter::{FilterParams, KeepMask, filter_profile};
+use stats::PipelineStats;
+use validate::{Validator, Verdict};
+use voxel::{VoxelMap, VoxelPoint};
+
+/// One scanner frame as the pipeline sees it: a header and its points,
+/// wherever they live.
+pub trait FrameData: Send + 'static {
+    /// The frame header.
+    fn header(&self) -> &FrameHeader;
+    /// The points, in the scanner frame, in profile order.
+    fn points(&self) -> &[ScanPoint];
+}
+
+/// A frame that owns its points (replay, tests).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct OwnedFrame {
+    /// Header.
+    pub header: FrameHeader,
+    /// Points.
+    pub points: Vec<ScanPoint>,
+}
+
+impl FrameData for OwnedFrame {
+    fn header(&self) -> &FrameHeader {
+        &self.header
+    }
+    fn points(&self) -> &[ScanPoint] {
+        &self.points
+    }
+}
+
+/// `CLOCK_MONOTONIC` in ns: the clock rt-control stamps `host_time_ns` on.
+pub fn mono_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    (ts.tv_sec as u64) * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Pipeline parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PipelineParams {
+    /// Fusion voxel edge, m.
+    pub voxel_m: f64,
+    /// Per-frame filter thresholds.
+    pub filter: FilterParams,
+    /// Threads in each of the filter and transform stages.
+    pub workers: usize,
+    /// Depth of the queue after the transform (owned points, not samples).
+    pub queue_depth: usize,
+    /// Depth of each queue that holds frames still in their source's
+    /// memory (shared-memory samples count against the subscriber's
+    /// borrow limit).
+    pub sample_queue_depth: usize,
+    /// Keep one map per mission step (station) besides the global one.
+    pub stations: bool,
+    /// Frame ids remembered for duplicate detection.
+    pub id_window: usize,
+    /// Record exposure-to-accumulated latency (off for replay, where the
+    /// exposure happened long ago).
+    pub latency: bool,
+}
+
+impl Default for PipelineParams {
+    fn default() -> Self {
+        Self::from_config(&PipelineConfig::default())
+    }
+}
+
+impl PipelineParams {
+    /// From `pipeline.*` of the robot configuration. The sample-holding
+    /// queues are sized so that every frame in flight fits the subscriber's
+    /// borrow limit ([`service::FRAMES_MAX_BORROWED`]).
+    pub fn from_config(c: &PipelineConfig) -> Self {
+        let workers = c.workers.clamp(1, 8);
+        // In flight at most: 3 queues + validate + 2·workers + the caller.
+        let budget = service::FRAMES_MAX_BORROWED.saturating_sub(2 + 2 * workers);
+        Self {
+            voxel_m: c.voxel_m,
+            filter: FilterParams {
+                min_range_m: c.min_range_m,
+                max_range_m: c.max_range_m,
+                isolated_jump_m: c.isolated_jump_m,
+            },
+            workers,
+            queue_depth: c.queue_depth.max(1),
+            sample_queue_depth: (budget / 3).clamp(1, c.queue_depth.max(1)),
+            stations: true,
+            id_window: 8192,
+            latency: true,
+        }
+    }
+
+    /// Most frames the pipeline may hold from its source at once.
+    pub fn max_frames_held(&self) -> usize {
+        3 * self.sample_queue_depth + 2 + 2 * self.workers
+    }
+}
+
+/// A pipeline that could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// A stage thread could not be started.
+    #[error("cannot start pipeline thread `{stage}`: {cause}")]
+    Spawn {
+        /// Stage.
+        stage: &'static str,
+        /// The OS error.
+        cause: std::io::Error,
+    },
+    /// The voxel edge is not a positive finite number.
+    #[error("pipeline.voxel_m must be a positive number, got {0}")]
+    BadVoxel(f64),
+    /// The pipeline stopped (a stage ended early).
+    #[error("the pipeline stopped accepting frames")]
+    Stopped,
+    /// A stage thread panicked (a bug; the counters up to then are kept).
+    #[error("pipeline stage `{0}` failed")]
+    StageFailed(&'static str),
+}
+
+/// The fused result.
+#[derive(Debug)]
+pub struct Fusion {
+    /// All fused frames.
+    pub map: VoxelMap,
+    /// One map per mission step ([`FrameHeader::step`]), when enabled.
+    pub stations: BTreeMap<u32, VoxelMap>,
+    /// Ids of the fused frames, ascending.
+    pub fused_ids: Vec<u64>,
+    /// Counters.
+    pub stats: Arc<PipelineStats>,
+    /// Queue capacities, for the summary.
+    pub capacities: [usize; 5],
+    /// Id-stream restarts the validator saw.
+    pub id_restarts: u64,
+}
+
+impl Fusion {
+    /// The summary JSON (counters, queues, latency, map size).
+    pub fn summary(&self) -> serde_json::Value {
+        let mut v = self.stats.json(self.capacities);
+        if let Some(o) = v.as_object_mut() {
+            o.insert("voxels".into(), self.map.len().into());
+            o.insert("voxel_m".into(), self.map.voxel_m().into());
+            o.insert("stations".into(), self.stations.len().into());
+            o.insert("id_restarts".into(), self.id_restarts.into());
+        }
+        v
+    }
+}
+
+struct Validated<F> {
+    frame: F,
+    station: u32,
+}
+
+struct Filtered<F> {
+    frame: F,
+    station: u32,
+    keep: Box<KeepMask>,
+}
+
+struct Transformed {
+    frame_id: u64,
+    station: u32,
+    host_time_ns: u64,
+    points: Vec<VoxelPoint>,
+}
+
+/// A running pipeline. Feed it with [`Pipeline::submit`], end it with
+/// [`Pipeline::finish`].
+pub struct Pipeline<F: FrameData> {
+    input: Sender<F>,
+    threads: Vec<(&'static str, JoinHandle<()>)>,
+    validate: JoinHandle<u64>,
+    accumulate: JoinHandle<Accumulated>,
+    stats: Arc<PipelineStats>,
+    capacities: [usize; 5],
+}
+
+impl<F: FrameData> std::fmt::Debug for Pipeline<F> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pipeline")
+            .field("threads", &self.threads.len())
+            .field("capacities", &self.capacities)
+            .finish()
+    }
+}
+
+struct Accumulated {
+    map: VoxelMap,
+    stations: BTreeMap<u32, VoxelMap>,
+    fused_ids: Vec<u64>,
+}
+
+fn spawn<T: Send + 'static>(
+    stage: &'static str,
+    body: impl FnOnce() -> T + Send + 'static,
+) -> Result<JoinHandle<T>, PipelineError> {
+    std::thread::Builder::new()
+        .name(format!("pipe-{stage}"))
+        .spawn(body)
+        .map_err(|cause| PipelineError::Spawn { stage, cause })
+}
+
+fn elapsed_ns(t: Instant) -> u64 {
+    t.elapsed().as_nanos() as u64
+}
+
+impl<F: FrameData> Pipeline<F> {
+    /// Starts the stage threads.
+    ///
+    /// # Errors
+    /// [`PipelineError::BadVoxel`], or a thread that could not start.
+    pub fn try_start(params: &PipelineParams) -> Result<Self, PipelineError> {
+        if !(params.voxel_m.is_finite() && params.voxel_m > 0.0) {
+            return Err(PipelineError::BadVoxel(params.voxel_m));
+        }
+        let stats = Arc::new(PipelineStats::default());
+        let sq = params.sample_queue_depth.max(1);
+        let q = params.queue_depth.max(1);
+        let workers = params.workers.max(1);
+        let capacities = [sq, sq, sq, sq, q];
+        let (in_tx, in_rx) = channel::bounded::<F>(sq);
+        let (val_tx, val_rx) = channel::bounded::<Validated<F>>(sq);
+        let (fil_tx, fil_rx) = channel::bounded::<Filtered<F>>(sq);
+        let (tr_tx, tr_rx) = channel::bounded::<Transformed>(q);
+        // Point buffers circulate between transform and accumulate: all
+        // allocated here, none after start-up.
+        let pool_size = q + workers + 1;
+        let (pool_tx, pool_rx) = channel::bounded::<Vec<VoxelPoint>>(pool_size);
+        for _ in 0..pool_size {
+            // The channel has room for exactly `pool_size`.
+            let _ = pool_tx.try_send(Vec::with_capacity(MAX_POINTS));
+        }
+        // Masks circulate between validate and filter the same way.
+        let mask_pool = sq + workers + 1;
+        let (mask_tx, mask_rx) = channel::bounded::<Box<KeepMask>>(mask_pool);
+        for _ in 0..mask_pool {
+            let _ = mask_tx.try_send(Box::new(KeepMask::new()));
+        }
+
+        let mut threads = Vec::new();
+        let validate = {
+            let stats = Arc::clone(&stats);
+            let window = params.id_window;
+            let stations = params.stations;
+            spawn("validate", move || {
+                let mut validator = Validator::new(window);
+                for frame in in_rx {
+                    let t = Instant::now();
+                    let h = *frame.header();
+                    stats.frames_in.fetch_add(1, Ordering::Relaxed);
+                    if h.flags & flags::SEQ_GAP != 0 {
+                        stats.scanner_gaps.fetch_add(1, Ordering::Relaxed);
+                    }
+                    if h.flags & flags::TRUNCATED != 0 {
+                        stats.truncated.fetch_add(1, Ordering::Relaxed);
+                    }
+                    match validator.check(&h, frame.points().len()) {
+                        Verdict::Reject(why) => {
+                            stats.reject(why);
+                            stats.validate.done(elapsed_ns(t));
+                            // `frame` drops here: a sample goes back at once.
+                        }
+                        Verdict::Fuse {
+                            out_of_order,
+                            missing_before,
+                        } => {
+                            stats.frames_valid.fetch_add(1, Ordering::Relaxed);
+                            if out_of_order {
+                                stats.out_of_order.fetch_add(1, Ordering::Relaxed);
+                            }
+                            stats
+                                .missing_ids
+                                .fetch_add(missing_before, Ordering::Relaxed);
+                            let station = if stations { h.step } else { NO_STEP };
+                            stats.validate.done(elapsed_ns(t));
+                            if val_tx.send(Validated { frame, station }).is_err() {
+                                break;
+                            }
+                            stats.filter.note_depth(val_tx.len());
+                        }
+                    }
+                }
+                validator.restarts()
+            })?
+        };
+        for _ in 0..workers {
+            let stats = Arc::clone(&stats);
+            let val_rx = val_rx.clone();
+            let fil_tx = fil_tx.clone();
+            let mask_rx = mask_rx.clone();
+            let fparams = params.filter;
+            threads.push((
+                "filter",
+                spawn("filter", move || {
+                    for Validated { frame, station } in val_rx {
+                        let Ok(mut keep) = mask_rx.recv() else { break };
+                        let t = Instant::now();
+                        let c = filter_profile(frame.points(), &fparams, &mut keep);
+                        stats
+                            .points_in
+                            .fetch_add(u64::from(c.input), Ordering::Relaxed);
+                        stats
+                            .points_invalid
+                            .fetch_add(u64::from(c.invalid), Ordering::Relaxed);
+                        stats
+                            .points_range
+                            .fetch_add(u64::from(c.range), Ordering::Relaxed);
+                        stats
+                            .points_weak
+                            .fetch_add(u64::from(c.weak), Ordering::Relaxed);
+                        stats
+                            .points_isolated
+                            .fetch_add(u64::from(c.isolated), Ordering::Relaxed);
+                        stats.filter.done(elapsed_ns(t));
+                        if fil_tx
+                            .send(Filtered {
+                                frame,
+                                station,
+                                keep,
+                            })
+                            .is_err()
+                        {
+                            break;
+                        }
+                        stats.transform.note_depth(fil_tx.len());
+                    }
+                })?,
+            ));
+        }
+        drop(fil_tx);
+        drop(val_rx);
+        for _ in 0..workers {
+            let stats = Arc::clone(&stats);
+            let fil_rx = fil_rx.clone();
+            let tr_tx = tr_tx.clone();
+            let pool_rx = pool_rx.clone();
+            let mask_tx = mask_tx.clone();
+            let voxel_m = params.voxel_m;
+            threads.push((
+                "transform",
+                spawn("transform", move || {
+                    for Filtered {
+                        frame,
+                        station,
+                        keep,
+                    } in fil_rx
+                    {
+                        let Ok(mut out) = pool_rx.recv() else { break };
+                        let t = Instant::now();
+                        out.clear();
+                        let h = *frame.header();
+                        let world_from_scanner = h.world_from_scanner.to_isometry();
+                        let points = frame.points();
+                        let mut out_of_map = 0u64;
+                        for i in keep.iter() {
+                            let Some(p) = points.get(i) else { break };
+                            let [x, y, z] = p.point_in_scanner.map(f64::from);
+                            let point_in_world = world_from_scanner * Point3::new(x, y, z);
+                            match VoxelPoint::try_from_world(
+                                [point_in_world.x, point_in_world.y, point_in_world.z],
+                                voxel_m,
+                                p.intensity,
+                            ) {
+                                Some(v) => out.push(v),
+                                None => out_of_map += 1,
+                            }
+                        }
+                        // Done with the source memory: release the sample
+                        // before anything else can wait.
+                        drop(frame);
+                        let _ = mask_tx.try_send(keep);
+                        stats
+                            .points_out_of_map
+                            .fetch_add(out_of_map, Ordering::Relaxed);
+                        stats.transform.done(elapsed_ns(t));
+                        if tr_tx
+                            .send(Transformed {
+                                frame_id: h.frame_id,
+                                station,
+                                host_time_ns: h.host_time_ns,
+                                points: out,
+                            })
+                            .is_err()
+                        {
+                            break;
+                        }
+                        stats.accumulate.note_depth(tr_tx.len());
+                    }
+                })?,
+            ));
+        }
+        drop(tr_tx);
+        drop(fil_rx);
+        let accumulate = {
+            let stats = Arc::clone(&stats);
+            let voxel_m = params.voxel_m;
+            let stations_on = params.stations;
+            let latency_on = params.latency;
+            spawn("accumulate", move || {
+                let mut map = VoxelMap::new(voxel_m);
+                let mut stations: BTreeMap<u32, VoxelMap> = BTreeMap::new();
+                let mut fused_ids = Vec::new();
+                for tf in tr_rx {
+                    let t = Instant::now();
+                    map.extend(&tf.points);
+                    if stations_on && tf.station != NO_STEP {
+                        stations
+                            .entry(tf.station)
+                            .or_insert_with(|| VoxelMap::new(voxel_m))
+                            .extend(&tf.points);
+                    }
+                    fused_ids.push(tf.frame_id);
+                    stats.frames_fused.fetch_add(1, Ordering::Relaxed);
+                    stats
+                        .points_fused
+                        .fetch_add(tf.points.len() as u64, Ordering::Relaxed);
+                    if latency_on && tf.host_time_ns != 0 {
+                        stats
+                            .latency
+                            .record_ns(mono_ns().saturating_sub(tf.host_time_ns));
+                    }
+                    stats.accumulate.done(elapsed_ns(t));
+                    // Back to the pool (it has room: it started full).
+                    let _ = pool_tx.try_send(tf.points);
+                }
+                fused_ids.sort_unstable();
+                Accumulated {
+                    map,
+                    stations,
+                    fused_ids,
+                }
+            })?
+        };
+        Ok(Self {
+            input: in_tx,
+            threads,
+            validate,
+            accumulate,
+            stats,
+            capacities,
+        })
+    }
+
+    /// Hands a frame to the pipeline, waiting while the first queue is full.
+    ///
+    /// # Errors
+    /// [`PipelineError::Stopped`] when the stages have ended.
+    pub fn submit(&self, frame: F) -> Result<(), PipelineError> {
+        let t = Instant::now();
+        self.input.send(frame).map_err(|_| PipelineError::Stopped)?;
+        self.stats.receive.done(elapsed_ns(t));
+        self.stats.validate.note_depth(self.input.len());
+        Ok(())
+    }
+
+    /// The live counters.
+    pub fn stats(&self) -> &Arc<PipelineStats> {
+        &self.stats
+    }
+
+    /// Queue capacities (receive, validate, filter, transform, accumulate inputs).
+    pub fn capacities(&self) -> [usize; 5] {
+        self.capacities
+    }
+
+    /// Frames the pipeline holds right now (queued or being worked on),
+    /// an upper bound from the queue depths.
+    pub fn frames_queued(&self) -> usize {
+        self.input.len()
+    }
+
+    /// Drains every queue, stops the threads and returns the fused map.
+    ///
+    /// # Errors
+    /// [`PipelineError::StageFailed`] when a stage thread panicked.
+    pub fn finish(self) -> Result<Fusion, PipelineError> {
+        drop(self.input);
+        let mut failed = None;
+        let id_restarts = self.validate.join().unwrap_or_else(|_| {
+            failed = Some("validate");
+            0
+        });
+        for (stage, t) in self.threads {
+            if t.join().is_err() {
+                failed.get_or_insert(stage);
+            }
+        }
+        let acc = self
+            .accumulate
+            .join()
+            .map_err(|_| PipelineError::StageFailed("accumulate"))?;
+        if let Some(stage) = failed {
+            return Err(PipelineError::StageFailed(stage));
+        }
+        Ok(Fusion {
+            map: acc.map,
+            stations: acc.stations,
+            fused_ids: acc.fused_ids,
+            stats: self.stats,
+            capacities: self.capacities,
+            id_restarts,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mobiscan_shared::pose::Pose3;
+
+    fn frame(id: u64, y: f64, f: u32) -> OwnedFrame {
+        let points: Vec<ScanPoint> = (0..400)
+            .map(|i| ScanPoint {
+                point_in_scanner: [i as f32 * 5e-4 - 0.1, 0.0, 0.3],
+                intensity: 100,
+                flags: 0,
+            })
+            .collect();
+        OwnedFrame {
+            header: FrameHeader {
+                frame_id: id,
+                flags: f,
+                point_count: points.len() as u32,
+                pose_quality: 1.0,
+                world_from_scanner: Pose3::from_xyz_rpy([1.0, y, 0.5, 0.0, 0.0, 0.0]),
+                step: (id / 10) as u32,
+                ..FrameHeader::default()
+            },
+            points,
+        }
+    }
+
+    #[test]
+    fn counts_and_order_independence() {
+        let run = |order: &[u64]| {
+            let p = Pipeline::try_start(&PipelineParams::default()).unwrap();
+            for &id in order {
+                let flags = if id % 7 == 3 {
+                    flags::POSE_LOST
+                } else {
+                    flags::INTERPOLATED
+                };
+                p.submit(frame(id, id as f64 * 0.0013, flags)).unwrap();
+            }
+            p.finish().unwrap()
+        };
+        let forward: Vec<u64> = (0..40).collect();
+        let mut shuffled = forward.clone();
+        shuffled.reverse();
+        shuffled.swap(3, 17);
+        // A duplicate and a gap on top.
+        let mut with_dup = forward.clone();
+        with_dup.insert(20, 5);
+        let a = run(&forward);
+        let b = run(&shuffled);
+        let c = run(&with_dup);
+        let lost = (0..40).filter(|id| id % 7 == 3).count() as u64;
+        assert_eq!(a.fused_ids.len() as u64, 40 - lost);
+        assert!(a.fused_ids.iter().all(|id| id % 7 != 3));
+        assert_eq!(a.map.centroids(), b.map.centroids());
+        assert_eq!(a.map.centroids(), c.map.centroids());
+        assert_eq!(a.stations.len(), 4);
+        let s = c.summary();
+        assert_eq!(s["frames"]["rejected_by_reason"]["duplicate"], 1);
+        assert_eq!(s["frames"]["rejected_by_reason"]["pose_lost"], lost);
+        assert_eq!(s["frames"]["received"], 41);
+        assert!(b.summary()["frames"]["out_of_order"].as_u64().unwrap() > 0);
+        assert_eq!(a.map.points(), (40 - lost) * 400);
+        assert_eq!(s["points"]["fused"], (40 - lost) * 400);
+    }
+
+    #[test]
+    fn bad_voxel_is_refused() {
+        let params = PipelineParams {
+            voxel_m: 0.0,
+            ..PipelineParams::default()
+        };
+        assert!(matches!(
+            Pipeline::<OwnedFrame>::try_start(&params),
+            Err(PipelineError::BadVoxel(_))
+        ));
+        assert!(PipelineParams::default().max_frames_held() <= service::FRAMES_MAX_BORROWED);
+    }
+}
