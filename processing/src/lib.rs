@@ -11,6 +11,7 @@
 //! - [`register`]: RMFD / FPFH coarse registration, ICP, multi-view pose graphs.
 //! - [`inspect`]: best fit to the design model, deviations, coverage, the report.
 //! - [`reconstruct`]: TSDF fusion and surface extraction.
+//! - [`operator`]: the operator page (HTTP), live state, commands to rt-control.
 //! - [`pipeline`]: the live/replay frame pipeline (validate, filter, world, voxel fusion).
 
 pub mod cloud;
@@ -19,6 +20,7 @@ pub mod geometry;
 pub mod inspect;
 pub mod io;
 pub mod mesh;
+pub mod operator;
 pub mod pipeline;
 pub mod reconstruct;
 pub mod register;

@@ -43,6 +43,9 @@ pub const MAX_LIDAR_RX: usize = 4;
 pub const MAX_ARM_RX: usize = 1024;
 /// Most drives.
 pub const MAX_DRIVES: usize = 8;
+/// Time for an operator pause to slow the path clocks from full speed to
+/// rest (and for a resume to bring them back), s.
+pub const PAUSE_RAMP_S: f64 = 0.5;
 
 /// One received CAN item.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -65,6 +68,12 @@ pub enum Command {
     Reset,
     /// End the run: controlled stop, drives off, then exit.
     Quit,
+    /// Operator pause: slow base and arm to rest along the path, then hold.
+    Pause,
+    /// Operator resume after a pause.
+    Resume,
+    /// Operator abort: controlled stop; the mission ends.
+    Abort,
     /// A command that did not parse (counted).
     Invalid,
 }
@@ -75,6 +84,9 @@ impl Command {
         match core::str::from_utf8(b).map(str::trim) {
             Ok("reset") => Self::Reset,
             Ok("quit") => Self::Quit,
+            Ok("pause") => Self::Pause,
+            Ok("resume") => Self::Resume,
+            Ok("abort") => Self::Abort,
             _ => Self::Invalid,
         }
     }
@@ -84,6 +96,9 @@ impl Command {
         match self {
             Self::Reset => 1,
             Self::Quit => 2,
+            Self::Pause => 3,
+            Self::Resume => 4,
+            Self::Abort => 5,
             Self::Invalid => 0,
         }
     }
@@ -93,6 +108,9 @@ impl Command {
         match c {
             1 => Self::Reset,
             2 => Self::Quit,
+            3 => Self::Pause,
+            4 => Self::Resume,
+            5 => Self::Abort,
             _ => Self::Invalid,
         }
     }
@@ -317,6 +335,11 @@ pub struct Controller {
     prev_now: Option<u64>,
     cycle_dt: f64,
     quit_requested: bool,
+    /// Operator pause (see [`crate::operator`]): `pace` scales the path
+    /// clocks, ramping to 0 while paused and back to 1 on resume.
+    paused: bool,
+    pace: f64,
+    abort_requested: bool,
 }
 
 /// Why a controller could not be built from the configuration.
@@ -479,6 +502,9 @@ impl Controller {
             prev_now: None,
             cycle_dt: d.dt,
             quit_requested: false,
+            paused: false,
+            pace: 1.0,
+            abort_requested: false,
         })
     }
 
@@ -537,6 +563,21 @@ impl Controller {
         self.step_idx
     }
 
+    /// Mission steps in total.
+    pub fn steps_total(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// The operator paused the mission (it may still be slowing down).
+    pub fn pause_requested(&self) -> bool {
+        self.paused
+    }
+
+    /// Paused and at rest: path clocks stopped and the base standing still.
+    pub fn held(&self) -> bool {
+        self.paused && self.pace == 0.0 && self.shaper.at_rest()
+    }
+
     /// Runs one cycle.
     pub fn step(&mut self, inp: &CycleInput<'_>, out: &mut CycleOutput) {
         out.can.clear();
@@ -563,6 +604,9 @@ impl Controller {
             match c {
                 Command::Reset => reset = true,
                 Command::Quit => self.quit_requested = true,
+                Command::Pause => self.paused = self.phase == Phase::Running,
+                Command::Resume => self.paused = false,
+                Command::Abort => self.abort_requested = true,
                 Command::Invalid => self.report.bad_input(BadInput::BadCommand, 0),
             }
         }
@@ -629,7 +673,17 @@ impl Controller {
         if reset {
             self.try_reset(now);
         }
-        if (self.report.any_fault() || self.quit_requested) && !self.stop.active {
+        // Path clocks ramp over PAUSE_RAMP_S: a pause is a smooth stop along
+        // the path, not a jump of the set-point.
+        let pace_target = if self.paused { 0.0 } else { 1.0 };
+        let pace_step = self.cycle_dt / PAUSE_RAMP_S;
+        self.pace = if self.pace < pace_target {
+            (self.pace + pace_step).min(pace_target)
+        } else {
+            (self.pace - pace_step).max(pace_target)
+        };
+        let stop_wanted = self.report.any_fault() || self.quit_requested || self.abort_requested;
+        if stop_wanted && !self.stop.active {
             if self.master.operational() {
                 self.begin_stop(cycle);
             } else if self.quit_requested {
@@ -933,6 +987,12 @@ impl Controller {
     }
 
     fn run_mission(&mut self, now: u64, cycle: u64) -> Twist2 {
+        if self.paused {
+            // Hold: no new step, a zero base target (the shaper ramps down)
+            // and the step's own clock frozen so a wait does not run out.
+            self.step_t0 = self.step_t0.saturating_add((self.cycle_dt * 1e9) as u64);
+            return Twist2::default();
+        }
         let Some(step) = self.steps.get(self.step_idx).copied() else {
             self.phase = Phase::Done;
             self.done_cycles = 0;
@@ -1053,14 +1113,14 @@ impl Controller {
                 return;
             }
             ArmMotion::Joint { mv, t } => {
-                *t += dt;
+                *t += dt * self.pace;
                 let (q, v) = mv.sample(*t);
                 self.q_cmd = q;
-                self.v_cmd = v;
+                self.v_cmd = v.map(|vi| vi * self.pace);
                 return;
             }
             ArmMotion::Line { line, t } => {
-                *t += dt;
+                *t += dt * self.pace;
                 let line = *line;
                 let pose = line.sample(*t);
                 if let Some(q) = self.q_meas {

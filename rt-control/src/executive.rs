@@ -133,6 +133,13 @@ impl<B: CanBus, L: ArmLink, C: Clock> ExecutiveBuilder<B, L, C> {
         self
     }
 
+    /// Takes operator commands from, and publishes each cycle's state to,
+    /// this link (lock-free; see [`crate::operator`]).
+    pub fn operator(mut self, link: std::sync::Arc<crate::operator::OperatorLink>) -> Self {
+        self.exec.operator = Some(link);
+        self
+    }
+
     /// The executive.
     pub fn create(self) -> Executive<B, L, C> {
         self.exec
@@ -150,6 +157,7 @@ pub struct Executive<B, L, C> {
     ctl: Option<UnixDatagram>,
     trace: Option<TraceWriter>,
     cfg: ExecutiveConfig,
+    operator: Option<std::sync::Arc<crate::operator::OperatorLink>>,
 }
 
 /// Why the run ended abnormally.
@@ -173,6 +181,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 ctl: None,
                 trace: None,
                 cfg: ExecutiveConfig::default(),
+                operator: None,
             },
         }
     }
@@ -295,6 +304,12 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                         }
                     }
                 }
+                if let Some(op) = &self.operator {
+                    while !cmds.is_full() {
+                        let Some(c) = op.take() else { break };
+                        let _ = cmds.push(c);
+                    }
+                }
                 let input = CycleInput {
                     cycle,
                     now_ns: woke,
@@ -323,6 +338,9 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 }
                 if let Some(t) = &mut self.trace {
                     t.record(&input, out.hash());
+                }
+                if let Some(op) = &self.operator {
+                    op.publish(cycle + 1, woke, overruns, &self.controller);
                 }
             }
             exec.record(wall.now().saturating_sub(wall_start));

@@ -15,6 +15,8 @@
 //! - [`arm`]: the arm link (serialport) and protocol client.
 //! - [`base`], [`safety`]: base control and LiDAR fields; [`report`]: faults,
 //!   events, counters.
+//! - [`operator`]: pause/resume/abort/status from the operator page over
+//!   iceoryx2 request-response, handed to the cycle lock-free.
 //!
 //! ```
 //! use mobiscan_rt_control::controller::{Controller, RunOptions};
@@ -34,6 +36,7 @@ pub mod drive;
 pub mod executive;
 pub mod lockstep;
 pub mod master;
+pub mod operator;
 pub mod report;
 pub mod rt;
 pub mod safety;

@@ -7,7 +7,7 @@
 //!                [--lidar-bind ADDR] [--ctl-socket PATH] [--max-seconds S] [--exit-when-done]
 //!                [--trace FILE] [--json]
 //! rt-control replay TRACE [--json]
-//! rt-control ctl SOCKET reset|quit
+//! rt-control ctl SOCKET reset|quit|pause|resume|abort
 //! ```
 
 use anyhow::{Context, Result, bail};
@@ -66,7 +66,7 @@ enum Cmd {
     Ctl {
         /// The control socket.
         socket: PathBuf,
-        /// reset | quit
+        /// reset | quit | pause | resume | abort
         command: String,
     },
 }
@@ -121,6 +121,10 @@ struct RunArgs {
     /// Print one JSON summary object on stdout.
     #[arg(long)]
     json: bool,
+    /// Serve operator commands (pause, resume, abort, status) over
+    /// iceoryx2 request-response (mobiscan_shared::command).
+    #[arg(long)]
+    operator: bool,
 }
 
 fn parse_floats(s: &str, n: usize, what: &str) -> Result<Vec<f64>> {
@@ -199,8 +203,8 @@ fn check_config(file: &Path) -> Result<()> {
 }
 
 fn ctl(socket: &Path, command: &str) -> Result<()> {
-    if !matches!(command, "reset" | "quit") {
-        bail!("unknown command {command:?} (reset, quit)");
+    if !matches!(command, "reset" | "quit" | "pause" | "resume" | "abort") {
+        bail!("unknown command {command:?} (reset, quit, pause, resume, abort)");
     }
     let s = std::os::unix::net::UnixDatagram::unbound()?;
     s.send_to(command.as_bytes(), socket)
@@ -313,6 +317,7 @@ struct Parts {
     controller: Controller,
     lidar: std::net::UdpSocket,
     ctl: Option<std::os::unix::net::UnixDatagram>,
+    operator: Option<Arc<mobiscan_rt_control::operator::OperatorLink>>,
     trace: Option<TraceWriter>,
     ecfg: ExecutiveConfig,
 }
@@ -333,6 +338,9 @@ fn execute<B: CanBus, L: ArmLink, C: Clock>(
     if let Some(s) = parts.ctl {
         b = b.control(s);
     }
+    if let Some(o) = parts.operator {
+        b = b.operator(o);
+    }
     if let Some(t) = parts.trace {
         b = b.trace(t);
     }
@@ -348,6 +356,23 @@ fn execute<B: CanBus, L: ArmLink, C: Clock>(
         lockstep,
     );
     Ok((s, j, exec.take_trace()))
+}
+
+/// The operator command link and its server thread, when enabled.
+fn operator_link(
+    enabled: bool,
+) -> Result<(
+    Option<Arc<mobiscan_rt_control::operator::OperatorLink>>,
+    Option<mobiscan_rt_control::operator::OperatorServer>,
+)> {
+    if !enabled {
+        return Ok((None, None));
+    }
+    let link = Arc::new(mobiscan_rt_control::operator::OperatorLink::new());
+    let service = mobiscan_shared::command::service_name();
+    let server = mobiscan_rt_control::operator::OperatorServer::spawn(link.clone(), &service)?;
+    tracing::info!("operator commands on iceoryx2 service {service}");
+    Ok((Some(link), Some(server)))
 }
 
 fn run(args: &RunArgs) -> Result<()> {
@@ -433,6 +458,8 @@ fn run(args: &RunArgs) -> Result<()> {
     }
     let (events, logger) = spawn_logger();
     mobiscan_rt_control::executive::install_signal_handlers();
+    // The server thread lives until the end of the run.
+    let (operator, _operator_server) = operator_link(args.operator)?;
     let ecfg = ExecutiveConfig {
         period_ns,
         max_cycles,
@@ -454,6 +481,7 @@ fn run(args: &RunArgs) -> Result<()> {
             controller,
             lidar,
             ctl,
+            operator: operator.clone(),
             trace,
             ecfg,
         };
@@ -465,6 +493,7 @@ fn run(args: &RunArgs) -> Result<()> {
             controller,
             lidar,
             ctl,
+            operator: operator.clone(),
             trace,
             ecfg,
         };
@@ -482,6 +511,7 @@ fn run(args: &RunArgs) -> Result<()> {
             controller,
             lidar,
             ctl,
+            operator: operator.clone(),
             trace,
             ecfg,
         };

@@ -11,7 +11,8 @@
 //! `docs/arm-protocol.md`), [`lidar`] (the scan datagram), [`sensors`]
 //! (tracker and line-scanner datagrams). [`frame`] is the shared-memory
 //! frame contract (see `docs/frames.md`); [`pose`] and [`timesync`] hold
-//! pose interpolation and the device-to-host clock map.
+//! pose interpolation and the device-to-host clock map; [`command`] the
+//! operator's pause/resume/abort requests to rt-control.
 //!
 //! ```
 //! use mobiscan_shared::data::DataDir;
@@ -23,6 +24,7 @@
 pub mod arm_protocol;
 pub mod canopen;
 pub mod cobs;
+pub mod command;
 #[cfg(feature = "config")]
 pub mod config;
 pub mod crc;

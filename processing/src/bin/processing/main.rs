@@ -5,6 +5,7 @@
 
 mod denoise;
 mod inspect;
+mod operator;
 mod reconstruct;
 mod register;
 mod register_multi;
@@ -37,6 +38,8 @@ enum Command {
     Register(register::RegisterArgs),
     /// Bring overlapping views into one frame (pairwise edges + pose graph).
     RegisterMulti(register_multi::RegisterMultiArgs),
+    /// Serve the operator page for a report (and forward commands to rt-control).
+    Operator(operator::OperatorArgs),
     /// Fuse live frames from iceoryx2 shared memory (validate, filter, world, voxel map).
     Serve(serve::ServeArgs),
     /// Run the serve pipeline post hoc on a recorded frame log (MCAP).
@@ -58,6 +61,7 @@ fn main() {
         Command::Reconstruct(args) => reconstruct::run(&args),
         Command::Register(args) => register::run(&args),
         Command::RegisterMulti(args) => register_multi::run(&args),
+        Command::Operator(args) => operator::run(&args),
         Command::Serve(args) => serve::run(&args),
         Command::Replay(args) => replay::run(&args),
     };

@@ -1,0 +1,427 @@
+//! Operator commands (pause, resume, abort, status) from processing's
+//! operator page, served over iceoryx2 request-response
+//! ([`mobiscan_shared::command`]).
+//!
+//! A non-real-time thread ([`OperatorServer`]) owns the iceoryx2 server
+//! port. It checks each request against the newest snapshot the cycle
+//! published, answers at once (accepted or refused with a reason, plus the
+//! phase and progress), and hands accepted commands to the cycle through
+//! [`OperatorLink`]: a fixed-capacity lock-free queue created at start-up
+//! and a set of atomics. The cycle never waits on this thread: it drains
+//! the queue into its command list and stores the snapshot, without
+//! allocating.
+//!
+//! ```
+//! use mobiscan_rt_control::controller::Command;
+//! use mobiscan_rt_control::operator::OperatorLink;
+//! use mobiscan_shared::command::{CommandKind, OperatorRequest, phase};
+//! let link = OperatorLink::new();
+//! // Before the mission runs, a pause is refused and nothing reaches the cycle.
+//! let answer = link.handle(&OperatorRequest::new(CommandKind::Pause, 1));
+//! assert!(!answer.is_accepted());
+//! assert_eq!(link.take(), None);
+//! // While running it is accepted and queued for the next cycle.
+//! link.store_phase_for_test(phase::RUNNING);
+//! let answer = link.handle(&OperatorRequest::new(CommandKind::Pause, 2));
+//! assert!(answer.is_accepted(), "{}", answer.reason());
+//! assert_eq!(link.take(), Some(Command::Pause));
+//! ```
+
+use crate::controller::{Command, Controller, Phase};
+use mobiscan_shared::command::{CommandKind, OperatorRequest, OperatorResponse, pause, phase};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::time::Duration;
+
+/// Commands waiting for the cycle (a few are plenty: the cycle drains them
+/// every period).
+const QUEUE: usize = 8;
+
+/// The hand-over between the operator thread and the control cycle.
+#[derive(Debug)]
+pub struct OperatorLink {
+    queue: crossbeam::queue::ArrayQueue<Command>,
+    phase: AtomicU32,
+    pause: AtomicU32,
+    steps_done: AtomicU32,
+    steps_total: AtomicU32,
+    faults: AtomicU32,
+    cycles: AtomicU64,
+    overruns: AtomicU64,
+    run_start_ns: AtomicU64,
+    now_ns: AtomicU64,
+    pose: [AtomicU64; 3],
+}
+
+impl Default for OperatorLink {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// `Phase` as its wire code (the same codes as `RobotState::phase`).
+pub fn phase_code(p: Phase) -> u32 {
+    match p {
+        Phase::BusBringup => phase::BUS_BRINGUP,
+        Phase::Enabling => phase::ENABLING,
+        Phase::Running => phase::RUNNING,
+        Phase::Done => phase::DONE,
+        Phase::Stopping => phase::STOPPING,
+        Phase::Stopped => phase::STOPPED,
+    }
+}
+
+impl OperatorLink {
+    /// An empty link (phase bring-up, nothing queued).
+    pub fn new() -> Self {
+        Self {
+            queue: crossbeam::queue::ArrayQueue::new(QUEUE),
+            phase: AtomicU32::new(phase::BUS_BRINGUP),
+            pause: AtomicU32::new(pause::NONE),
+            steps_done: AtomicU32::new(0),
+            steps_total: AtomicU32::new(0),
+            faults: AtomicU32::new(0),
+            cycles: AtomicU64::new(0),
+            overruns: AtomicU64::new(0),
+            run_start_ns: AtomicU64::new(u64::MAX),
+            now_ns: AtomicU64::new(0),
+            pose: [AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0)],
+        }
+    }
+
+    /// The next command for the cycle (lock-free, never blocks).
+    pub fn take(&self) -> Option<Command> {
+        self.queue.pop()
+    }
+
+    /// Stores the cycle's state (called by the executive after every
+    /// cycle; atomics only, no allocation).
+    pub fn publish(&self, cycles: u64, now_ns: u64, overruns: u64, c: &Controller) {
+        let code = phase_code(c.phase());
+        if code == phase::RUNNING && self.run_start_ns.load(Ordering::Relaxed) == u64::MAX {
+            self.run_start_ns.store(now_ns, Ordering::Relaxed);
+        }
+        let p = c.pose();
+        self.pose[0].store(p.x.to_bits(), Ordering::Relaxed);
+        self.pose[1].store(p.y.to_bits(), Ordering::Relaxed);
+        self.pose[2].store(p.theta.to_bits(), Ordering::Relaxed);
+        let pause_code = if !c.pause_requested() {
+            pause::NONE
+        } else if c.held() {
+            pause::HELD
+        } else {
+            pause::STOPPING
+        };
+        self.pause.store(pause_code, Ordering::Relaxed);
+        self.steps_done
+            .store(c.steps_done() as u32, Ordering::Relaxed);
+        self.steps_total
+            .store(c.steps_total() as u32, Ordering::Relaxed);
+        self.faults
+            .store(c.report().latched().count() as u32, Ordering::Relaxed);
+        self.cycles.store(cycles, Ordering::Relaxed);
+        self.overruns.store(overruns, Ordering::Relaxed);
+        self.now_ns.store(now_ns, Ordering::Relaxed);
+        // The phase last: a reader that sees it sees the rest of the cycle.
+        self.phase.store(code, Ordering::Release);
+    }
+
+    /// Sets the phase as the cycle would (for examples and tests without a
+    /// controller).
+    pub fn store_phase_for_test(&self, code: u32) {
+        self.phase.store(code, Ordering::Release);
+    }
+
+    /// The newest snapshot as a response skeleton (accepted = 0, no reason).
+    pub fn snapshot(&self, seq: u64) -> OperatorResponse {
+        let code = self.phase.load(Ordering::Acquire);
+        let start = self.run_start_ns.load(Ordering::Relaxed);
+        let now = self.now_ns.load(Ordering::Relaxed);
+        let mission_s = if start == u64::MAX {
+            0.0
+        } else {
+            now.saturating_sub(start) as f64 * 1e-9
+        };
+        OperatorResponse {
+            seq,
+            cycles: self.cycles.load(Ordering::Relaxed),
+            overruns: self.overruns.load(Ordering::Relaxed),
+            mission_s,
+            world_from_base: [0, 1, 2]
+                .map(|i| f64::from_bits(self.pose[i].load(Ordering::Relaxed))),
+            phase: code,
+            pause: self.pause.load(Ordering::Relaxed),
+            steps_done: self.steps_done.load(Ordering::Relaxed),
+            steps_total: self.steps_total.load(Ordering::Relaxed),
+            faults: self.faults.load(Ordering::Relaxed),
+            ..OperatorResponse::default()
+        }
+    }
+
+    /// Checks `request` against the newest snapshot, queues an accepted
+    /// command for the cycle, and returns the answer.
+    pub fn handle(&self, request: &OperatorRequest) -> OperatorResponse {
+        let mut answer = self.snapshot(request.seq);
+        let Some(kind) = request.kind() else {
+            answer.set_reason(&format!(
+                "unknown command code {} (status, pause, resume, abort)",
+                request.kind
+            ));
+            return answer;
+        };
+        let decision = decide(kind, answer.phase, answer.pause);
+        match decision {
+            Ok(None) => {
+                answer.accepted = 1;
+                answer.set_reason("status");
+            }
+            Ok(Some((command, note))) => {
+                if self.queue.push(command).is_ok() {
+                    answer.accepted = 1;
+                    answer.set_reason(note);
+                } else {
+                    answer.set_reason("command queue full: try again");
+                }
+            }
+            Err(reason) => answer.set_reason(&reason),
+        }
+        answer
+    }
+}
+
+/// What `kind` does in `phase_code`/`pause_code`: nothing (status), a
+/// command for the cycle with a note, or a refusal with the reason.
+fn decide(
+    kind: CommandKind,
+    phase_code: u32,
+    pause_code: u32,
+) -> Result<Option<(Command, &'static str)>, String> {
+    let running = phase_code == phase::RUNNING;
+    let not_running = || format!("no mission is running (phase {})", phase::name(phase_code));
+    match kind {
+        CommandKind::Status => Ok(None),
+        CommandKind::Pause if !running => Err(not_running()),
+        CommandKind::Pause if pause_code != pause::NONE => Err("already paused".into()),
+        CommandKind::Pause => Ok(Some((
+            Command::Pause,
+            "pausing: controlled stop, then hold",
+        ))),
+        CommandKind::Resume if !running => Err(not_running()),
+        CommandKind::Resume if pause_code == pause::NONE => Err("not paused".into()),
+        CommandKind::Resume => Ok(Some((Command::Resume, "resuming"))),
+        CommandKind::Abort if running || phase_code == phase::ENABLING => Ok(Some((
+            Command::Abort,
+            "aborting: controlled stop, mission ends",
+        ))),
+        CommandKind::Abort => Err(not_running()),
+    }
+}
+
+/// Why the operator server could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum SpawnError {
+    /// The iceoryx2 node, service or server port could not be opened.
+    #[error("operator command service {service}: {msg}")]
+    Service {
+        /// The service name.
+        service: String,
+        /// The cause.
+        msg: String,
+    },
+    /// The thread could not be spawned.
+    #[error("operator thread: {0}")]
+    Thread(#[from] std::io::Error),
+}
+
+/// The thread that serves the command service; stops and joins on drop.
+#[derive(Debug)]
+pub struct OperatorServer {
+    stop: Arc<AtomicBool>,
+    handle: Option<std::thread::JoinHandle<()>>,
+}
+
+impl OperatorServer {
+    /// Opens the command service `service` (normally
+    /// [`mobiscan_shared::command::service_name`]) and serves it for `link`
+    /// on its own thread.
+    ///
+    /// # Errors
+    /// [`SpawnError`] when the service or the thread cannot be created.
+    pub fn spawn(link: Arc<OperatorLink>, service: &str) -> Result<Self, SpawnError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel::<Result<(), String>>(1);
+        let name = service.to_string();
+        let stop_flag = stop.clone();
+        let handle = std::thread::Builder::new()
+            .name("rt-operator".into())
+            .spawn(move || serve(&link, &name, &stop_flag, &ready_tx))?;
+        let service_error = |msg: String| SpawnError::Service {
+            service: service.to_string(),
+            msg,
+        };
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(Self {
+                stop,
+                handle: Some(handle),
+            }),
+            Ok(Err(msg)) => {
+                let _ = handle.join();
+                Err(service_error(msg))
+            }
+            Err(_) => {
+                let _ = handle.join();
+                Err(service_error("the thread ended before it was ready".into()))
+            }
+        }
+    }
+}
+
+impl Drop for OperatorServer {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+fn serve(
+    link: &OperatorLink,
+    name: &str,
+    stop: &AtomicBool,
+    ready: &std::sync::mpsc::SyncSender<Result<(), String>>,
+) {
+    let opened = mobiscan_shared::ipc::node("mobiscan-rt-operator")
+        .map_err(|e| e.to_string())
+        .and_then(|node| {
+            let service = mobiscan_shared::command::command_service(&node, name)
+                .map_err(|e| e.to_string())?;
+            let server = service
+                .server_builder()
+                .create()
+                .map_err(|e| format!("server port: {e}"))?;
+            Ok((node, service, server))
+        });
+    let (_node, _service, server) = match opened {
+        Ok(parts) => {
+            let _ = ready.send(Ok(()));
+            parts
+        }
+        Err(msg) => {
+            let _ = ready.send(Err(msg));
+            return;
+        }
+    };
+    let mut receive_errors = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        loop {
+            match server.receive() {
+                Ok(Some(request)) => {
+                    let answer = link.handle(request.payload());
+                    log_answer(request.payload(), &answer);
+                    if let Err(e) = request.send_copy(answer) {
+                        tracing::warn!("operator: cannot answer request {}: {e}", answer.seq);
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    receive_errors += 1;
+                    if receive_errors == 1 || receive_errors.is_power_of_two() {
+                        tracing::warn!("operator: receive failed ({receive_errors} times): {e}");
+                    }
+                    break;
+                }
+            }
+        }
+        // Not a real-time thread: a short poll keeps the answer latency far
+        // below a person's reaction time at no measurable cost.
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn log_answer(request: &OperatorRequest, answer: &OperatorResponse) {
+    let kind = request.kind().map_or("unknown", CommandKind::name);
+    if kind == "status" {
+        return;
+    }
+    if answer.is_accepted() {
+        tracing::info!("operator {kind} (#{}): {}", request.seq, answer.reason());
+    } else {
+        tracing::warn!(
+            "operator {kind} (#{}) refused: {}",
+            request.seq,
+            answer.reason()
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn decisions_per_phase() {
+        use CommandKind::*;
+        for p in [
+            phase::BUS_BRINGUP,
+            phase::DONE,
+            phase::STOPPING,
+            phase::STOPPED,
+        ] {
+            for k in [Pause, Resume, Abort] {
+                let e = decide(k, p, pause::NONE).unwrap_err();
+                assert!(e.contains("no mission is running"), "{k:?} {p}: {e}");
+            }
+            assert_eq!(decide(Status, p, pause::NONE), Ok(None));
+        }
+        let running = phase::RUNNING;
+        assert_eq!(
+            decide(Pause, running, pause::NONE).unwrap().unwrap().0,
+            Command::Pause
+        );
+        assert!(decide(Pause, running, pause::HELD).is_err());
+        assert!(decide(Resume, running, pause::NONE).is_err());
+        assert_eq!(
+            decide(Resume, running, pause::STOPPING).unwrap().unwrap().0,
+            Command::Resume
+        );
+        assert_eq!(
+            decide(Abort, phase::ENABLING, pause::NONE)
+                .unwrap()
+                .unwrap()
+                .0,
+            Command::Abort
+        );
+        assert!(decide(Pause, phase::ENABLING, pause::NONE).is_err());
+    }
+
+    #[test]
+    fn unknown_code_and_full_queue_are_refused() {
+        let link = OperatorLink::new();
+        let bad = OperatorRequest {
+            seq: 3,
+            kind: 77,
+            reserved: 0,
+        };
+        let a = link.handle(&bad);
+        assert!(!a.is_accepted());
+        assert!(
+            a.reason().contains("unknown command code 77"),
+            "{}",
+            a.reason()
+        );
+        assert_eq!(a.seq, 3);
+        link.store_phase_for_test(phase::RUNNING);
+        for i in 0..QUEUE {
+            // Abort stays acceptable while running, so it fills the queue.
+            assert!(
+                link.handle(&OperatorRequest::new(CommandKind::Abort, i as u64))
+                    .is_accepted()
+            );
+        }
+        let a = link.handle(&OperatorRequest::new(CommandKind::Abort, 99));
+        assert!(!a.is_accepted());
+        assert!(a.reason().contains("queue full"));
+        assert_eq!(link.take(), Some(Command::Abort));
+    }
+}
