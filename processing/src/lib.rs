@@ -12,6 +12,7 @@
 //! - [`inspect`]: best fit to the design model, deviations, coverage, the report.
 //! - [`reconstruct`]: TSDF fusion and surface extraction.
 //! - [`operator`]: the operator page (HTTP), live state, commands to rt-control.
+//! - [`survey`]: LiDAR survey scans with base poses from a recorded log, for the planner.
 //! - [`pipeline`]: the live/replay frame pipeline (validate, filter, world, voxel fusion).
 
 pub mod cloud;
@@ -25,4 +26,5 @@ pub mod pipeline;
 pub mod reconstruct;
 pub mod register;
 pub mod spatial;
+pub mod survey;
 pub mod synth;

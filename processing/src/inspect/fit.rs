@@ -374,7 +374,7 @@ fn icp_step(
         },
         |ch| ch.solve(&atb),
     );
-    if !(max_e > 0.0) {
+    if max_e.is_nan() || max_e <= 0.0 {
         return None;
     }
     let rotation = UnitQuaternion::from_scaled_axis(Vector3::new(x[0], x[1], x[2]));

@@ -11,6 +11,7 @@ mod register;
 mod register_multi;
 mod replay;
 mod serve;
+mod survey;
 
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -44,6 +45,8 @@ enum Command {
     Serve(serve::ServeArgs),
     /// Run the serve pipeline post hoc on a recorded frame log (MCAP).
     Replay(replay::ReplayArgs),
+    /// LiDAR survey scans with their base poses from a recorded log, for `plan`.
+    Survey(survey::SurveyArgs),
 }
 
 fn main() {
@@ -64,6 +67,7 @@ fn main() {
         Command::Operator(args) => operator::run(&args),
         Command::Serve(args) => serve::run(&args),
         Command::Replay(args) => replay::run(&args),
+        Command::Survey(args) => survey::run(&args),
     };
     if let Err(error) = result {
         // One line: the chain of causes, outermost first.
