@@ -11,6 +11,7 @@
 //! - [`register`]: RMFD / FPFH coarse registration, ICP, multi-view pose graphs.
 //! - [`inspect`]: best fit to the design model, deviations, coverage, the report.
 //! - [`reconstruct`]: TSDF fusion and surface extraction.
+//! - [`plan`]: missions: environment model, coverage planning, stations, base paths.
 //! - [`operator`]: the operator page (HTTP), live state, commands to rt-control.
 //! - [`survey`]: LiDAR survey scans with base poses from a recorded log, for the planner.
 //! - [`pipeline`]: the live/replay frame pipeline (validate, filter, world, voxel fusion).
@@ -23,6 +24,7 @@ pub mod io;
 pub mod mesh;
 pub mod operator;
 pub mod pipeline;
+pub mod plan;
 pub mod reconstruct;
 pub mod register;
 pub mod spatial;
