@@ -15,7 +15,9 @@
 //! - [`operator`]: the operator page (HTTP), live state, commands to rt-control.
 //! - [`survey`]: LiDAR survey scans with base poses from a recorded log, for the planner.
 //! - [`pipeline`]: the live/replay frame pipeline (validate, filter, world, voxel fusion).
+//! - [`calib`]: hand-eye calibration (AX = XB).
 
+pub mod calib;
 pub mod cloud;
 pub mod denoise;
 pub mod geometry;

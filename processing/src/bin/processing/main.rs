@@ -3,6 +3,7 @@
 //! Each subcommand lives in its own module; they share error reporting
 //! (one line naming the file and position, exit status 1) and progress bars.
 
+mod calibrate_hand_eye;
 mod denoise;
 mod inspect;
 mod operator;
@@ -29,6 +30,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Hand-eye calibration (AX = XB): tracker marker on the flange from arm and tracker poses.
+    CalibrateHandEye(calibrate_hand_eye::CalibrateHandEyeArgs),
     /// Statistical Outlier Removal (paper §3.1).
     Denoise(denoise::DenoiseArgs),
     /// Compare a measured cloud with its design model and write the report.
@@ -59,6 +62,7 @@ fn main() {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::CalibrateHandEye(args) => calibrate_hand_eye::run(&args),
         Command::Denoise(args) => denoise::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Reconstruct(args) => reconstruct::run(&args),
