@@ -23,7 +23,7 @@ scanner:
   max_incidence_deg: 65
   point_spacing: 0.001
   sweep_length: 0.30   # one line-scan pass
-  sweep_speed: 0.05
+  sweep_speed: 0.15   # 0.5 mm between profiles at 300 Hz
   body_radius: 0.05
 
 robot:

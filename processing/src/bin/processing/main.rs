@@ -7,6 +7,7 @@ mod calibrate_hand_eye;
 mod denoise;
 mod inspect;
 mod operator;
+mod plan;
 mod reconstruct;
 mod register;
 mod register_multi;
@@ -46,6 +47,8 @@ enum Command {
     Operator(operator::OperatorArgs),
     /// Fuse live frames from iceoryx2 shared memory (validate, filter, world, voxel map).
     Serve(serve::ServeArgs),
+    /// Plan a mission: environment model, coverage sweeps, stations, base paths (PLAN.yaml).
+    Plan(plan::PlanArgs),
     /// Run the serve pipeline post hoc on a recorded frame log (MCAP).
     Replay(replay::ReplayArgs),
     /// LiDAR survey scans with their base poses from a recorded log, for `plan`.
@@ -70,6 +73,7 @@ fn main() {
         Command::RegisterMulti(args) => register_multi::run(&args),
         Command::Operator(args) => operator::run(&args),
         Command::Serve(args) => serve::run(&args),
+        Command::Plan(args) => plan::run(&args),
         Command::Replay(args) => replay::run(&args),
         Command::Survey(args) => survey::run(&args),
     };
