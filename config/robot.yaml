@@ -96,7 +96,7 @@ sensors:
     world_from_tracker: [3.0, -2.0, 2.5, 0.0, 0.0, 2.0]
   scanner:
     udp_bind: 127.0.0.1:7503  # profile datagrams (MSP1, ~300 Hz x ~4000 points)
-    latency_ms: 1.0           # exposure midpoint -> datagram, fixed part
+    latency_ms: 6.0           # exposure midpoint -> datagram, fixed part (profile processing)
     max_pose_gap_ms: 5.0      # bracketing tracker samples further apart: pose lost
     max_wait_ms: 40.0         # a frame waits this long for a later tracker sample
     max_extrapolation_ms: 5.0 # then it is extrapolated (flagged, never fused)
@@ -122,4 +122,4 @@ recording:
   chunk_bytes: 4194304        # a crash loses at most the chunk in progress
   flush_ms: 500               # ... and at most this much time
   queue: 512                  # messages queued to the recorder thread before drops
-  compress: true              # zstd chunks
+  compress: false             # zstd chunks (this build writes uncompressed chunks)

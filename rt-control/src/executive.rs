@@ -133,6 +133,13 @@ impl<B: CanBus, L: ArmLink, C: Clock> ExecutiveBuilder<B, L, C> {
         self
     }
 
+    /// Hands each cycle's state and newest LiDAR scan to this telemetry
+    /// slot (non-blocking; see [`crate::telemetry`]).
+    pub fn telemetry(mut self, t: std::sync::Arc<crate::telemetry::Telemetry>) -> Self {
+        self.exec.telemetry = Some(t);
+        self
+    }
+
     /// Takes operator commands from, and publishes each cycle's state to,
     /// this link (lock-free; see [`crate::operator`]).
     pub fn operator(mut self, link: std::sync::Arc<crate::operator::OperatorLink>) -> Self {
@@ -156,6 +163,7 @@ pub struct Executive<B, L, C> {
     lidar: Option<UdpSocket>,
     ctl: Option<UnixDatagram>,
     trace: Option<TraceWriter>,
+    telemetry: Option<std::sync::Arc<crate::telemetry::Telemetry>>,
     cfg: ExecutiveConfig,
     operator: Option<std::sync::Arc<crate::operator::OperatorLink>>,
 }
@@ -180,6 +188,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 lidar: None,
                 ctl: None,
                 trace: None,
+                telemetry: None,
                 cfg: ExecutiveConfig::default(),
                 operator: None,
             },
@@ -341,6 +350,9 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 }
                 if let Some(op) = &self.operator {
                     op.publish(cycle + 1, woke, overruns, &self.controller);
+                }
+                if let Some(t) = &self.telemetry {
+                    t.update(cycle, woke, &self.controller, &lidar_rx);
                 }
             }
             exec.record(wall.now().saturating_sub(wall_start));

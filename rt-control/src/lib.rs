@@ -15,6 +15,10 @@
 //! - [`arm`]: the arm link (serialport) and protocol client.
 //! - [`base`], [`safety`]: base control and LiDAR fields; [`report`]: faults,
 //!   events, counters.
+//! - [`sensors`]: tracker and scanner receiver threads (UDP), pose history,
+//!   frame stamping, zero-copy iceoryx2 publishing; [`recorder`]: the MCAP
+//!   recorder thread; [`telemetry`]: robot state, LiDAR scans and mission
+//!   events to iceoryx2 and the recorder.
 //! - [`operator`]: pause/resume/abort/status from the operator page over
 //!   iceoryx2 request-response, handed to the cycle lock-free.
 //!
@@ -39,7 +43,10 @@ pub mod master;
 pub mod operator;
 pub mod report;
 pub mod rt;
+pub mod recorder;
 pub mod safety;
 pub mod sdo;
+pub mod sensors;
 pub mod stats;
+pub mod telemetry;
 pub mod trace;

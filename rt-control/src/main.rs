@@ -5,7 +5,8 @@
 //! rt-control run --config FILE [--step base:X,Y,TH | arm-joints:Q1,..,Q6 | arm-line:X,Y,Z | wait:S]...
 //!                [--goal X,Y,TH]... [--arm-line X,Y,Z]... [--sim-dir DIR] [--lockstep]
 //!                [--lidar-bind ADDR] [--ctl-socket PATH] [--max-seconds S] [--exit-when-done]
-//!                [--trace FILE] [--json]
+//!                [--trace FILE] [--sensors [--tracker-bind ADDR] [--scanner-bind ADDR]]
+//!                [--record LOG.mcap] [--json]
 //! rt-control replay TRACE [--json]
 //! rt-control ctl SOCKET reset|quit|pause|resume|abort
 //! ```
@@ -23,8 +24,14 @@ use mobiscan_rt_control::clock::{Clock, MonotonicClock, SimClock};
 use mobiscan_rt_control::controller::{Controller, CycleOutput, RunOptions, Step};
 use mobiscan_rt_control::executive::{Executive, ExecutiveConfig, RunSummary};
 use mobiscan_rt_control::lockstep::{LockstepClock, LockstepCounters, LockstepLink};
+use mobiscan_rt_control::recorder::{Recorder, RecorderTx};
 use mobiscan_rt_control::report::Event;
 use mobiscan_rt_control::rt::{self, RtReport, RtRequest};
+use mobiscan_rt_control::sensors::history::PoseHistory;
+use mobiscan_rt_control::sensors::scanner::ScannerReceiver;
+use mobiscan_rt_control::sensors::tracker::TrackerReceiver;
+use mobiscan_rt_control::sensors::{SensorCounters, SensorSetup};
+use mobiscan_rt_control::telemetry::{EventSink, Telemetry};
 use mobiscan_rt_control::trace::{TraceReader, TraceWriter};
 use mobiscan_shared::config::{CanBackendKind, RobotConfig};
 use mobiscan_shared::mobile::Pose2;
@@ -45,6 +52,8 @@ struct Cli {
     cmd: Cmd,
 }
 
+// Parsed once at start-up: the size of the run arguments does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand, Debug)]
 enum Cmd {
     /// Validate a robot configuration; exit 1 with the key named on error.
@@ -62,6 +71,9 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Subscribe to the frames stream (diagnostics and tests): counts,
+    /// flags, gaps, latency; optionally one JSON line per frame.
+    Listen(ListenArgs),
     /// Send a command to a running rt-control's control socket.
     Ctl {
         /// The control socket.
@@ -69,6 +81,28 @@ enum Cmd {
         /// reset | quit | pause | resume | abort
         command: String,
     },
+}
+
+#[derive(clap::Args, Debug)]
+struct ListenArgs {
+    /// Stop after this many seconds.
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Stop after this many frames.
+    #[arg(long)]
+    frames: Option<u64>,
+    /// Subscribe but never read (a stalled consumer).
+    #[arg(long)]
+    never_read: bool,
+    /// Write one JSON line per frame here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Create this file once subscribed.
+    #[arg(long)]
+    ready: Option<PathBuf>,
+    /// Print one JSON summary object on stdout.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -103,9 +137,23 @@ struct RunArgs {
     /// End the run when the mission is done or stopped on a fault.
     #[arg(long)]
     exit_when_done: bool,
-    /// Record the inputs into this trace file.
+    /// Record the inputs into this trace file (bit-identical replay).
     #[arg(long)]
     trace: Option<PathBuf>,
+    /// Start the tracker and scanner receivers and publish frames, robot
+    /// state, LiDAR scans and mission events over iceoryx2.
+    #[arg(long)]
+    sensors: bool,
+    /// Tracker UDP bind address (overrides sensors.tracker.udp_bind).
+    #[arg(long)]
+    tracker_bind: Option<String>,
+    /// Scanner UDP bind address (overrides sensors.scanner.udp_bind).
+    #[arg(long)]
+    scanner_bind: Option<String>,
+    /// Record frames, poses, LiDAR scans, robot state and events to this
+    /// MCAP log (ROS 2 encodings; see mobiscan_shared::record).
+    #[arg(long)]
+    record: Option<PathBuf>,
     /// Scripted operator reset at this time (s since start; repeatable).
     #[arg(long = "reset-at")]
     reset_at: Vec<f64>,
@@ -181,6 +229,7 @@ fn main() {
         Cmd::CheckConfig { file } => check_config(&file),
         Cmd::Run(args) => run(&args),
         Cmd::Replay { trace, json } => replay(&trace, json),
+        Cmd::Listen(args) => listen(&args),
         Cmd::Ctl { socket, command } => ctl(&socket, &command),
     };
     if let Err(e) = result {
@@ -202,6 +251,110 @@ fn check_config(file: &Path) -> Result<()> {
     Ok(())
 }
 
+fn listen(args: &ListenArgs) -> Result<()> {
+    use mobiscan_shared::frame::{flags, service};
+    use mobiscan_shared::ipc;
+    use std::io::Write;
+    let node = ipc::node("rt-control-listen")?;
+    let svc = ipc::frames_service(&node, &ipc::scoped(service::FRAMES))?;
+    let sub = svc
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("frames subscriber: {e}"))?;
+    if let Some(r) = &args.ready {
+        std::fs::write(r, b"ready").with_context(|| format!("cannot write {}", r.display()))?;
+    }
+    let mut out = match &args.out {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let t0 = std::time::Instant::now();
+    let mut frames = 0u64;
+    let mut points = 0u64;
+    let mut gaps = 0u64;
+    let mut fusable = 0u64;
+    let mut last_id: Option<u64> = None;
+    let mut flag_counts = [0u64; 6];
+    let mut latency_us: Vec<u64> = Vec::new();
+    while t0.elapsed().as_secs_f64() < args.seconds && args.frames.is_none_or(|n| frames < n) {
+        if args.never_read {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            continue;
+        }
+        let sample = match sub.receive() {
+            Ok(Some(s)) => s,
+            Ok(None) => {
+                std::thread::sleep(std::time::Duration::from_micros(500));
+                continue;
+            }
+            Err(e) => bail!("frames: receive failed: {e}"),
+        };
+        let now = MonotonicClock.now();
+        let h = *sample.user_header();
+        let pts = sample.payload();
+        frames += 1;
+        points += pts.len() as u64;
+        if let Some(l) = last_id
+            && h.frame_id > l + 1
+        {
+            gaps += h.frame_id - l - 1;
+        }
+        last_id = Some(h.frame_id);
+        fusable += u64::from(h.fusable());
+        for (k, c) in flag_counts.iter_mut().enumerate() {
+            *c += u64::from(h.flags & (1 << k) != 0);
+        }
+        latency_us.push(now.saturating_sub(h.host_time_ns) / 1000);
+        if let Some(o) = &mut out {
+            let first = pts.first().map(|p| p.point_in_scanner);
+            writeln!(
+                o,
+                "{}",
+                json!({"frame_id": h.frame_id, "scanner_seq": h.scanner_seq, "flags": h.flags,
+                       "host_time_ns": h.host_time_ns, "device_time_ns": h.device_time_ns,
+                       "point_count": h.point_count, "points": pts.len(), "step": h.step,
+                       "fusable": h.fusable(), "pose_quality": h.pose_quality, "pose_gap_us": h.pose_gap_us,
+                       "world_from_scanner": {"translation": h.world_from_scanner.translation,
+                                              "rotation": h.world_from_scanner.rotation},
+                       "first_point": first})
+            )?;
+        }
+    }
+    if let Some(o) = &mut out {
+        o.flush()?;
+    }
+    latency_us.sort_unstable();
+    let pct = |q: f64| {
+        latency_us
+            .get(((latency_us.len() as f64 - 1.0) * q).round().max(0.0) as usize)
+            .copied()
+    };
+    let names = [
+        flags::INTERPOLATED,
+        flags::EXTRAPOLATED,
+        flags::POSE_LOST,
+        flags::CLOCK_UNSYNCED,
+        flags::SEQ_GAP,
+        flags::TRUNCATED,
+    ];
+    debug_assert_eq!(names.len(), flag_counts.len());
+    let v = json!({
+        "frames": frames, "points": points, "frame_id_gaps": gaps, "fusable": fusable,
+        "interpolated": flag_counts[0], "extrapolated": flag_counts[1], "pose_lost": flag_counts[2],
+        "clock_unsynced": flag_counts[3], "seq_gap": flag_counts[4], "truncated": flag_counts[5],
+        "latency_us_p50": pct(0.5), "latency_us_p99": pct(0.99),
+        "seconds": t0.elapsed().as_secs_f64(),
+    });
+    if args.json {
+        println!("{v}");
+    } else {
+        eprintln!("listen: {v}");
+    }
+    Ok(())
+}
+
 fn ctl(socket: &Path, command: &str) -> Result<()> {
     if !matches!(command, "reset" | "quit" | "pause" | "resume" | "abort") {
         bail!("unknown command {command:?} (reset, quit, pause, resume, abort)");
@@ -212,7 +365,16 @@ fn ctl(socket: &Path, command: &str) -> Result<()> {
     Ok(())
 }
 
-fn spawn_logger() -> (
+/// What the logger thread also does with mission events.
+struct EventOut {
+    publish: bool,
+    recorder: Option<RecorderTx>,
+    counters: Option<Arc<SensorCounters>>,
+}
+
+fn spawn_logger(
+    out: EventOut,
+) -> (
     std::sync::mpsc::SyncSender<Event>,
     std::thread::JoinHandle<()>,
 ) {
@@ -220,7 +382,17 @@ fn spawn_logger() -> (
     let h = std::thread::Builder::new()
         .name("rt-log".into())
         .spawn(move || {
+            let mut sink = match EventSink::new(out.publish, out.recorder, out.counters) {
+                Ok(s) => Some(s),
+                Err(e) => {
+                    tracing::warn!("mission events are not published: {e:#}");
+                    None
+                }
+            };
             for e in rx {
+                if let Some(s) = &mut sink {
+                    s.handle(&e, MonotonicClock.now());
+                }
                 match e {
                     Event::FaultLatched(_) | Event::ResetRefused(_) => tracing::warn!("{e}"),
                     Event::BadInputFirst(..) => tracing::warn!("{e}"),
@@ -319,6 +491,7 @@ struct Parts {
     ctl: Option<std::os::unix::net::UnixDatagram>,
     operator: Option<Arc<mobiscan_rt_control::operator::OperatorLink>>,
     trace: Option<TraceWriter>,
+    telemetry: Option<Arc<Telemetry>>,
     ecfg: ExecutiveConfig,
 }
 
@@ -343,6 +516,9 @@ fn execute<B: CanBus, L: ArmLink, C: Clock>(
     }
     if let Some(t) = parts.trace {
         b = b.trace(t);
+    }
+    if let Some(t) = parts.telemetry {
+        b = b.telemetry(t);
     }
     let mut exec = b.create();
     let result = exec.run(events);
@@ -456,7 +632,13 @@ fn run(args: &RunArgs) -> Result<()> {
     for w in rt_report.warnings() {
         tracing::warn!("{w}");
     }
-    let (events, logger) = spawn_logger();
+    let mut streams = start_streams(&cfg, args)?;
+    let (events, logger) = spawn_logger(EventOut {
+        publish: streams.publish,
+        recorder: streams.recorder_tx.clone(),
+        counters: streams.counters.clone(),
+    });
+    streams.recorder_tx = None;
     mobiscan_rt_control::executive::install_signal_handlers();
     // The server thread lives until the end of the run.
     let (operator, _operator_server) = operator_link(args.operator)?;
@@ -481,8 +663,9 @@ fn run(args: &RunArgs) -> Result<()> {
             controller,
             lidar,
             ctl,
-            operator: operator.clone(),
+            operator,
             trace,
+            telemetry: streams.telemetry.clone(),
             ecfg,
         };
         execute(parts, backends.bus, link, clock, &events, &rt_report, |c| {
@@ -493,8 +676,9 @@ fn run(args: &RunArgs) -> Result<()> {
             controller,
             lidar,
             ctl,
-            operator: operator.clone(),
+            operator,
             trace,
+            telemetry: streams.telemetry.clone(),
             ecfg,
         };
         execute(
@@ -511,8 +695,9 @@ fn run(args: &RunArgs) -> Result<()> {
             controller,
             lidar,
             ctl,
-            operator: operator.clone(),
+            operator,
             trace,
+            telemetry: streams.telemetry.clone(),
             ecfg,
         };
         execute(
@@ -527,6 +712,10 @@ fn run(args: &RunArgs) -> Result<()> {
     };
     drop(events);
     let _ = logger.join();
+    let (sensors_json, record_json) = streams.stop()?;
+    let mut json_value = json_value;
+    json_value["sensors"] = sensors_json;
+    json_value["recording"] = record_json;
     if let (Some(path), Some(t)) = (&args.trace, trace) {
         std::fs::write(path, t.bytes())
             .with_context(|| format!("cannot write trace {}", path.display()))?;
@@ -549,6 +738,143 @@ fn run(args: &RunArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The receiver, telemetry and recorder threads of one run.
+struct Streams {
+    publish: bool,
+    counters: Option<Arc<SensorCounters>>,
+    telemetry: Option<Arc<Telemetry>>,
+    recorder: Option<Recorder>,
+    recorder_tx: Option<RecorderTx>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+fn mono_now() -> u64 {
+    MonotonicClock.now()
+}
+
+fn start_streams(cfg: &RobotConfig, args: &RunArgs) -> Result<Streams> {
+    let counters = Arc::new(SensorCounters::new());
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut s = Streams {
+        publish: args.sensors && cfg.pipeline.publish,
+        counters: None,
+        telemetry: None,
+        recorder: None,
+        recorder_tx: None,
+        stop: stop.clone(),
+        threads: Vec::new(),
+    };
+    if let Some(path) = &args.record {
+        if cfg.recording.compress {
+            tracing::warn!(
+                "recording.compress: this build writes uncompressed chunks (no zstd); recording uncompressed"
+            );
+        }
+        let opts = mobiscan_shared::record::LogWriterOptions {
+            chunk_bytes: cfg.recording.chunk_bytes,
+        };
+        let pool = cfg.recording.queue.clamp(8, 256);
+        let (rec, tx) = Recorder::start(
+            path,
+            &opts,
+            cfg.recording.flush_ms,
+            pool,
+            cfg.recording.queue,
+            counters.clone(),
+        )?;
+        s.recorder = Some(rec);
+        s.recorder_tx = Some(tx);
+        s.counters = Some(counters.clone());
+    }
+    if !args.sensors && args.record.is_none() {
+        return Ok(s);
+    }
+    let telemetry = Arc::new(Telemetry::default());
+    s.threads.push(telemetry.clone().spawn(
+        cfg.pipeline.state_rate_hz,
+        s.publish,
+        s.recorder_tx.clone(),
+        stop.clone(),
+        mono_now,
+    )?);
+    s.telemetry = Some(telemetry);
+    if !args.sensors {
+        return Ok(s);
+    }
+    s.counters = Some(counters.clone());
+    let mut setup = SensorSetup::from_config(cfg);
+    setup.publish = s.publish;
+    if let Some(b) = &args.tracker_bind {
+        setup.tracker_bind = b.clone();
+    }
+    if let Some(b) = &args.scanner_bind {
+        setup.scanner_bind = b.clone();
+    }
+    let tsock = std::net::UdpSocket::bind(&setup.tracker_bind)
+        .with_context(|| format!("cannot bind tracker socket {}", setup.tracker_bind))?;
+    let ssock = std::net::UdpSocket::bind(&setup.scanner_bind)
+        .with_context(|| format!("cannot bind scanner socket {}", setup.scanner_bind))?;
+    // Profiles are ~40 kB each: a deep receive buffer absorbs scheduling hiccups.
+    set_rcvbuf(&ssock, 8 << 20);
+    let history = Arc::new(PoseHistory::new(4096));
+    let tracker = TrackerReceiver::new(
+        history.clone(),
+        counters.clone(),
+        setup.clock,
+        setup.tracker_latency_ns,
+        s.recorder_tx.clone(),
+    );
+    s.threads
+        .push(tracker.spawn(tsock, stop.clone(), mono_now)?);
+    let scanner = ScannerReceiver::new(setup, history, counters, s.recorder_tx.clone());
+    s.threads.push(scanner.spawn(ssock, stop, mono_now)?);
+    Ok(s)
+}
+
+fn set_rcvbuf(sock: &std::net::UdpSocket, bytes: i32) {
+    use std::os::fd::AsRawFd;
+    // SAFETY: a valid socket fd and a pointer to an int of the stated size.
+    let r = unsafe {
+        libc::setsockopt(
+            sock.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_RCVBUF,
+            (&bytes as *const i32).cast(),
+            size_of::<i32>() as libc::socklen_t,
+        )
+    };
+    if r != 0 {
+        tracing::warn!("SO_RCVBUF {bytes}: {}", std::io::Error::last_os_error());
+    }
+}
+
+impl Streams {
+    /// Stops the threads, finishes the log; the sensor and recording reports.
+    fn stop(mut self) -> Result<(serde_json::Value, serde_json::Value)> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+        self.recorder_tx = None;
+        let sensors = self
+            .counters
+            .as_ref()
+            .map_or(serde_json::Value::Null, |c| c.to_json());
+        let record = match self.recorder.take() {
+            Some(r) => {
+                let path = r.path().to_path_buf();
+                let st = r
+                    .finish()
+                    .with_context(|| format!("recording {}", path.display()))?;
+                json!({"path": path, "stats": st})
+            }
+            None => serde_json::Value::Null,
+        };
+        Ok((sensors, record))
+    }
 }
 
 fn replay(path: &Path, json_out: bool) -> Result<()> {

@@ -166,7 +166,7 @@ impl Default for ScannerConfig {
     fn default() -> Self {
         Self {
             udp_bind: "127.0.0.1:7503".into(),
-            latency_ms: 1.0,
+            latency_ms: 6.0,
             max_pose_gap_ms: 5.0,
             max_wait_ms: 40.0,
             max_extrapolation_ms: 5.0,
@@ -224,7 +224,7 @@ pub struct RecordingConfig {
     pub flush_ms: u64,
     /// Messages queued to the recorder before drops are counted.
     pub queue: usize,
-    /// zstd-compress chunks.
+    /// zstd-compress chunks (not built in: rt-control records uncompressed and warns).
     pub compress: bool,
 }
 
@@ -234,7 +234,7 @@ impl Default for RecordingConfig {
             chunk_bytes: 4 << 20,
             flush_ms: 500,
             queue: 512,
-            compress: true,
+            compress: false,
         }
     }
 }

@@ -82,6 +82,19 @@ pub fn node(name: &str) -> Result<Node<Ipc>, IpcOpenError> {
     Ok(node)
 }
 
+/// Environment variable that prefixes every service name (`PREFIX/name`):
+/// lets several independent rt-control/processing pairs (tests, benches)
+/// share one machine. Both processes read it through [`scoped`].
+pub const PREFIX_ENV: &str = "MOBISCAN_IPC_PREFIX";
+
+/// `name` under the prefix from [`PREFIX_ENV`], or `name` unchanged.
+pub fn scoped(name: &str) -> String {
+    match std::env::var(PREFIX_ENV) {
+        Ok(p) if !p.is_empty() => format!("{p}/{name}"),
+        _ => name.to_string(),
+    }
+}
+
 fn service_name(name: &str) -> Result<ServiceName, IpcOpenError> {
     ServiceName::new(name).map_err(|e| IpcOpenError::Service {
         name: name.to_string(),
@@ -89,7 +102,8 @@ fn service_name(name: &str) -> Result<ServiceName, IpcOpenError> {
     })
 }
 
-/// Opens or creates the frames service `name` (normally [`service::FRAMES`]).
+/// Opens or creates the frames service `name` (normally
+/// `&scoped(service::FRAMES)`).
 ///
 /// # Errors
 /// [`IpcOpenError::Service`].
@@ -130,26 +144,26 @@ fn value_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
         })
 }
 
-/// Opens or creates the LiDAR service ([`service::LIDAR`]).
+/// Opens or creates the LiDAR service ([`service::LIDAR`], [`scoped`]).
 ///
 /// # Errors
 /// [`IpcOpenError::Service`].
 pub fn lidar_service(node: &Node<Ipc>) -> Result<ValueService<LidarScanMsg>, IpcOpenError> {
-    value_service(node, service::LIDAR)
+    value_service(node, &scoped(service::LIDAR))
 }
 
-/// Opens or creates the robot-state service ([`service::ROBOT_STATE`]).
+/// Opens or creates the robot-state service ([`service::ROBOT_STATE`], [`scoped`]).
 ///
 /// # Errors
 /// [`IpcOpenError::Service`].
 pub fn state_service(node: &Node<Ipc>) -> Result<ValueService<RobotState>, IpcOpenError> {
-    value_service(node, service::ROBOT_STATE)
+    value_service(node, &scoped(service::ROBOT_STATE))
 }
 
-/// Opens or creates the mission-event service ([`service::MISSION_EVENTS`]).
+/// Opens or creates the mission-event service ([`service::MISSION_EVENTS`], [`scoped`]).
 ///
 /// # Errors
 /// [`IpcOpenError::Service`].
 pub fn events_service(node: &Node<Ipc>) -> Result<ValueService<MissionEvent>, IpcOpenError> {
-    value_service(node, service::MISSION_EVENTS)
+    value_service(node, &scoped(service::MISSION_EVENTS))
 }

@@ -162,7 +162,9 @@ impl ClockMap {
         self.last_dev = Some(device_ns);
         if let Some(f) = self.fit {
             let r = off as f64 - f.offset(device_ns);
-            if r < -(self.cfg.jump_below_ns as f64) {
+            // Before the map is settled a lower observation is just a
+            // better minimum (start-up latencies are long), not a jump.
+            if r < -(self.cfg.jump_below_ns as f64) && self.settled() {
                 self.reset();
                 self.start_window(device_ns, off);
                 return Observation::ClockJump;

@@ -5,7 +5,8 @@
 //!         [--fault-at SECONDS:COMMAND]... [--obstacle X,Y,R]... [--start X,Y,THETA]
 //!         [--arm-start Q1,..,Q6] [--max-seconds S] [--candump FILE]
 //!         [--sensors [--tracker-addr A] [--scanner-addr A] [--points N] [--scanner-hz HZ]
-//!          [--occlusion-rate R] [--dust-rate R] [--truth-out FILE]]
+//!          [--occlusion-rate R] [--dust-rate R] [--truth-out FILE]
+//!          [--part FILE.stl [--part-pose X,Y,Z,R,P,Y]]]
 //! sim ctl DIR COMMAND     (drive-fault N | heartbeat-loss N | heartbeat-restore N | serial-unplug |
 //!                          serial-replug | serial-garbage | obstacle X Y R | estop-press |
 //!                          estop-release | tracker-occlude MS | tracker-silent MS |
@@ -96,6 +97,13 @@ enum Cmd {
         /// Write per-profile ground truth (JSON lines: seq, host time, pose, dust indices).
         #[arg(long)]
         truth_out: Option<PathBuf>,
+        /// The scanned part: an STL file (binary or ASCII, metres); default a
+        /// wavy panel facing the scanner's start pose.
+        #[arg(long)]
+        part: Option<PathBuf>,
+        /// Where the STL part sits: world_from_part X,Y,Z,ROLL,PITCH,YAW (m, rad).
+        #[arg(long, allow_hyphen_values = true, default_value = "0,0,0,0,0,0")]
+        part_pose: String,
     },
     /// Send a command to a running simulator.
     Ctl {
@@ -156,8 +164,17 @@ fn real_main() -> Result<()> {
             occlusion_rate,
             dust_rate,
             truth_out,
+            part,
+            part_pose,
         } => {
             let cfg = RobotConfig::load(&config)?;
+            let part_spec = match part {
+                Some(p) => {
+                    let v = floats(&part_pose, 6, "--part-pose")?;
+                    Some((p, [v[0], v[1], v[2], v[3], v[4], v[5]]))
+                }
+                None => None,
+            };
             let port = match lidar_port {
                 Some(p) => p,
                 None => cfg
@@ -224,6 +241,7 @@ fn real_main() -> Result<()> {
                     dust_rate,
                     truth_out,
                     seed: seed ^ 0x5EED,
+                    part: part_spec.clone(),
                     ..Default::default()
                 }),
             };

@@ -432,7 +432,10 @@ impl Sim {
                     base: [opts.start.x, opts.start.y, opts.start.theta],
                     q: opts.arm_start,
                 };
-                let part = sensors::Part::panel_facing(&rig.world_from_scanner(&s0), 0.25)?;
+                let part = match opts.sensors.as_ref().and_then(|so| so.part.as_ref()) {
+                    Some((path, pose)) => sensors::Part::from_stl(path, &iso(*pose))?,
+                    None => sensors::Part::panel_facing(&rig.world_from_scanner(&s0), 0.25)?,
+                };
                 Some((rig, Arc::new(part)))
             }
             None => None,

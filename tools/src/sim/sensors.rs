@@ -131,6 +131,40 @@ impl Part {
         Self::from_mesh(&verts, &idx)
     }
 
+    /// A part read from an STL file (binary or ASCII, metres), placed in
+    /// the world by `world_from_part`. Vertices shared by triangles are
+    /// merged (exact coordinates) so neighbouring triangles are found.
+    ///
+    /// # Errors
+    /// The file cannot be read or is not a valid STL (the message names the
+    /// file and the byte or line), or the mesh is empty.
+    pub fn from_stl(path: &std::path::Path, world_from_part: &Isometry3<f64>) -> Result<Self> {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let tris = parse_stl(&bytes).with_context(|| format!("{}", path.display()))?;
+        let mut index: std::collections::HashMap<[u64; 3], u32> = Default::default();
+        let mut verts: Vec<Point3<f64>> = Vec::new();
+        let mut idx = Vec::with_capacity(tris.len());
+        for t in &tris {
+            let mut tri = [0u32; 3];
+            for (k, v) in t.iter().enumerate() {
+                let key = v.map(f64::to_bits);
+                tri[k] = *index.entry(key).or_insert_with(|| {
+                    verts.push(world_from_part * Point3::new(v[0], v[1], v[2]));
+                    (verts.len() - 1) as u32
+                });
+            }
+            // Degenerate triangles (two corners equal) carry no surface.
+            if tri[0] != tri[1] && tri[1] != tri[2] && tri[0] != tri[2] {
+                idx.push(tri);
+            }
+        }
+        if idx.is_empty() {
+            anyhow::bail!("{}: no triangles", path.display());
+        }
+        Self::from_mesh(&verts, &idx)
+    }
+
     /// From world-frame vertices and triangles.
     ///
     /// # Errors
@@ -249,6 +283,91 @@ impl Part {
                     .unwrap_or(Vector3::z())
             })
     }
+}
+
+/// Triangles of an STL file (binary or ASCII).
+///
+/// ```
+/// let mut b = vec![0u8; 84 + 50];
+/// b[80] = 1;
+/// for (k, v) in [0.0f32, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0].iter().enumerate() {
+///     b[84 + 4 * k..88 + 4 * k].copy_from_slice(&v.to_le_bytes());
+/// }
+/// let t = mobiscan_tools::sim::sensors::parse_stl(&b).unwrap();
+/// assert_eq!(t, vec![[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]]);
+/// let a = "solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\nendsolid x\n";
+/// assert_eq!(mobiscan_tools::sim::sensors::parse_stl(a.as_bytes()).unwrap(), t);
+/// let e = mobiscan_tools::sim::sensors::parse_stl(b"solid x\nvertex 0 0\n").unwrap_err();
+/// assert!(e.to_string().contains("line 2"), "{e}");
+/// ```
+///
+/// # Errors
+/// A message naming the byte (binary) or line (ASCII) that is wrong.
+pub fn parse_stl(b: &[u8]) -> Result<Vec<[[f64; 3]; 3]>> {
+    if b.len() >= 84 {
+        let n = u64::from(u32::from_le_bytes([b[80], b[81], b[82], b[83]]));
+        if 84 + 50 * n == b.len() as u64 {
+            let mut out = Vec::with_capacity(n as usize);
+            for t in 0..n as usize {
+                let o = 84 + 50 * t + 12;
+                let f = |k: usize| {
+                    let p = o + 4 * k;
+                    f64::from(f32::from_le_bytes([b[p], b[p + 1], b[p + 2], b[p + 3]]))
+                };
+                let tri = [[f(0), f(1), f(2)], [f(3), f(4), f(5)], [f(6), f(7), f(8)]];
+                if tri.iter().flatten().any(|v| !v.is_finite()) {
+                    anyhow::bail!("byte {o}: triangle {t} has a non-finite coordinate");
+                }
+                out.push(tri);
+            }
+            return Ok(out);
+        }
+    }
+    let text = std::str::from_utf8(b).map_err(|e| {
+        anyhow::anyhow!(
+            "byte {}: neither a binary STL (length does not match the triangle count) nor ASCII",
+            e.valid_up_to()
+        )
+    })?;
+    if !text.trim_start().starts_with("solid") {
+        anyhow::bail!("byte 0: not an STL file (binary length does not match, no \"solid\")");
+    }
+    let mut out = Vec::new();
+    let mut cur: Vec<[f64; 3]> = Vec::with_capacity(3);
+    for (ln, line) in text.lines().enumerate() {
+        let mut w = line.split_whitespace();
+        match w.next() {
+            Some("vertex") => {
+                let v: Vec<f64> = w
+                    .map(str::parse::<f64>)
+                    .collect::<Result<_, _>>()
+                    .map_err(|e| anyhow::anyhow!("line {}: bad vertex: {e}", ln + 1))?;
+                if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
+                    anyhow::bail!("line {}: a vertex needs 3 finite numbers", ln + 1);
+                }
+                if cur.len() == 3 {
+                    anyhow::bail!("line {}: more than 3 vertices in a facet", ln + 1);
+                }
+                cur.push([v[0], v[1], v[2]]);
+            }
+            Some("endloop") => {
+                if cur.len() != 3 {
+                    anyhow::bail!(
+                        "line {}: facet with {} vertices (expected 3)",
+                        ln + 1,
+                        cur.len()
+                    );
+                }
+                out.push([cur[0], cur[1], cur[2]]);
+                cur.clear();
+            }
+            _ => {}
+        }
+    }
+    if !cur.is_empty() {
+        anyhow::bail!("end of file: unfinished facet");
+    }
+    Ok(out)
 }
 
 /// Line-scanner geometry and error model.
@@ -445,6 +564,9 @@ pub struct SensorOptions {
     pub truth_out: Option<PathBuf>,
     /// Seed.
     pub seed: u64,
+    /// The part: an STL file (metres) and `world_from_part` as
+    /// x, y, z, roll, pitch, yaw; `None`: a panel facing the start pose.
+    pub part: Option<(PathBuf, [f64; 6])>,
 }
 
 impl Default for SensorOptions {
@@ -461,6 +583,7 @@ impl Default for SensorOptions {
             dust_rate: 0.002,
             truth_out: None,
             seed: 11,
+            part: None,
         }
     }
 }
@@ -607,7 +730,10 @@ pub fn spawn(
                             dup += std::mem::take(&mut f.duplicate);
                         }
                         if now >= next {
-                            let t = next;
+                            // Stamp the sample when the truth is read (a late
+                            // wake-up must not label a later pose with the
+                            // scheduled time).
+                            let t = now;
                             next = (next + period).max(now);
                             if opts.occlusion_rate > 0.0
                                 && rng.uniform() < opts.occlusion_rate * period as f64 * 1e-9
@@ -717,8 +843,12 @@ pub fn spawn(
                                     st.truncated += 1;
                                 }
                                 let jitter = (-(rng.uniform().max(1e-12)).ln() * 100e3) as u64;
+                                // The fixed latency runs from the exposure; a
+                                // ray cast slower than it delays the datagram
+                                // further (positive latency noise, as on a
+                                // busy device), never the exposure stamp.
                                 queue.push_back(Pending {
-                                    due: t.max(mono_ns()) + opts.scanner_latency_ns + jitter,
+                                    due: (t + opts.scanner_latency_ns).max(mono_ns()) + jitter,
                                     bytes: buf[..n].to_vec(),
                                 });
                                 st.profiles_sent += 1;
