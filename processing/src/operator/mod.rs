@@ -389,7 +389,19 @@ fn route(request: &Request, ctx: &Context, peer: &str) -> Response {
         body: Body::Static(bytes),
     };
     match path {
-        "/" | "/index.html" => asset("text/html; charset=utf-8", PAGE.as_bytes()),
+        "/" | "/index.html" => {
+            // Module imports carry no Authorization header: the import map
+            // gets the (already checked, URL-safe) token as a query.
+            let query = ctx
+                .token
+                .as_ref()
+                .map_or_else(String::new, |t| format!("?token={t}"));
+            Response {
+                status: 200,
+                content_type: "text/html; charset=utf-8",
+                body: Body::Owned(PAGE.replace("__TOKEN_QUERY__", &query).into_bytes()),
+            }
+        }
         "/assets/three.module.min.js" => asset("text/javascript", THREE),
         "/assets/OrbitControls.js" => asset("text/javascript", ORBIT),
         "/api/state" => {
