@@ -63,6 +63,75 @@ impl ConfigError {
     }
 }
 
+/// Largest YAML file shared loads (robot configuration, missions, plans,
+/// survey logs). The largest real one, a plan for a 20 m blade, is well
+/// under a megabyte; a bigger file is a mistake, not a plan.
+pub const MAX_YAML_BYTES: usize = 16 << 20;
+
+/// Deepest nesting of sequences and mappings accepted. The deepest schema
+/// (`planning.hints[i].pose`) nests five levels; the margin is for flow
+/// style and future keys, the cap stops stack exhaustion.
+pub const MAX_YAML_DEPTH: usize = 32;
+
+/// Most alias (`*name`) uses in one file; configuration rarely needs any.
+pub const MAX_YAML_ALIASES: usize = 1_000;
+
+/// Most parser events replayed through aliases in one file. Bounds the
+/// expansion of "billion laughs" bombs, where each alias refers to a list
+/// of aliases, to this many events instead of exponentially many.
+pub const MAX_YAML_REPLAYED_EVENTS: usize = 100_000;
+
+/// Parser options for every YAML file shared loads: the budgets above, on
+/// top of serde-saphyr's own defaults (events, nodes, scalar bytes).
+pub fn yaml_options() -> serde_saphyr::Options {
+    serde_saphyr::options! {
+        budget: serde_saphyr::budget! {
+            max_reader_input_bytes: Some(MAX_YAML_BYTES),
+            max_depth: MAX_YAML_DEPTH,
+            max_aliases: MAX_YAML_ALIASES,
+            max_total_scalar_bytes: MAX_YAML_BYTES,
+        },
+        alias_limits: serde_saphyr::alias_limits! {
+            max_total_replayed_events: MAX_YAML_REPLAYED_EVENTS,
+            max_replay_stack_depth: MAX_YAML_DEPTH,
+        },
+    }
+}
+
+/// Refuses YAML text longer than [`MAX_YAML_BYTES`] before parsing it.
+pub(crate) fn check_yaml_size(text: &str, file: &str) -> Result<(), ConfigError> {
+    if text.len() > MAX_YAML_BYTES {
+        return Err(ConfigError::Parse {
+            file: file.to_string(),
+            key: "(document)".into(),
+            message: format!(
+                "{} bytes, more than the {MAX_YAML_BYTES} a YAML file may hold",
+                text.len()
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Reads a YAML file, never more than [`MAX_YAML_BYTES`] (plus one, to
+/// tell that it is too long) whatever the file's size.
+pub(crate) fn read_yaml_file(path: &Path) -> Result<String, ConfigError> {
+    use std::io::Read;
+    let file = path.display().to_string();
+    let io = |cause| ConfigError::Io {
+        file: file.clone(),
+        cause,
+    };
+    let mut text = String::new();
+    std::fs::File::open(path)
+        .map_err(io)?
+        .take(MAX_YAML_BYTES as u64 + 1)
+        .read_to_string(&mut text)
+        .map_err(io)?;
+    check_yaml_size(&text, &file)?;
+    Ok(text)
+}
+
 /// Whole-robot configuration.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -619,12 +688,8 @@ impl RobotConfig {
     /// [`ConfigError`] naming the key.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
         let path = path.as_ref();
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Io {
-            file: file.clone(),
-            cause,
-        })?;
-        Self::from_yaml_str(&text, &file)
+        let text = read_yaml_file(path)?;
+        Self::from_yaml_str(&text, &path.display().to_string())
     }
 
     /// Parses and validates YAML text; `file` names it in errors.
@@ -632,9 +697,10 @@ impl RobotConfig {
     /// # Errors
     /// [`ConfigError`] naming the key.
     pub fn from_yaml_str(text: &str, file: &str) -> Result<Self, ConfigError> {
+        check_yaml_size(text, file)?;
         let mut failed_path: Option<String> = None;
         let parsed: Result<Self, serde_saphyr::Error> =
-            serde_saphyr::with_deserializer_from_str(text, |de| {
+            serde_saphyr::with_deserializer_from_str_with_options(text, yaml_options(), |de| {
                 match serde_path_to_error::deserialize::<_, Self>(de) {
                     Ok(v) => Ok(v),
                     Err(e) => {

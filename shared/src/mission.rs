@@ -388,22 +388,24 @@ impl SurveyLog {
 
 /// Reads a file, naming it in the error.
 pub(crate) fn read_text(path: &Path) -> Result<String, ConfigError> {
-    std::fs::read_to_string(path).map_err(|cause| ConfigError::Io {
-        file: path.display().to_string(),
-        cause,
-    })
+    crate::config::read_yaml_file(path)
 }
 
 /// Deserialises YAML, reporting the key path of the first error.
 pub(crate) fn parse_yaml<T: DeserializeOwned>(text: &str, file: &str) -> Result<T, ConfigError> {
+    crate::config::check_yaml_size(text, file)?;
     let mut failed_path: Option<String> = None;
     let parsed: Result<T, serde_saphyr::Error> =
-        serde_saphyr::with_deserializer_from_str(text, |de| {
-            serde_path_to_error::deserialize::<_, T>(de).map_err(|e| {
-                failed_path = Some(e.path().to_string());
-                e.into_inner()
-            })
-        });
+        serde_saphyr::with_deserializer_from_str_with_options(
+            text,
+            crate::config::yaml_options(),
+            |de| {
+                serde_path_to_error::deserialize::<_, T>(de).map_err(|e| {
+                    failed_path = Some(e.path().to_string());
+                    e.into_inner()
+                })
+            },
+        );
     parsed.map_err(|e| ConfigError::Parse {
         file: file.to_string(),
         key: failed_path

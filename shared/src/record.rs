@@ -945,7 +945,7 @@ fn topic_of(name: &str) -> Option<Topic> {
 #[derive(Debug)]
 pub struct LogReader {
     path: PathBuf,
-    file: BufReader<File>,
+    file: LogInput,
     len: u64,
     offset: u64,
     done: bool,
@@ -957,6 +957,129 @@ pub struct LogReader {
 }
 
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
+const OP_FOOTER: u8 = 0x02;
+const OP_SCHEMA: u8 = 0x03;
+const OP_CHANNEL: u8 = 0x04;
+const OP_MESSAGE: u8 = 0x05;
+const OP_CHUNK: u8 = 0x06;
+
+/// Walks the fields of an MCAP record body, checking that every length
+/// prefix fits in what is left.
+struct Fields<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Fields<'a> {
+    fn skip(&mut self, n: usize) -> Result<(), &'static str> {
+        let end = self.at.checked_add(n).ok_or("length overflows")?;
+        if end > self.b.len() {
+            return Err("a length prefix claims more bytes than the record holds");
+        }
+        self.at = end;
+        Ok(())
+    }
+    fn u32_len(&mut self) -> Result<usize, &'static str> {
+        let at = self.at;
+        self.skip(4)?;
+        let mut l = [0u8; 4];
+        l.copy_from_slice(&self.b[at..at + 4]);
+        usize::try_from(u32::from_le_bytes(l)).map_err(|_| "length overflows")
+    }
+    fn u64_len(&mut self) -> Result<usize, &'static str> {
+        let at = self.at;
+        self.skip(8)?;
+        let mut l = [0u8; 8];
+        l.copy_from_slice(&self.b[at..at + 8]);
+        usize::try_from(u64::from_le_bytes(l)).map_err(|_| "length overflows")
+    }
+    /// A string or a byte array with a u32 length prefix.
+    fn prefixed(&mut self) -> Result<&'a [u8], &'static str> {
+        let n = self.u32_len()?;
+        let at = self.at;
+        self.skip(n)?;
+        Ok(&self.b[at..at + n])
+    }
+    /// A `map<string, string>` (u32 byte length, then the entries).
+    fn string_map(&mut self) -> Result<(), &'static str> {
+        let entries = self.prefixed()?;
+        let mut inner = Fields { b: entries, at: 0 };
+        while inner.at < entries.len() {
+            inner.prefixed()?;
+            inner.prefixed()?;
+        }
+        Ok(())
+    }
+}
+
+/// Checks the length prefixes of a record the reader hands to the mcap
+/// crate (see [`LogReader::read_record`]); for a chunk, also those of every
+/// record inside it.
+fn check_record(op: u8, body: &[u8]) -> Result<(), &'static str> {
+    let mut f = Fields { b: body, at: 0 };
+    match op {
+        OP_SCHEMA => {
+            f.skip(2)?;
+            f.prefixed()?;
+            f.prefixed()?;
+            f.prefixed()?;
+        }
+        OP_CHANNEL => {
+            f.skip(4)?;
+            f.prefixed()?;
+            f.prefixed()?;
+            f.string_map()?;
+        }
+        OP_MESSAGE => f.skip(22)?,
+        OP_FOOTER => f.skip(20)?,
+        OP_CHUNK => {
+            f.skip(28)?;
+            let compression = f.prefixed()?;
+            let n = f.u64_len()?;
+            let at = f.at;
+            f.skip(n)?;
+            if !compression.is_empty() {
+                // Not visible before decompression; the writer never
+                // compresses, and this build of mcap cannot decompress.
+                return Ok(());
+            }
+            let records = &body[at..at + n];
+            let mut r = Fields { b: records, at: 0 };
+            while r.at < records.len() {
+                let op_at = r.at;
+                r.skip(1)?;
+                let len = r.u64_len()?;
+                let start = r.at;
+                r.skip(len)?;
+                match records[op_at] {
+                    inner @ (OP_SCHEMA | OP_CHANNEL | OP_MESSAGE) => {
+                        check_record(inner, &records[start..start + len])?;
+                    }
+                    _ => return Err("a chunk may hold only schemas, channels and messages"),
+                }
+            }
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// Where a [`LogReader`] reads from: a file, or bytes already in memory.
+#[derive(Debug)]
+enum LogInput {
+    File(BufReader<File>),
+    Bytes(std::io::Cursor<Vec<u8>>),
+}
+
+impl Read for LogInput {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        match self {
+            Self::File(f) => f.read(buf),
+            Self::Bytes(b) => b.read(buf),
+        }
+    }
+}
 
 impl LogReader {
     /// Opens a log and checks its magic.
@@ -971,15 +1094,34 @@ impl LogReader {
         };
         let f = File::open(path).map_err(io)?;
         let len = f.metadata().map_err(io)?.len();
-        let mut file = BufReader::with_capacity(1 << 20, f);
+        Self::start(
+            path.to_path_buf(),
+            LogInput::File(BufReader::with_capacity(1 << 20, f)),
+            len,
+        )
+    }
+
+    /// Reads a log held in memory; `name` names it in messages. The same
+    /// reader as [`LogReader::open`] (used by fuzzing and tests).
+    ///
+    /// # Errors
+    /// [`ReadLogError::NotMcap`] when the bytes do not start with the magic.
+    pub fn from_bytes(name: &str, bytes: Vec<u8>) -> Result<Self, ReadLogError> {
+        let len = bytes.len() as u64;
+        Self::start(
+            PathBuf::from(name),
+            LogInput::Bytes(std::io::Cursor::new(bytes)),
+            len,
+        )
+    }
+
+    fn start(path: PathBuf, mut file: LogInput, len: u64) -> Result<Self, ReadLogError> {
         let mut m = [0u8; 8];
         if len < 8 || file.read_exact(&mut m).is_err() || &m != MAGIC {
-            return Err(ReadLogError::NotMcap {
-                path: path.to_path_buf(),
-            });
+            return Err(ReadLogError::NotMcap { path });
         }
         Ok(Self {
-            path: path.to_path_buf(),
+            path,
             file,
             len,
             offset: 8,
@@ -1062,6 +1204,30 @@ impl LogReader {
         }
         let at = self.offset;
         self.offset += 9 + body_len;
+        // Only the records the reader uses are parsed, and only once their
+        // length prefixes are known to fit: the mcap crate reserves what a
+        // string or byte-array prefix claims before reading it, so a 1 KiB
+        // record could otherwise ask for gigabytes (found by fuzzing).
+        if !matches!(op, OP_FOOTER | OP_CHANNEL | OP_MESSAGE | OP_CHUNK) {
+            self.body = body;
+            return;
+        }
+        if let Err(e) = check_record(op, &body) {
+            self.stats.messages_bad += 1;
+            let msg = format!(
+                "{}: byte {at}: bad record (opcode 0x{op:02x}): {e}",
+                self.path.display()
+            );
+            self.stats.problem(msg);
+            if op == OP_CHUNK {
+                self.stats.chunks_bad += 1;
+                if self.pending.take().is_some() {
+                    self.stats.frames_incomplete += 1;
+                }
+            }
+            self.body = body;
+            return;
+        }
         match mcap::read::parse_record(op, &body) {
             Ok(mcap::records::Record::Footer(_)) => {
                 self.stats.has_footer = true;

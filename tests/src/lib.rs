@@ -1,7 +1,9 @@
 //! Helpers for mobiscan's cross-process integration tests: where the built
-//! binaries are.
+//! binaries are, and the checks behind the fuzz targets ([`fuzz`]).
 
 use std::path::PathBuf;
+
+pub mod fuzz;
 
 /// Path of a workspace binary built in the same profile as the tests.
 pub fn binary(name: &str) -> PathBuf {

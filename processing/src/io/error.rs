@@ -52,6 +52,9 @@ pub enum ReadProblem {
     /// The file has no x, y and z coordinates.
     #[error("no x/y/z coordinates: {0}")]
     NoCoordinates(String),
+    /// The file holds more than the process may allocate.
+    #[error("too large: {0}")]
+    OutOfMemory(String),
 }
 
 /// A cloud file could not be read.

@@ -243,18 +243,49 @@ impl CloudBuilder {
     }
 
     /// Declares which attributes the file carries and reserves room for
-    /// `capacity` points (the caller bounds it by the bytes left).
-    pub(crate) fn prepare(&mut self, has_normals: bool, has_intensity: bool, capacity: usize) {
-        self.positions.reserve(capacity);
+    /// `capacity` points (the caller bounds it by the bytes left). The
+    /// memory is asked for up front, so that a file larger than the
+    /// process may hold (its memory ceiling, `RLIMIT_AS`) is refused with
+    /// an error at `at` instead of aborting the process half-way through.
+    pub(crate) fn prepare(
+        &mut self,
+        has_normals: bool,
+        has_intensity: bool,
+        capacity: usize,
+        at: Position,
+    ) -> ReadResult<()> {
+        let per_point = 12
+            + if has_normals { 12 } else { 0 }
+            + if has_intensity { 4 } else { 0 }
+            + if self.exact.is_some() { 24 } else { 0 };
+        let refused = || {
+            Located::at(
+                at,
+                ReadProblem::OutOfMemory(format!(
+                    "{capacity} points need {} bytes, more than this process may allocate",
+                    capacity.saturating_mul(per_point)
+                )),
+            )
+        };
+        self.positions
+            .try_reserve_exact(capacity)
+            .map_err(|_| refused())?;
         if has_normals {
-            self.normals = Some(Vec::with_capacity(capacity));
+            let mut normals = Vec::new();
+            normals.try_reserve_exact(capacity).map_err(|_| refused())?;
+            self.normals = Some(normals);
         }
         if has_intensity {
-            self.intensities = Some(Vec::with_capacity(capacity));
+            let mut intensities = Vec::new();
+            intensities
+                .try_reserve_exact(capacity)
+                .map_err(|_| refused())?;
+            self.intensities = Some(intensities);
         }
         if let Some(exact) = &mut self.exact {
-            exact.reserve(capacity);
+            exact.try_reserve_exact(capacity).map_err(|_| refused())?;
         }
+        Ok(())
     }
 
     /// Fixes the origin to zero: the source is `f32`, so offsets gain nothing.

@@ -277,7 +277,7 @@ pub(crate) fn read<R: Read>(
                     ),
                 ));
             }
-            prepare(builder, &map, info.points);
+            prepare(builder, &map, info.points, src.byte())?;
             let all_f32 = map.xyz.iter().all(|(_, t)| *t == Scalar::F32);
             for_each_record(src, info.points, stride, "point data", |record| {
                 push_row(builder, &map, all_f32, record);
@@ -288,12 +288,18 @@ pub(crate) fn read<R: Read>(
     Ok(organized)
 }
 
-fn prepare(builder: &mut CloudBuilder, map: &FieldMap, points: u64) {
+fn prepare(
+    builder: &mut CloudBuilder,
+    map: &FieldMap,
+    points: u64,
+    at: Position,
+) -> ReadResult<()> {
     builder.prepare(
         map.normal.is_some(),
         map.intensity.is_some(),
-        usize::try_from(points).unwrap_or(0),
-    );
+        usize::try_from(points).unwrap_or(usize::MAX),
+        at,
+    )
 }
 
 #[inline]
@@ -359,7 +365,7 @@ fn read_compressed<R: Read>(
         ));
     }
     if raw_len == 0 {
-        prepare(builder, map, 0);
+        prepare(builder, map, 0, sizes_at)?;
         return Ok(());
     }
     let data_at = src.byte();
@@ -391,7 +397,7 @@ fn read_compressed<R: Read>(
         let begin = column_start[field] + point * f.bytes();
         &raw[begin..begin + f.ty.size()]
     };
-    prepare(builder, map, info.points);
+    prepare(builder, map, info.points, data_at)?;
     let types = |i: usize| info.fields[i].ty;
     let all_f32 = map.xyz_fields.iter().all(|&i| types(i) == Scalar::F32);
     for point in 0..n {
@@ -420,7 +426,7 @@ fn read_ascii<R: Read>(
     let values_per_point: usize = info.fields.iter().map(|f| f.count).sum();
     let min_bytes = (2 * values_per_point).max(2) as u64;
     let capacity = info.points.min(src.remaining() / min_bytes);
-    prepare(builder, map, capacity);
+    prepare(builder, map, capacity, src.line())?;
     // Index of the first value of each field within a line's tokens.
     let mut first_token = Vec::with_capacity(info.fields.len());
     let mut t = 0;

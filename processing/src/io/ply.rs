@@ -301,7 +301,12 @@ fn read_binary<R: Read>(
         ));
     }
     let capacity = usize::try_from(vertex.count).unwrap_or(usize::MAX);
-    builder.prepare(map.normal.is_some(), map.intensity.is_some(), capacity);
+    builder.prepare(
+        map.normal.is_some(),
+        map.intensity.is_some(),
+        capacity,
+        src.byte(),
+    )?;
     let (offsets, types) = property_layout(vertex);
     match vertex.fixed_stride() {
         Some(stride) => {
@@ -483,7 +488,12 @@ fn read_ascii<R: Read>(
     // Each value takes at least one digit and one separator.
     let min_bytes = (2 * vertex.properties.len()).max(2) as u64;
     let capacity = usize::try_from(vertex.count.min(src.remaining() / min_bytes)).unwrap_or(0);
-    builder.prepare(map.normal.is_some(), map.intensity.is_some(), capacity);
+    builder.prepare(
+        map.normal.is_some(),
+        map.intensity.is_some(),
+        capacity,
+        src.line(),
+    )?;
     let mut tokens = Tokens::new(src);
     for element in before {
         for index in 0..element.count {

@@ -18,7 +18,7 @@ pub(crate) fn read<R: Read>(
 ) -> ReadResult<Option<(u64, u64)>> {
     // "0 0 0\n" is the shortest point line.
     let capacity = usize::try_from(src.remaining() / 6).unwrap_or(0);
-    builder.prepare(with_normals, false, capacity);
+    builder.prepare(with_normals, false, capacity, src.line())?;
     let needed = if with_normals { 6 } else { 3 };
     let mut line = String::new();
     while src.read_line(&mut line)? {

@@ -1,0 +1,3 @@
+a: &a [1, 2]
+b: *a
+cycle: {period_ms: *a}

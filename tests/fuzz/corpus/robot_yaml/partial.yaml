@@ -1,0 +1,2 @@
+cycle: {period_ms: 2.0}
+can: {interface: vcan0}

@@ -1,0 +1,9 @@
+//! Fuzz target: CAN frames, candump lines and the CANopen NMT/EMCY/SDO codecs.
+//! The check, shared with the regression tests, is
+//! `mobiscan_tests::fuzz::can_frames` (tests/src/fuzz.rs).
+#![no_main]
+
+#[global_allocator]
+static ALLOC: mobiscan_tests::fuzz::CappedAlloc = mobiscan_tests::fuzz::CappedAlloc;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| mobiscan_tests::fuzz::can_frames(data));

@@ -1,0 +1,9 @@
+//! Fuzz target: the crash-tolerant MCAP frame-log reader.
+//! The check, shared with the regression tests, is
+//! `mobiscan_tests::fuzz::mcap` (tests/src/fuzz.rs).
+#![no_main]
+
+#[global_allocator]
+static ALLOC: mobiscan_tests::fuzz::CappedAlloc = mobiscan_tests::fuzz::CappedAlloc;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| mobiscan_tests::fuzz::mcap(data));

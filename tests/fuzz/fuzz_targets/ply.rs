@@ -1,0 +1,9 @@
+//! Fuzz target: PLY point clouds (ascii, binary little and big endian).
+//! The check, shared with the regression tests, is
+//! `mobiscan_tests::fuzz::ply` (tests/src/fuzz.rs).
+#![no_main]
+
+#[global_allocator]
+static ALLOC: mobiscan_tests::fuzz::CappedAlloc = mobiscan_tests::fuzz::CappedAlloc;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| mobiscan_tests::fuzz::ply(data));

@@ -1,0 +1,9 @@
+//! Fuzz target: rt-control's SDO client driven by server responses and time.
+//! The check, shared with the regression tests, is
+//! `mobiscan_tests::fuzz::sdo_client` (tests/src/fuzz.rs).
+#![no_main]
+
+#[global_allocator]
+static ALLOC: mobiscan_tests::fuzz::CappedAlloc = mobiscan_tests::fuzz::CappedAlloc;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| mobiscan_tests::fuzz::sdo_client(data));
