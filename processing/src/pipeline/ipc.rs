@@ -28,6 +28,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use mobiscan_shared::frame::{FrameHeader, MissionEvent, ScanPoint, service};
+use mobiscan_shared::ipc::scoped;
 
 use super::FrameData;
 
@@ -56,16 +57,19 @@ pub struct ServiceNames {
 }
 
 impl Default for ServiceNames {
+    /// The contract's names under the `MOBISCAN_IPC_PREFIX` environment
+    /// prefix ([`mobiscan_shared::ipc::scoped`]), as rt-control opens them.
     fn default() -> Self {
         Self {
-            frames: service::FRAMES.into(),
-            events: service::MISSION_EVENTS.into(),
+            frames: scoped(service::FRAMES),
+            events: scoped(service::MISSION_EVENTS),
         }
     }
 }
 
 impl ServiceNames {
-    /// The default names with `prefix/` in front (empty prefix: defaults).
+    /// The contract's names with `prefix/` in front (empty prefix: the
+    /// [`Default`], which honours `MOBISCAN_IPC_PREFIX`).
     pub fn with_prefix(prefix: &str) -> Self {
         if prefix.is_empty() {
             return Self::default();

@@ -33,7 +33,7 @@ pub(crate) struct ServeArgs {
     /// Skip the global SOR before writing.
     #[arg(long)]
     no_sor: bool,
-    /// Prefix for the iceoryx2 service names (tests and benchmarks running side by side).
+    /// Prefix for the iceoryx2 service names (default: $MOBISCAN_IPC_PREFIX, as rt-control).
     #[arg(long, default_value = "")]
     service_prefix: String,
     /// Seconds between progress logs (tracing, target `pipeline`).
