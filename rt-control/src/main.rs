@@ -8,6 +8,8 @@
 //!                [--trace FILE] [--sensors [--tracker-bind ADDR] [--scanner-bind ADDR]]
 //!                [--record LOG.mcap] [--json]
 //! rt-control replay TRACE [--json]
+//! rt-control listen [--seconds S] [--frames N] [--never-read] [--idle-exit S] [--out FILE] [--ready FILE] [--json]
+//! rt-control log-stats LOG.mcap [--json]
 //! rt-control ctl SOCKET reset|quit|pause|resume|abort
 //! ```
 
@@ -74,6 +76,15 @@ enum Cmd {
     /// Subscribe to the frames stream (diagnostics and tests): counts,
     /// flags, gaps, latency; optionally one JSON line per frame.
     Listen(ListenArgs),
+    /// Read a frame log (MCAP) and print what it holds and what was
+    /// damaged (a log cut off by a crash still opens).
+    LogStats {
+        /// The log.
+        log: PathBuf,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Send a command to a running rt-control's control socket.
     Ctl {
         /// The control socket.
@@ -94,6 +105,9 @@ struct ListenArgs {
     /// Subscribe but never read (a stalled consumer).
     #[arg(long)]
     never_read: bool,
+    /// Stop once frames came and then none for this many seconds.
+    #[arg(long)]
+    idle_exit: Option<f64>,
     /// Write one JSON line per frame here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -230,6 +244,7 @@ fn main() {
         Cmd::Run(args) => run(&args),
         Cmd::Replay { trace, json } => replay(&trace, json),
         Cmd::Listen(args) => listen(&args),
+        Cmd::LogStats { log, json } => log_stats(&log, json),
         Cmd::Ctl { socket, command } => ctl(&socket, &command),
     };
     if let Err(e) = result {
@@ -248,6 +263,42 @@ fn check_config(file: &Path) -> Result<()> {
         cfg.cycle.period_ms,
         cfg.can.backend
     );
+    Ok(())
+}
+
+fn log_stats(path: &Path, json_out: bool) -> Result<()> {
+    use mobiscan_shared::record::{LogItem, LogReader};
+    let mut r = LogReader::open(path)?;
+    let (mut frames, mut points, mut fusable, mut tracker, mut lidar, mut events, mut states) =
+        (0u64, 0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
+    let mut last_frame_id: Option<u64> = None;
+    while let Some(item) = r.next_item() {
+        match item {
+            LogItem::Frame(f) => {
+                frames += 1;
+                points += f.points.len() as u64;
+                fusable += u64::from(f.header.fusable());
+                last_frame_id = Some(f.header.frame_id);
+            }
+            LogItem::TrackerPose(..) => tracker += 1,
+            LogItem::Lidar(_) => lidar += 1,
+            LogItem::Event(_) => events += 1,
+            LogItem::RobotState(_) => states += 1,
+        }
+    }
+    let st = r.stats();
+    let v = json!({
+        "frames": frames, "points": points, "fusable": fusable, "last_frame_id": last_frame_id,
+        "tracker_poses": tracker, "lidar_scans": lidar, "events": events, "robot_states": states,
+        "chunks_ok": st.chunks_ok, "chunks_bad": st.chunks_bad, "truncated_tail": st.truncated_tail,
+        "bytes_lost": st.bytes_lost, "has_footer": st.has_footer, "frames_incomplete": st.frames_incomplete,
+        "messages_bad": st.messages_bad, "problems": st.problems,
+    });
+    if json_out {
+        println!("{v}");
+    } else {
+        eprintln!("{}: {v}", path.display());
+    }
     Ok(())
 }
 
@@ -278,20 +329,32 @@ fn listen(args: &ListenArgs) -> Result<()> {
     let mut last_id: Option<u64> = None;
     let mut flag_counts = [0u64; 6];
     let mut latency_us: Vec<u64> = Vec::new();
+    let mut last_rx = std::time::Instant::now();
     while t0.elapsed().as_secs_f64() < args.seconds && args.frames.is_none_or(|n| frames < n) {
         if args.never_read {
+            // Stay connected (as a consumer that hung after starting
+            // would), but take nothing.
+            use iceoryx2::port::update_connections::UpdateConnections;
+            let _ = sub.update_connections();
             std::thread::sleep(std::time::Duration::from_millis(20));
             continue;
         }
         let sample = match sub.receive() {
             Ok(Some(s)) => s,
             Ok(None) => {
+                if let Some(idle) = args.idle_exit
+                    && frames > 0
+                    && last_rx.elapsed().as_secs_f64() > idle
+                {
+                    break;
+                }
                 std::thread::sleep(std::time::Duration::from_micros(500));
                 continue;
             }
             Err(e) => bail!("frames: receive failed: {e}"),
         };
         let now = MonotonicClock.now();
+        last_rx = std::time::Instant::now();
         let h = *sample.user_header();
         let pts = sample.payload();
         frames += 1;

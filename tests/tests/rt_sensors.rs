@@ -1,0 +1,429 @@
+//! rt-control's tracker and scanner receivers against the simulator, as
+//! real processes: `sim run --sensors` (UDP tracker ~1 kHz, line scanner
+//! ~300 Hz ray-cast against the part) + `rt-control run --sensors` +
+//! `rt-control listen` subscribers on iceoryx2 shared memory.
+//!
+//! Each test uses its own iceoryx2 service prefix (`MOBISCAN_IPC_PREFIX`)
+//! and its own UDP ports. They still run one at a time: the simulated
+//! scanner ray-casts ~1 M rays/s, and three of them at once starve a
+//! 2-core VM until the arm's 60 ms target watchdog trips (a load artefact,
+//! not what these tests are about). Timeouts are generous; the assertions
+//! are about outcomes, never wall time.
+//!
+//! Needs the `sim` and `rt-control` binaries of the same profile
+//! (`cargo build --release --workspace --bins`).
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use serde_json::Value;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// One sensor rig at a time (see the module comment).
+static HEAVY: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn heavy() -> std::sync::MutexGuard<'static, ()> {
+    HEAVY
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+fn bin(name: &str) -> PathBuf {
+    let p = mobiscan_tests::binary(name);
+    assert!(
+        p.exists(),
+        "{} missing: run `cargo build --release --workspace --bins` first",
+        p.display()
+    );
+    p
+}
+
+fn config() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("config")
+        .join("robot.yaml")
+}
+
+fn free_udp_port() -> u16 {
+    let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    s.local_addr().unwrap().port()
+}
+
+struct Rig {
+    dir: tempfile::TempDir,
+    prefix: String,
+    lidar: String,
+    tracker: String,
+    scanner: String,
+    sim: Option<Child>,
+}
+
+impl Rig {
+    /// Starts the simulator with sensors and waits until it is ready.
+    fn start(name: &str, sim_args: &[&str]) -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let addr = |p: u16| format!("127.0.0.1:{p}");
+        let (lp, tp, sp) = (free_udp_port(), free_udp_port(), free_udp_port());
+        let prefix = format!("test-{name}-{}", std::process::id());
+        let sim = Command::new(bin("sim"))
+            .args(["run", "--config"])
+            .arg(config())
+            .arg("--dir")
+            .arg(dir.path())
+            .args(["--lidar-port", &lp.to_string(), "--sensors"])
+            .args(["--tracker-addr", &addr(tp), "--scanner-addr", &addr(sp)])
+            .arg("--truth-out")
+            .arg(dir.path().join("truth.jsonl"))
+            .args(sim_args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let t0 = Instant::now();
+        while !dir.path().join("sim-ready").exists() {
+            assert!(t0.elapsed() < Duration::from_secs(30), "sim did not start");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Self {
+            dir,
+            prefix,
+            lidar: addr(lp),
+            tracker: addr(tp),
+            scanner: addr(sp),
+            sim: Some(sim),
+        }
+    }
+
+    fn path(&self, f: &str) -> PathBuf {
+        self.dir.path().join(f)
+    }
+
+    /// A `rt-control listen` subscriber; returns once it is subscribed.
+    fn listen(&self, name: &str, args: &[&str]) -> Child {
+        let ready = self.path(&format!("{name}.ready"));
+        let child = Command::new(bin("rt-control"))
+            .env("MOBISCAN_IPC_PREFIX", &self.prefix)
+            .arg("listen")
+            .arg("--ready")
+            .arg(&ready)
+            .arg("--out")
+            .arg(self.path(&format!("{name}.jsonl")))
+            .args(["--json"])
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let t0 = Instant::now();
+        while !ready.exists() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "listener did not start"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        child
+    }
+
+    fn rt_command(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(bin("rt-control"));
+        c.env("MOBISCAN_IPC_PREFIX", &self.prefix)
+            .args(["run", "--config"])
+            .arg(config())
+            .arg("--sim-dir")
+            .arg(self.dir.path())
+            .args(["--lidar-bind", &self.lidar, "--sensors"])
+            .args([
+                "--tracker-bind",
+                &self.tracker,
+                "--scanner-bind",
+                &self.scanner,
+            ])
+            .args(["--exit-when-done", "--json", "--no-rt"])
+            .args(args);
+        c
+    }
+
+    /// Runs rt-control to the end of its mission: its JSON summary.
+    fn run_rt(&self, args: &[&str]) -> Value {
+        let out = self.rt_command(args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "rt-control failed: {err}");
+        serde_json::from_slice(&out.stdout)
+            .unwrap_or_else(|e| panic!("rt-control JSON: {e}\n{err}"))
+    }
+
+    fn stop_sim(&mut self) -> Value {
+        let _ = Command::new(bin("sim"))
+            .arg("ctl")
+            .arg(self.dir.path())
+            .arg("quit")
+            .status();
+        let out = self.sim.take().unwrap().wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "sim failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    }
+}
+
+impl Drop for Rig {
+    fn drop(&mut self) {
+        if let Some(mut s) = self.sim.take() {
+            let _ = s.kill();
+            let _ = s.wait();
+        }
+    }
+}
+
+fn json_of(child: Child) -> Value {
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "listener failed: {err}");
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("listener JSON: {e}\n{err}"))
+}
+
+fn lines(path: &Path) -> Vec<Value> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn n(v: &Value, k: &str) -> u64 {
+    v[k].as_u64()
+        .unwrap_or_else(|| panic!("{k} missing in {v}"))
+}
+
+fn dist(a: &Value, b: &Value) -> f64 {
+    (0..3)
+        .map(|i| a[i].as_f64().unwrap() - b[i].as_f64().unwrap())
+        .map(|d| d * d)
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Frames carry the world pose the simulator's truth says, while the arm
+/// moves; faults injected during the run are flagged, counted, and never
+/// leave a fusable frame with a wrong pose.
+#[test]
+fn frames_match_truth_and_faults_are_flagged() {
+    let _serial = heavy();
+    let mut rig = Rig::start(
+        "truth",
+        &[
+            "--fault-at",
+            "2.0:tracker-silent 200",
+            "--fault-at",
+            "2.5:udp-truncate 3",
+            "--fault-at",
+            "3.0:udp-duplicate 4",
+        ],
+    );
+    let listener = rig.listen("frames", &["--seconds", "90", "--idle-exit", "3"]);
+    let rt = rig.run_rt(&[
+        "--step",
+        "arm-joints:0.3,-0.3,0.5,0.0,0.6,0.0",
+        "--step",
+        "arm-joints:-0.2,-0.2,0.6,0.1,0.5,0.0",
+        "--step",
+        "wait:4",
+        "--record",
+        rig.path("log.mcap").to_str().unwrap(),
+    ]);
+    let sim = rig.stop_sim();
+    let heard = json_of(listener);
+    assert_eq!(n(&heard, "frames"), n(&rt["sensors"], "frames"), "{heard}");
+    // The mission itself may end on an arm comms fault when the VM is
+    // starved (free-running processes); the frames are what is checked.
+    let s = &rt["sensors"];
+    assert!(n(s, "frames") > 300, "{s}");
+    assert_eq!(n(s, "frames_published"), n(s, "frames"), "{s}");
+    assert_eq!(n(s, "frames_dropped_at_source"), 0, "{s}");
+    // Every injected fault is seen and counted. (Clock jumps are covered by
+    // the unit tests of the clock map and the scanner receiver: the free
+    // run here may end before a late fault.)
+    assert!(
+        n(s, "flag_pose_lost") + n(s, "flag_extrapolated") >= 20,
+        "tracker silent: {s}"
+    );
+    assert!(n(s, "scanner_bad_packets") >= 1, "truncated profiles: {s}");
+    assert!(
+        n(s, "scanner_duplicates") + n(s, "tracker_duplicates") >= 1,
+        "duplicates: {s}"
+    );
+    assert!(n(s, "flag_clock_unsynced") > 0, "{s}");
+    assert!(n(&sim["sensors"], "truncated") >= 1);
+
+    // Compare the frames received over shared memory with the truth.
+    let truth: HashMap<u64, Value> = lines(&rig.path("truth.jsonl"))
+        .into_iter()
+        .map(|t| (t["seq"].as_u64().unwrap(), t))
+        .collect();
+    let frames = lines(&rig.path("frames.jsonl"));
+    assert!(
+        frames.len() as u64 >= n(s, "frames") - 5,
+        "{} received",
+        frames.len()
+    );
+    let mut fusable = 0;
+    let mut errs = Vec::new();
+    let mut last_id: Option<u64> = None;
+    for f in &frames {
+        let id = f["frame_id"].as_u64().unwrap();
+        if let Some(l) = last_id {
+            assert!(id > l, "frame ids go backwards");
+        }
+        last_id = Some(id);
+        let flags = f["flags"].as_u64().unwrap();
+        let fus = f["fusable"].as_bool().unwrap();
+        // Fusable exactly when interpolated with nothing forbidding it.
+        assert_eq!(fus, flags & 1 != 0 && flags & 0b1110 == 0, "{f}");
+        if !fus {
+            continue;
+        }
+        fusable += 1;
+        let t = &truth[&f["scanner_seq"].as_u64().unwrap()];
+        assert_eq!(f["points"], t["points"], "{f}");
+        let e = dist(
+            &f["world_from_scanner"]["translation"],
+            &t["world_from_scanner"]["translation"],
+        );
+        let dt = (f["host_time_ns"].as_i64().unwrap() - t["host_time_ns"].as_i64().unwrap()).abs();
+        assert!(dt < 2_000_000, "exposure time off by {dt} ns: {f}");
+        errs.push(e);
+    }
+    assert!(fusable > 200, "{fusable} fusable frames");
+    errs.sort_by(f64::total_cmp);
+    let p50 = errs[errs.len() / 2];
+    let max = errs[errs.len() - 1];
+    // Tracker noise is 20 µm per axis; the arm moves up to ~1 m/s at the
+    // scanner, so 1 mm bounds timing and interpolation errors.
+    assert!(p50 < 200e-6, "median world position error {p50} m");
+    assert!(max < 1e-3, "max world position error {max} m");
+
+    // The MCAP log holds the same frames.
+    let out = Command::new(bin("rt-control"))
+        .arg("log-stats")
+        .arg(rig.path("log.mcap"))
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let log: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(n(&log, "frames"), n(s, "frames"), "{log}");
+    assert_eq!(n(&log, "points"), n(s, "points"), "{log}");
+    assert!(log["has_footer"].as_bool().unwrap());
+    assert!(
+        n(&log, "tracker_poses") > 1000 && n(&log, "events") >= 3,
+        "{log}"
+    );
+    assert!(n(&log, "robot_states") > 10, "{log}");
+}
+
+/// A subscriber that never reads fills its queue: further frames are
+/// dropped at the source and counted; one killed with -9 mid-run is
+/// cleaned up. Neither disturbs the control cycle, and a subscriber that
+/// keeps reading still gets every frame.
+#[test]
+fn stalled_and_killed_subscribers_do_not_disturb_the_cycle() {
+    let _serial = heavy();
+    let mut rig = Rig::start("stall", &["--points", "2000"]);
+    let stalled = rig.listen("stalled", &["--never-read", "--seconds", "60"]);
+    let reader = rig.listen("reader", &["--seconds", "90", "--idle-exit", "3"]);
+    let victim = rig.listen("victim", &["--seconds", "60"]);
+    let rt_child = rig
+        .rt_command(&["--step", "wait:6"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    let mut victim = victim;
+    victim.kill().unwrap(); // SIGKILL: no cleanup of its iceoryx2 resources
+    let out = rt_child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "rt-control failed: {err}");
+    let rt: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let _ = rig.stop_sim();
+    let _ = victim.wait();
+    let mut stalled = stalled;
+    let _ = stalled.kill();
+    let _ = stalled.wait();
+    let heard = json_of(reader);
+    assert_eq!(n(&heard, "frame_id_gaps"), 0, "{heard}");
+    assert_eq!(rt["phase"], "done", "{}", rt["fault_history"]);
+    assert!(rt["faults_latched"].as_array().unwrap().is_empty());
+    let s = &rt["sensors"];
+    let frames = n(s, "frames");
+    assert!(frames > 500, "{s}");
+    // The stalled subscriber's queue holds 64 frames; the rest were
+    // refused for it and counted.
+    assert!(n(s, "frames_dropped_at_source") >= frames - 64 - 100, "{s}");
+    assert_eq!(n(s, "frames_published"), frames, "{s}");
+    assert_eq!(n(s, "frames_loan_failed"), 0, "{s}");
+    // The reading subscriber saw every frame, in order, without gaps.
+    let got = lines(&rig.path("reader.jsonl"));
+    assert!(got.len() as u64 >= frames - 5, "{} of {frames}", got.len());
+    for w in got.windows(2) {
+        assert_eq!(
+            w[1]["frame_id"].as_u64().unwrap(),
+            w[0]["frame_id"].as_u64().unwrap() + 1
+        );
+    }
+    // The cycle kept its period: no overruns beyond what the idle VM shows.
+    let cycles = n(&rt, "cycles");
+    let period_ns = n(&rt, "period_ns");
+    assert!(cycles * period_ns >= 6_000_000_000, "{cycles} cycles");
+}
+
+/// `kill -9` of rt-control while recording: the log still opens, every
+/// complete chunk is read, at most the chunk in progress is lost.
+#[test]
+fn mcap_log_survives_kill_9() {
+    let _serial = heavy();
+    let mut rig = Rig::start("kill9", &["--points", "2000"]);
+    let log = rig.path("log.mcap");
+    let mut rt = rig
+        .rt_command(&["--step", "wait:30", "--record", log.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait until at least a few chunks are on disk.
+    let t0 = Instant::now();
+    while std::fs::metadata(&log).map_or(0, |m| m.len()) < 10 << 20 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "log does not grow");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    rt.kill().unwrap();
+    let _ = rt.wait();
+    let _ = rig.stop_sim();
+    let size = std::fs::metadata(&log).unwrap().len();
+    let out = Command::new(bin("rt-control"))
+        .arg("log-stats")
+        .arg(&log)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(!v["has_footer"].as_bool().unwrap(), "{v}");
+    assert_eq!(n(&v, "chunks_bad"), 0, "{v}");
+    assert!(n(&v, "chunks_ok") >= 2, "{v}");
+    // At most the chunk in progress (4 MiB + one frame) is lost.
+    assert!(n(&v, "bytes_lost") <= (4 << 20) + 100_000, "{v}");
+    assert!(n(&v, "bytes_lost") < size);
+    assert!(n(&v, "frames") > 100, "{v}");
+    assert!(n(&v, "frames_incomplete") <= 1, "{v}");
+}
