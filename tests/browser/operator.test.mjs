@@ -18,8 +18,11 @@ const text = (sel) => page.locator(sel).innerText();
 const attr = (name) => page.evaluate((n) => document.body.dataset[n], name);
 const stepsDone = async () => Number(await page.locator('#steps').getAttribute('data-done'));
 
-await check('the page loads and shows the running mission', async () => {
+await check('the page loads before the mission and shows it running', async () => {
   await page.goto(url);
+  await page.waitForFunction(() => document.querySelector('#rt-status').textContent.length > 0, null, { timeout: 60000 });
+  // rt-control starts now (run.sh waits for this file).
+  if (process.env.READY_FILE) writeFileSync(process.env.READY_FILE, 'ready\n');
   await page.waitForFunction(() => document.body.dataset.phase === 'running', null, { timeout: 120000 });
   assert((await text('#rt-status')).includes('connected'), 'rt-control not connected');
 });
