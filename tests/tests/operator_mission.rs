@@ -90,8 +90,8 @@ fn wait_for(addr: SocketAddr, what: &str, secs: u64, ok: impl Fn(&Value) -> bool
 struct Mission {
     addr: SocketAddr,
     rt: Guard,
-    op: Guard,
-    sim: Guard,
+    _op: Guard,
+    _sim: Guard,
     dir: tempfile::TempDir,
 }
 
@@ -161,8 +161,8 @@ fn start(prefix: &str, steps: &[&str], exit_when_done: bool) -> Mission {
     Mission {
         addr,
         rt,
-        op,
-        sim,
+        _op: op,
+        _sim: sim,
         dir,
     }
 }
@@ -190,8 +190,7 @@ impl Mission {
             .arg(self.dir.path())
             .arg("quit")
             .status();
-        drop(self.op.0.take());
-        drop(self.sim.0.take());
+        // The page server and the simulator are killed when `self` drops.
         serde_json::from_slice(&out.stdout)
             .unwrap_or_else(|e| panic!("rt-control JSON: {e}\n{stderr}"))
     }
