@@ -275,3 +275,96 @@ fn serve_live_and_replay_of_the_recording_fuse_the_same_cloud() {
         );
     }
 }
+
+#[test]
+fn serve_killed_with_sigkill_restarts_cleans_up_and_reconnects() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = write_config(dir.path());
+    let prefix = format!("test-{}-kill", std::process::id());
+    let names = ServiceNames::with_prefix(&prefix);
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let frames_service = open_frames_service(&node, &names.frames).unwrap();
+    let events_service = open_events_service(&node, &names.events).unwrap();
+    let publisher = frames_service
+        .publisher_builder()
+        .initial_max_slice_len(MAX_POINTS)
+        .create()
+        .unwrap();
+    let events = events_service.publisher_builder().create().unwrap();
+    let start_serve = |out: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_processing"))
+            .args(["serve", "--config"])
+            .arg(&config)
+            .arg("--out")
+            .arg(out)
+            .args(["--service-prefix", &prefix, "--exit-on-complete", "--json"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let wait_subscribed = |want: usize| {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while frames_service.dynamic_config().number_of_subscribers() != want {
+            assert!(
+                Instant::now() < deadline,
+                "subscriber count never became {want}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    let mut first = start_serve(&dir.path().join("first"));
+    wait_subscribed(1);
+    let frames = sequence();
+    for f in &frames[..40] {
+        publish(&publisher, f);
+        std::thread::sleep(Duration::from_millis(3));
+    }
+    first.kill().unwrap(); // SIGKILL: no chance to unregister
+    first.wait().unwrap();
+    // The publisher keeps sending into the dead subscriber's queue: it must
+    // neither block nor fail.
+    for f in &frames[40..60] {
+        publish(&publisher, f);
+    }
+    let mut second = start_serve(&dir.path().join("second"));
+    // Wait for the restarted serve to subscribe (the dead one's port may
+    // still be counted until a cleanup removes it).
+    wait_subscribed(1);
+    std::thread::sleep(Duration::from_millis(500));
+    for f in &frames[60..] {
+        publish(&publisher, f);
+        std::thread::sleep(Duration::from_millis(3));
+    }
+    events
+        .send_copy(MissionEvent {
+            host_time_ns: 1,
+            kind: event_kind::MISSION_COMPLETE,
+            value: 0,
+        })
+        .unwrap();
+    let status = wait_exit(&mut second, Duration::from_secs(120));
+    let out = second.wait_with_output().unwrap();
+    assert!(status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["mission_complete"], true, "{summary}");
+    let fused = read_frame_ids(&dir.path().join("second/fused_frames.txt")).unwrap();
+    // Frames sent after the restart arrive (the first few may go out
+    // before the new subscriber is connected: history is 0 by contract);
+    // nothing from before the kill is fused by the new process.
+    let expected: Vec<u64> = frames[60..]
+        .iter()
+        .map(|f| f.header.frame_id)
+        .filter(|&id| !flagged(id))
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    assert!(fused.iter().all(|id| expected.contains(id)), "{fused:?}");
+    assert!(
+        fused.len() + 10 >= expected.len(),
+        "{} of {}",
+        fused.len(),
+        expected.len()
+    );
+    assert_eq!(fused.last(), expected.last());
+}
