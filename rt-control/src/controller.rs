@@ -194,11 +194,16 @@ pub enum Step {
     Wait(f64),
 }
 
+/// Most mission steps a run holds: a scan plan of a dozen stations with
+/// five or six sweeps each needs about 250. Bounded by the `u8` step index
+/// in [`crate::report::Event::StepStarted`] and the trace format.
+pub const MAX_STEPS: usize = 255;
+
 /// Run options not in the robot config.
 #[derive(Debug, Clone, Default)]
 pub struct RunOptions {
     /// The mission.
-    pub steps: HVec<Step, 32>,
+    pub steps: HVec<Step, MAX_STEPS>,
     /// Finish the run once the mission is done (or stopped on a fault).
     pub exit_when_done: bool,
     /// Initial base pose.
@@ -317,7 +322,7 @@ pub struct Controller {
     v_cmd: Joints,
     q_meas: Option<Joints>,
     motion: ArmMotion,
-    steps: HVec<Step, 32>,
+    steps: HVec<Step, MAX_STEPS>,
     step_idx: usize,
     step_started: bool,
     step_t0: u64,

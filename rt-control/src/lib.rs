@@ -19,6 +19,8 @@
 //!   frame stamping, zero-copy iceoryx2 publishing; [`recorder`]: the MCAP
 //!   recorder thread; [`telemetry`]: robot state, LiDAR scans and mission
 //!   events to iceoryx2 and the recorder.
+//! - [`plan_exec`]: a scan plan (`--plan`) as mission steps, with the
+//!   station tag each step's frames carry.
 //! - [`operator`]: pause/resume/abort/status from the operator page over
 //!   iceoryx2 request-response, handed to the cycle lock-free.
 //!
@@ -41,6 +43,7 @@ pub mod executive;
 pub mod lockstep;
 pub mod master;
 pub mod operator;
+pub mod plan_exec;
 pub mod report;
 pub mod rt;
 pub mod recorder;

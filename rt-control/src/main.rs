@@ -2,13 +2,14 @@
 //!
 //! ```text
 //! rt-control check-config FILE
-//! rt-control run --config FILE [--step base:X,Y,TH | arm-joints:Q1,..,Q6 | arm-line:X,Y,Z | wait:S]...
+//! rt-control run --config FILE [--plan PLAN.yaml]
+//!                [--step base:X,Y,TH | arm-joints:Q1,..,Q6 | arm-line:X,Y,Z | wait:S]...
 //!                [--goal X,Y,TH]... [--arm-line X,Y,Z]... [--sim-dir DIR] [--lockstep]
 //!                [--lidar-bind ADDR] [--ctl-socket PATH] [--max-seconds S] [--exit-when-done]
 //!                [--trace FILE] [--sensors [--tracker-bind ADDR] [--scanner-bind ADDR]]
 //!                [--record LOG.mcap] [--json]
 //! rt-control replay TRACE [--json]
-//! rt-control listen [--seconds S] [--frames N] [--never-read] [--idle-exit S] [--out FILE] [--ready FILE] [--json]
+//! rt-control listen [--seconds S] [--frames N] [--never-read] [--out FILE] [--ready FILE] [--json]
 //! rt-control log-stats LOG.mcap [--json]
 //! rt-control ctl SOCKET reset|quit|pause|resume|abort
 //! ```
@@ -124,6 +125,10 @@ struct RunArgs {
     /// Robot configuration.
     #[arg(long)]
     config: PathBuf,
+    /// A scan plan from `processing plan` (validated against this robot's
+    /// arm before anything moves); its steps come before any --step.
+    #[arg(long)]
+    plan: Option<PathBuf>,
     /// Mission steps in order: base:X,Y,THETA | arm-joints:Q1,...,Q6 | arm-line:X,Y,Z | wait:SECONDS.
     #[arg(long = "step")]
     steps: Vec<String>,
@@ -225,6 +230,20 @@ fn parse_step(s: &str) -> Result<Step> {
         "wait" => Step::Wait(parse_floats(rest, 1, "wait step")?[0].max(0.0)),
         other => bail!("step {s:?}: unknown kind {other:?} (base, arm-joints, arm-line, wait)"),
     })
+}
+
+/// Loads a plan, checks it against this robot's arm, and turns it into steps.
+fn load_plan(
+    path: &Path,
+    cfg: &RobotConfig,
+) -> Result<mobiscan_rt_control::plan_exec::PlanProgram> {
+    let plan = mobiscan_shared::plan::Plan::load(path)?;
+    let arm = cfg
+        .arm_model()
+        .map_err(|e| anyhow::anyhow!("{}: arm model: {e}", path.display()))?;
+    plan.check_arm(&arm, &path.display().to_string())?;
+    mobiscan_rt_control::plan_exec::PlanProgram::try_from_plan(&plan)
+        .with_context(|| format!("{}", path.display()))
 }
 
 fn init_logging() {
@@ -628,10 +647,21 @@ fn run(args: &RunArgs) -> Result<()> {
         exit_when_done: args.exit_when_done,
         ..RunOptions::default()
     };
+    let program = match &args.plan {
+        Some(path) => Some(load_plan(path, &cfg)?),
+        None => None,
+    };
+    if let Some(p) = &program {
+        opts.steps = p.steps().clone();
+        opts.initial_pose = p.initial_pose();
+    }
     let mut push = |s: Step| {
-        opts.steps
-            .push(s)
-            .map_err(|_| anyhow::anyhow!("at most 32 mission steps"))
+        opts.steps.push(s).map_err(|_| {
+            anyhow::anyhow!(
+                "at most {} mission steps",
+                mobiscan_rt_control::controller::MAX_STEPS
+            )
+        })
     };
     for s in &args.steps {
         push(parse_step(s)?)?;
@@ -696,6 +726,11 @@ fn run(args: &RunArgs) -> Result<()> {
         tracing::warn!("{w}");
     }
     let mut streams = start_streams(&cfg, args)?;
+    if let (Some(p), Some(c)) = (&program, &streams.counters) {
+        // Before the first cycle: frames are tagged by station, and not
+        // published while the scanner is off between sweeps.
+        let _ = c.plan_tags.set(p.frame_tags().into());
+    }
     let (events, logger) = spawn_logger(EventOut {
         publish: streams.publish,
         recorder: streams.recorder_tx.clone(),

@@ -248,7 +248,14 @@ impl EventSink {
     pub fn handle(&mut self, e: &Event, host_time_ns: u64) {
         if let Some(c) = &self.counters {
             match *e {
-                Event::StepStarted(i) => c.step.store(u32::from(i), Ordering::Relaxed),
+                Event::StepStarted(i) => {
+                    // A plan tags frames with the station (or switches the
+                    // scanner off); plain steps tag them with the step.
+                    let tag = c.plan_tags.get().map_or(u32::from(i), |tags| {
+                        tags.get(usize::from(i)).copied().unwrap_or(NO_STEP)
+                    });
+                    c.step.store(tag, Ordering::Relaxed);
+                }
                 Event::StepDone(_) => c.step.store(NO_STEP, Ordering::Relaxed),
                 _ => {}
             }

@@ -93,6 +93,9 @@ macro_rules! counters {
             $($(#[$m])* pub $name: AtomicU64,)*
             /// Mission step frames are tagged with ([`NO_STEP`] outside steps).
             pub step: AtomicU32,
+            /// With a plan: each step's frame tag (station id, or
+            /// [`NO_STEP`] while the scanner is off). Set once at start-up.
+            pub plan_tags: std::sync::OnceLock<Box<[u32]>>,
         }
 
         impl SensorCounters {
@@ -163,6 +166,8 @@ counters! {
     frames_forced,
     /// Messages the recorder queue refused (recording overflow).
     record_dropped,
+    /// Profiles received while a plan had the scanner off (not published).
+    frames_scanner_off,
 }
 
 impl SensorCounters {

@@ -49,7 +49,7 @@ use iceoryx2::port::BackpressureAction;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::BackpressureStrategy;
 use iceoryx2::sample_mut::SampleMut;
-use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, ScanPoint, flags, service};
+use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, NO_STEP, ScanPoint, flags, service};
 use mobiscan_shared::ipc::{self, Ipc};
 use mobiscan_shared::pose::Pose3;
 use mobiscan_shared::sensors::{PROFILE_MAX_LEN, ProfilePoint, ProfileView};
@@ -171,6 +171,12 @@ impl ScannerReceiver {
             .clock
             .to_host(view.header.device_time_ns, self.setup.scanner_latency_ns)
             .unwrap_or(recv_ns);
+        // The clock map keeps learning while the scanner is "off" between
+        // a plan's sweeps; the frames themselves are not published.
+        if c.plan_tags.get().is_some() && c.step.load(Ordering::Relaxed) == NO_STEP {
+            SensorCounters::inc(&c.frames_scanner_off);
+            return None;
+        }
         let count = usize::from(view.header.count);
         if count > MAX_POINTS {
             fl |= flags::TRUNCATED;
