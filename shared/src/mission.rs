@@ -234,8 +234,8 @@ pub struct PlanningSpec {
     pub overlap: f64,
     /// Area-weighted surface samples used to measure coverage.
     pub samples: usize,
-    /// Spacing of candidate view centres over the surface, m (default: a
-    /// third of the line length).
+    /// Spacing of candidate view centres over the surface, m (default: half
+    /// the line length).
     pub candidate_spacing: Option<f64>,
     /// Tilt of the tilted candidate views from the normal, degrees.
     pub tilt_deg: f64,
