@@ -11,8 +11,8 @@
 //! - [`register`]: RMFD / FPFH coarse registration, ICP, multi-view pose graphs.
 //! - [`inspect`]: best fit to the design model, deviations, coverage, the report.
 //! - [`reconstruct`]: TSDF fusion and surface extraction.
-//! - [`plan`]: missions: environment model, coverage planning, stations, base paths.
 //! - [`operator`]: the operator page (HTTP), live state, commands to rt-control.
+//! - [`plan`]: missions: environment model, coverage planning, stations, base paths.
 //! - [`survey`]: LiDAR survey scans with base poses from a recorded log, for the planner.
 //! - [`pipeline`]: the live/replay frame pipeline (validate, filter, world, voxel fusion).
 //! - [`calib`]: hand-eye calibration (AX = XB).

@@ -1,98 +1,646 @@
-//! `demo`: the main job, end to end, with no files needed.
+//! `demo`: the main job, end to end, on the built-in part, with no files
+//! needed.
 //!
-//! Today it scans the built-in part (a 2 m wind-turbine blade section with
-//! NACA profiles, twist and taper) with the simulated line scanner, removes
-//! outliers with the automatic SOR parameters and writes the results; the
-//! full mission (simulator, rt-control and processing as separate processes,
-//! survey → plan → execute → inspect) replaces this as those parts land.
-//! The last line printed is the output directory.
+//! Starts the hardware simulator, `rt-control` and `processing` as separate
+//! processes and runs the whole mission on a generated 2 m wind-turbine
+//! blade section (NACA profiles, twist, taper):
+//!
+//! 1. **survey** — rt-control drives the base once around the part while the
+//!    simulated LiDAR scans the cell; the scans are recorded (MCAP) and
+//!    paired with the base poses (`processing survey`);
+//! 2. **plan** — `processing plan` builds the occupancy grid from the survey,
+//!    chooses viewpoints covering the design surface, base stations the arm
+//!    reaches them from, and an order (`plan.yaml`);
+//! 3. **execute** — rt-control runs the plan (`--plan`, `--record`): drives to
+//!    each station, sweeps the scanner; every frame is stamped with the
+//!    tracker pose and handed over iceoryx2 to `processing serve`, which
+//!    fuses them and runs the automatic SOR at the end;
+//! 4. **inspect** — `processing inspect` fits the fused cloud to the design
+//!    model and writes the report, with the coverage achieved next to the
+//!    coverage the plan predicted.
+//!
+//! The last line printed is the report directory. Every process's log is in
+//! `OUT/logs/`.
 //!
 //! ```text
-//! demo [--out out/demo] [--points 400000] [--seed 1]
+//! demo [--out out/demo] [--mission config/missions/default-blade.yaml]
 //! ```
 
-use std::path::PathBuf;
-use std::time::Instant;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Parser;
-use serde_json::json;
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
+use serde_json::{Value, json};
 
-use mobiscan_processing::cloud::PointCloud;
-use mobiscan_processing::denoise::auto::{AutoSorConfig, auto_parameters, score};
-use mobiscan_processing::io::{WriteOptions, write_atomically, write_cloud};
 use mobiscan_processing::mesh::shapes::{BladeSpec, turbine_blade};
-use mobiscan_processing::mesh::write_stl;
-use mobiscan_processing::synth::{ScanConfig, scan_mesh};
+use mobiscan_processing::mesh::{TriangleMesh, write_stl};
+use mobiscan_shared::mission::{BuiltinPart, Mission, ModelSource};
 
 #[derive(Parser, Debug)]
-#[command(about = "Run the main mobiscan job on the built-in part")]
+#[command(
+    about = "Run the whole simulated mission on the built-in part: survey, plan, execute, inspect"
+)]
 struct Args {
-    /// Output directory.
+    /// Output directory (emptied first).
     #[arg(long, default_value = "out/demo")]
     out: PathBuf,
-    /// About how many surface points to scan.
-    #[arg(long, default_value_t = 400_000)]
-    points: usize,
-    /// Seed of the simulated scan.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    /// The mission (default: the built-in blade mission shipped in config/missions).
+    #[arg(long)]
+    mission: Option<PathBuf>,
+    /// Give up on a phase after this many seconds.
+    #[arg(long, default_value_t = 600.0)]
+    phase_timeout: f64,
+}
+
+/// The workspace root, where `config/` lives.
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map_or_else(|| PathBuf::from("."), Path::to_path_buf)
 }
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
     let started = Instant::now();
-    let part = turbine_blade(&BladeSpec::default());
-    write_stl(args.out.join("part.stl"), &part).context("cannot write the part")?;
-    eprintln!(
-        "scanning the built-in blade section ({} triangles) ...",
-        part.triangles().len()
-    );
-    let scan = scan_mesh(
-        &part,
-        &ScanConfig {
-            target_points: args.points,
-            ..ScanConfig::default()
-        },
-        args.seed,
+    let root = workspace_root();
+    let mission_path = args
+        .mission
+        .clone()
+        .unwrap_or_else(|| root.join("config/missions/default-blade.yaml"));
+    let mission = Mission::load(&mission_path)
+        .with_context(|| format!("mission {}", mission_path.display()))?;
+    let robot_config = mission.resolve(&mission.robot.config);
+    if args.out.exists() {
+        fs::remove_dir_all(&args.out)
+            .with_context(|| format!("cannot empty {}", args.out.display()))?;
+    }
+    let logs = args.out.join("logs");
+    fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
+    let out = fs::canonicalize(&args.out)?;
+    let logs = out.join("logs");
+    let bins = Binaries::locate()?;
+    let timeout = Duration::from_secs_f64(args.phase_timeout.max(10.0));
+
+    // The part, in the world frame, for the simulator's scanner and the inspection.
+    let mut part_in_world = load_design(&mission)?;
+    let world_from_part = pose6(mission.part.pose);
+    part_in_world.map_vertices(|v| {
+        let p = world_from_part * Point3::new(v[0], v[1], v[2]);
+        [p.x, p.y, p.z]
+    });
+    let part_path = out.join("part.stl");
+    write_stl(&part_path, &part_in_world).context("cannot write the part")?;
+
+    // The simulator runs through survey and execution, like the real cell.
+    let run_dir = out.join("sim");
+    fs::create_dir_all(&run_dir)?;
+    let mut sim_args: Vec<String> = vec![
+        "run".into(),
+        "--config".into(),
+        path_arg(&robot_config),
+        "--dir".into(),
+        path_arg(&run_dir),
+        "--sensors".into(),
+        "--part".into(),
+        path_arg(&part_path),
+        "--start".into(),
+        csv(&mission.cell.start),
+        "--max-seconds".into(),
+        format!("{}", 4.0 * args.phase_timeout),
+    ];
+    for o in &mission.cell.obstacles {
+        sim_args.push("--obstacle".into());
+        sim_args.push(csv(&[o.x, o.y, o.r]));
+    }
+    for stand in part_stands(&part_in_world) {
+        sim_args.push("--obstacle".into());
+        sim_args.push(csv(&stand));
+    }
+    let mut processes = Processes::default();
+    eprintln!("[demo] simulator: drives, arm, LiDAR, tracker, line scanner");
+    // The simulator stands in for hardware with its own CPUs: SCHED_FIFO
+    // below rt-control's, so neither starves the other on two cores.
+    processes.spawn_with("sim", &bins.sim, &sim_args, &logs, Some(70))?;
+    wait_for_file(
+        &run_dir.join("sim-ready"),
+        Duration::from_secs(30),
+        &mut processes,
+    )
+    .context("the simulator did not come up (see logs/sim.log)")?;
+
+    // 1. Survey.
+    eprintln!("[demo] 1/4 survey: one loop around the part with the LiDAR");
+    let survey_log = out.join("survey.mcap");
+    let mut survey_args: Vec<String> = vec![
+        "run".into(),
+        "--config".into(),
+        path_arg(&robot_config),
+        "--sim-dir".into(),
+        path_arg(&run_dir),
+        "--record".into(),
+        path_arg(&survey_log),
+        "--exit-when-done".into(),
+        "--json".into(),
+    ];
+    for waypoint in survey_loop(&mission, &part_in_world) {
+        survey_args.push("--step".into());
+        survey_args.push(format!("base:{}", csv(&waypoint)));
+    }
+    let survey_run = processes.run_to_end(
+        "rt-control-survey",
+        &bins.rt_control,
+        &survey_args,
+        &logs,
+        timeout,
     )?;
-    let raw = PointCloud::from_positions(scan.points.clone());
-    write_cloud(args.out.join("scan.ply"), &raw, &WriteOptions::default())?;
+    require_done("survey", &survey_run)?;
+    let survey_yaml = out.join("survey.yaml");
+    let survey = run_json(
+        &bins.processing,
+        &[
+            "survey".into(),
+            path_arg(&survey_log),
+            "--out".into(),
+            path_arg(&survey_yaml),
+            // 10 Hz scans at walking pace: one a second is plenty for the grid.
+            "--every".into(),
+            "10".into(),
+            "--json".into(),
+        ],
+        &logs.join("processing-survey.log"),
+        timeout,
+    )?;
+
+    // 2. Plan, from a copy of the mission that uses the survey just made.
+    eprintln!("[demo] 2/4 plan: viewpoints, stations, order");
+    let mission_copy = out.join("mission.yaml");
+    write_mission_copy(&mission, &mission_path, &survey_yaml, &out, &mission_copy)?;
+    let plan_path = out.join("plan.yaml");
+    let plan = run_json(
+        &bins.processing,
+        &[
+            "plan".into(),
+            path_arg(&mission_copy),
+            "--out".into(),
+            path_arg(&plan_path),
+            "--json".into(),
+        ],
+        &logs.join("processing-plan.log"),
+        timeout,
+    )?;
     eprintln!(
-        "denoising {} points with automatic SOR parameters ...",
-        raw.len()
+        "[demo]     {} views from {} stations, base path {:.1} m, predicted coverage {:.1} %, predicted time {:.0} s",
+        plan["views"],
+        plan["stations"],
+        plan["base_path_length_m"].as_f64().unwrap_or(f64::NAN),
+        100.0 * plan["predicted_coverage"].as_f64().unwrap_or(f64::NAN),
+        plan["predicted_time_s"].as_f64().unwrap_or(f64::NAN)
     );
-    let (choice, outcome) = auto_parameters(raw.positions(), &AutoSorConfig::default(), &|_| {})?;
-    let clean = raw.select(&outcome.kept);
-    write_cloud(args.out.join("clean.ply"), &clean, &WriteOptions::default())?;
-    let scores = score(&outcome.kept, &scan.outlier_mask());
+
+    // 3. Execute, with processing fusing the frames live.
+    eprintln!("[demo] 3/4 execute: stations and sweeps, frames fused live by processing serve");
+    let fused_dir = out.join("fused");
+    processes.spawn(
+        "processing-serve",
+        &bins.processing,
+        &[
+            "serve".into(),
+            "--config".into(),
+            path_arg(&robot_config),
+            "--out".into(),
+            path_arg(&fused_dir),
+            "--exit-on-complete".into(),
+            "--json".into(),
+        ],
+        &logs,
+    )?;
+    let mission_log = out.join("mission.mcap");
+    let execute = processes.run_to_end(
+        "rt-control-mission",
+        &bins.rt_control,
+        &[
+            "run".into(),
+            "--config".into(),
+            path_arg(&robot_config),
+            "--sim-dir".into(),
+            path_arg(&run_dir),
+            "--plan".into(),
+            path_arg(&plan_path),
+            "--sensors".into(),
+            "--record".into(),
+            path_arg(&mission_log),
+            "--exit-when-done".into(),
+            "--json".into(),
+        ],
+        &logs,
+        timeout,
+    )?;
+    require_done("execution", &execute)?;
+    let serve = processes.wait_json("processing-serve", &logs, timeout)?;
+    let sim_quit = Command::new(&bins.sim)
+        .args(["ctl", &path_arg(&run_dir), "quit"])
+        .status();
+    if sim_quit.map(|s| s.success()).unwrap_or(false) {
+        // The simulator prints its ground-truth summary and exits.
+        let _ = processes.wait_json("sim", &logs, Duration::from_secs(20));
+    }
+    processes.kill_all();
+
+    // 4. Inspect.
+    eprintln!("[demo] 4/4 inspect: best fit to the design model, deviations, coverage, report");
+    let fused = fused_dir.join("fused.ply");
+    let report_dir = out.join("report");
+    let tolerance_mm = mission.tolerances.surface * 1000.0;
+    let inspection = run_json(
+        &bins.processing,
+        &[
+            "inspect".into(),
+            path_arg(&fused),
+            path_arg(&part_path),
+            "--tolerance".into(),
+            format!("{tolerance_mm}"),
+            "--report".into(),
+            path_arg(&report_dir),
+            "--json".into(),
+        ],
+        &logs.join("processing-inspect.log"),
+        timeout,
+    )?;
+
+    let predicted = plan["predicted_coverage"].as_f64().unwrap_or(f64::NAN);
+    let measured = inspection["coverage_fraction"].as_f64().unwrap_or(f64::NAN);
     let summary = json!({
-        "part": "built-in turbine blade section (2 m span, NACA 4-digit profiles, taper, twist)",
-        "points_scanned": raw.len(),
-        "outliers_injected": scan.labels.iter().filter(|l| l.is_outlier()).count(),
-        "points_kept": clean.len(),
-        "sor": choice,
-        "outlier_precision": scores.precision,
-        "outlier_recall": scores.recall,
-        "surface_kept": scores.preserved,
+        "mission": mission.name,
+        "survey": { "rt_control": survey_run, "scans": survey },
+        "plan": plan,
+        "execute": { "rt_control": execute, "serve": serve },
+        "inspection": inspection,
+        "coverage": { "predicted": predicted, "measured": measured },
         "seconds": started.elapsed().as_secs_f64(),
     });
-    let text = serde_json::to_string_pretty(&summary)?;
-    write_atomically(&args.out.join("summary.json"), |out| {
-        std::io::Write::write_all(out, text.as_bytes())
-    })
+    fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )
     .context("cannot write summary.json")?;
     eprintln!(
-        "kept {} of {} points (k = {}, n = {:.3}); outliers found {:.1} %, surface kept {:.2} %",
-        clean.len(),
-        raw.len(),
-        choice.k,
-        choice.std_ratio,
-        100.0 * scores.recall,
-        100.0 * scores.preserved
+        "[demo] coverage: predicted {:.1} %, measured {:.1} %; deviation RMS {:.4} mm; {}; {:.0} s",
+        100.0 * predicted,
+        100.0 * measured,
+        inspection["deviation_mm"]["rms"]
+            .as_f64()
+            .unwrap_or(f64::NAN),
+        if inspection["pass"].as_bool() == Some(true) {
+            "PASS"
+        } else {
+            "FAIL"
+        },
+        started.elapsed().as_secs_f64()
     );
-    println!("{}", args.out.display());
+    println!("{}", report_dir.display());
     Ok(())
+}
+
+/// rt-control ends a run with `phase: done` when its mission finished; a
+/// latched fault ends it `stopped` (safely, but the phase did not happen).
+fn require_done(phase: &str, summary: &Value) -> Result<()> {
+    if summary["phase"].as_str() == Some("done") {
+        return Ok(());
+    }
+    bail!(
+        "the {phase} did not finish: rt-control ended {} after {} of its steps, faults {} (see logs/)",
+        summary["phase"],
+        summary["steps_done"],
+        summary["faults_latched"]
+    )
+}
+
+/// The design model in its own frame, scaled.
+fn load_design(mission: &Mission) -> Result<TriangleMesh> {
+    let mut mesh = match &mission.part.model {
+        ModelSource::Builtin(BuiltinPart::Blade) => turbine_blade(&BladeSpec::default()),
+        ModelSource::File(file) => {
+            let path = mission.resolve(file);
+            TriangleMesh::read(&path).with_context(|| format!("design model {}", path.display()))?
+        }
+    };
+    let scale = mission.part.scale;
+    if (scale - 1.0).abs() > f64::EPSILON {
+        mesh.map_vertices(|v| v.map(|c| c * scale));
+    }
+    Ok(mesh)
+}
+
+fn pose6(p: [f64; 6]) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(p[0], p[1], p[2]),
+        UnitQuaternion::from_euler_angles(p[3], p[4], p[5]),
+    )
+}
+
+/// Two stands under the part, as the LiDAR sees them (the part itself is
+/// above the LiDAR's plane).
+fn part_stands(part: &TriangleMesh) -> Vec<[f64; 3]> {
+    let (lo, hi) = part.bounds();
+    let (cy, length) = (0.5 * (lo[1] + hi[1]), hi[0] - lo[0]);
+    [0.2, 0.8]
+        .iter()
+        .map(|f| [lo[0] + f * length, cy, 0.08])
+        .collect()
+}
+
+/// A loop around the part's footprint, inside the cell, back to the start.
+fn survey_loop(mission: &Mission, part: &TriangleMesh) -> Vec<[f64; 3]> {
+    let (lo, hi) = part.bounds();
+    let margin = 1.2;
+    let inner = 0.6; // keep clear of the cell walls
+    let [cx0, cy0] = mission.cell.min;
+    let [cx1, cy1] = mission.cell.max;
+    let x0 = (lo[0] - margin).max(cx0 + inner);
+    let x1 = (hi[0] + margin).min(cx1 - inner);
+    let y0 = (lo[1] - margin).max(cy0 + inner);
+    let y1 = (hi[1] + margin).min(cy1 - inner);
+    let start = mission.cell.start;
+    let corners = [[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]];
+    let mut route = Vec::new();
+    let mut at = [start[0], start[1]];
+    for c in corners.iter().chain(std::iter::once(&[start[0], start[1]])) {
+        let (dx, dy) = (c[0] - at[0], c[1] - at[1]);
+        if dx.hypot(dy) < 0.05 {
+            continue;
+        }
+        route.push([c[0], c[1], dy.atan2(dx)]);
+        at = *c;
+    }
+    route.push(start);
+    route
+}
+
+/// The mission with every path absolute and the survey log filled in.
+fn write_mission_copy(
+    mission: &Mission,
+    original: &Path,
+    survey: &Path,
+    out: &Path,
+    copy: &Path,
+) -> Result<()> {
+    let mut m = mission.clone();
+    m.robot.config = path_arg(&fs::canonicalize(mission.resolve(&mission.robot.config))?);
+    if let ModelSource::File(file) = &mission.part.model {
+        m.part.model = ModelSource::File(path_arg(&fs::canonicalize(mission.resolve(file))?));
+    }
+    m.survey.scans = Some(path_arg(survey));
+    m.outputs.plan = path_arg(&out.join("plan.yaml"));
+    m.outputs.dir = path_arg(out);
+    let text = serde_saphyr::to_string(&m).context("cannot encode the mission")?;
+    let header = format!(
+        "# Written by demo from {}: paths made absolute, survey from this run.\n",
+        original.display()
+    );
+    fs::write(copy, header + &text).with_context(|| format!("cannot write {}", copy.display()))
+}
+
+fn csv(values: &[f64]) -> String {
+    values
+        .iter()
+        .map(|v| format!("{v}"))
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+fn path_arg(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// The sibling binaries (built on demand: `cargo run -p mobiscan-tools`
+/// builds only this package's binaries).
+struct Binaries {
+    sim: PathBuf,
+    rt_control: PathBuf,
+    processing: PathBuf,
+}
+
+impl Binaries {
+    fn locate() -> Result<Self> {
+        let me = std::env::current_exe().context("cannot find the demo binary")?;
+        let dir = me.parent().map(Path::to_path_buf).unwrap_or_default();
+        let found = Self {
+            sim: dir.join("sim"),
+            rt_control: dir.join("rt-control"),
+            processing: dir.join("processing"),
+        };
+        let missing = [&found.rt_control, &found.processing, &found.sim]
+            .iter()
+            .any(|p| !p.exists());
+        // Rebuild when missing or when this binary is newer (a fresh `cargo run`).
+        let stale = [&found.rt_control, &found.processing].iter().any(|p| {
+            let mtime = |p: &Path| fs::metadata(p).and_then(|m| m.modified()).ok();
+            matches!((mtime(p), mtime(&me)), (Some(a), Some(b)) if a < b)
+        });
+        if missing || stale {
+            let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+            eprintln!("[demo] building rt-control, processing and sim ...");
+            let status = Command::new(cargo)
+                .current_dir(workspace_root())
+                .args([
+                    "build",
+                    "--release",
+                    "-p",
+                    "mobiscan-rt-control",
+                    "-p",
+                    "mobiscan-processing",
+                    "-p",
+                    "mobiscan-tools",
+                    "--bins",
+                ])
+                .status()
+                .context("cannot run cargo to build the other binaries")?;
+            if !status.success() {
+                bail!("building rt-control and processing failed");
+            }
+        }
+        Ok(found)
+    }
+}
+
+/// Child processes, killed on drop so a failed phase leaves nothing running.
+#[derive(Default)]
+struct Processes {
+    children: Vec<(String, Child)>,
+}
+
+impl Processes {
+    fn spawn(&mut self, name: &str, bin: &Path, args: &[String], logs: &Path) -> Result<()> {
+        self.spawn_with(name, bin, args, logs, None)
+    }
+
+    /// `fifo_priority`: run the child under SCHED_FIFO at this priority
+    /// (all its threads), when permitted.
+    fn spawn_with(
+        &mut self,
+        name: &str,
+        bin: &Path,
+        args: &[String],
+        logs: &Path,
+        fifo_priority: Option<i32>,
+    ) -> Result<()> {
+        use std::os::unix::process::CommandExt;
+        let stderr = fs::File::create(logs.join(format!("{name}.log")))?;
+        let stdout = fs::File::create(logs.join(format!("{name}.json")))?;
+        let mut command = Command::new(bin);
+        command
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(stdout)
+            .stderr(stderr);
+        if let Some(priority) = fifo_priority {
+            // SAFETY: between fork and exec the closure only makes one
+            // async-signal-safe system call and ignores its result (without
+            // the privilege the child simply runs at normal priority).
+            unsafe {
+                command.pre_exec(move || {
+                    let param = libc::sched_param {
+                        sched_priority: priority,
+                    };
+                    libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
+                    Ok(())
+                });
+            }
+        }
+        let child = command
+            .spawn()
+            .with_context(|| format!("cannot start {}", bin.display()))?;
+        self.children.push((name.to_string(), child));
+        Ok(())
+    }
+
+    /// Starts a process and waits for it; its stdout is one JSON object.
+    fn run_to_end(
+        &mut self,
+        name: &str,
+        bin: &Path,
+        args: &[String],
+        logs: &Path,
+        timeout: Duration,
+    ) -> Result<Value> {
+        self.spawn(name, bin, args, logs)?;
+        self.wait_json(name, logs, timeout)
+    }
+
+    /// Waits for a started process and reads its JSON output.
+    fn wait_json(&mut self, name: &str, logs: &Path, timeout: Duration) -> Result<Value> {
+        let index = self
+            .children
+            .iter()
+            .position(|(n, _)| n == name)
+            .with_context(|| format!("{name} was not started"))?;
+        let status = wait_timeout(&mut self.children[index].1, timeout)?;
+        self.children.remove(index);
+        let log = logs.join(format!("{name}.log"));
+        let Some(status) = status else {
+            bail!(
+                "{name} did not finish within {timeout:?} (see {})",
+                log.display()
+            );
+        };
+        if !status.success() {
+            bail!("{name} failed ({status}): {}", last_line(&log));
+        }
+        let text = fs::read_to_string(logs.join(format!("{name}.json"))).unwrap_or_default();
+        Ok(serde_json::from_str(text.trim()).unwrap_or(Value::Null))
+    }
+
+    /// Fails if a process ended early (a crash before its phase).
+    fn check_alive(&mut self) -> Result<()> {
+        for (name, child) in &mut self.children {
+            if let Some(status) = child.try_wait()? {
+                bail!("{name} exited early ({status})");
+            }
+        }
+        Ok(())
+    }
+
+    fn kill_all(&mut self) {
+        for (_, child) in &mut self.children {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+        self.children.clear();
+    }
+}
+
+impl Drop for Processes {
+    fn drop(&mut self) {
+        self.kill_all();
+    }
+}
+
+fn wait_timeout(child: &mut Child, timeout: Duration) -> Result<Option<ExitStatus>> {
+    let until = Instant::now() + timeout;
+    loop {
+        if let Some(status) = child.try_wait()? {
+            return Ok(Some(status));
+        }
+        if Instant::now() >= until {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Ok(None);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn wait_for_file(path: &Path, timeout: Duration, processes: &mut Processes) -> Result<()> {
+    let until = Instant::now() + timeout;
+    while !path.exists() {
+        processes.check_alive()?;
+        if Instant::now() >= until {
+            bail!("{} did not appear within {timeout:?}", path.display());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok(())
+}
+
+/// Runs a command to the end; its stdout is one JSON object.
+fn run_json(bin: &Path, args: &[String], log: &Path, timeout: Duration) -> Result<Value> {
+    let stderr = fs::File::create(log)?;
+    let mut child = Command::new(bin)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(stderr)
+        .spawn()
+        .with_context(|| format!("cannot start {}", bin.display()))?;
+    let mut stdout = child.stdout.take().context("no stdout")?;
+    let reader = std::thread::spawn(move || {
+        let mut text = String::new();
+        let _ = std::io::Read::read_to_string(&mut stdout, &mut text);
+        text
+    });
+    let status = wait_timeout(&mut child, timeout)?;
+    let text = reader.join().unwrap_or_default();
+    let what = args.first().map_or("", String::as_str);
+    match status {
+        None => bail!("processing {what} did not finish within {timeout:?}"),
+        Some(s) if !s.success() => bail!("processing {what} failed: {}", last_line(log)),
+        Some(_) => serde_json::from_str(text.trim())
+            .with_context(|| format!("processing {what} printed no JSON object")),
+    }
+}
+
+fn last_line(log: &Path) -> String {
+    fs::read_to_string(log)
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .map(str::to_string)
+        })
+        .unwrap_or_else(|| format!("see {}", log.display()))
 }
