@@ -73,7 +73,7 @@ fn main() -> Result<()> {
         .unwrap_or_else(|| root.join("config/missions/default-blade.yaml"));
     let mission = Mission::load(&mission_path)
         .with_context(|| format!("mission {}", mission_path.display()))?;
-    let robot_config = mission.resolve(&mission.robot.config);
+    let robot_config_source = mission.resolve(&mission.robot.config);
     if args.out.exists() {
         fs::remove_dir_all(&args.out)
             .with_context(|| format!("cannot empty {}", args.out.display()))?;
@@ -83,6 +83,8 @@ fn main() -> Result<()> {
     let out = fs::canonicalize(&args.out)?;
     let logs = out.join("logs");
     let bins = Binaries::locate()?;
+    let robot_config = out.join("robot.yaml");
+    write_simulation_config(&robot_config_source, &robot_config)?;
     let timeout = Duration::from_secs_f64(args.phase_timeout.max(10.0));
 
     // The part, in the world frame, for the simulator's scanner and the inspection.
@@ -105,6 +107,13 @@ fn main() -> Result<()> {
         "--dir".into(),
         path_arg(&run_dir),
         "--sensors".into(),
+        // 200 profiles/s of 2000 points (0.1 mm along the line, 0.75 mm
+        // between profiles at the plan's sweep speed): dense enough for the
+        // inspection, and the ray casting leaves the two cores room.
+        "--points".into(),
+        "2000".into(),
+        "--scanner-hz".into(),
+        "200".into(),
         "--part".into(),
         path_arg(&part_path),
         "--start".into(),
@@ -122,8 +131,8 @@ fn main() -> Result<()> {
     }
     let mut processes = Processes::default();
     eprintln!("[demo] simulator: drives, arm, LiDAR, tracker, line scanner");
-    // The simulator stands in for hardware with its own CPUs: SCHED_FIFO
-    // below rt-control's, so neither starves the other on two cores.
+    // The simulator stands in for hardware with its own CPUs: real-time
+    // priority below rt-control's, so neither starves on two cores.
     processes.spawn_with("sim", &bins.sim, &sim_args, &logs, Some(70))?;
     wait_for_file(
         &run_dir.join("sim-ready"),
@@ -305,6 +314,40 @@ fn main() -> Result<()> {
     Ok(())
 }
 
+/// The robot configuration with the communication watchdogs widened for a
+/// simulator sharing a virtual machine (its scheduler stalls processes by
+/// tens of milliseconds, which a real robot's dedicated hardware does
+/// not): arm serial and drive heartbeat timeouts at least 250 / 500 ms,
+/// feedback extrapolation at least 100 cycles. Everything else as given.
+fn write_simulation_config(source: &Path, target: &Path) -> Result<()> {
+    let text =
+        fs::read_to_string(source).with_context(|| format!("cannot read {}", source.display()))?;
+    let floors = [
+        ("timeout_ms:", 250u64),
+        ("heartbeat_timeout_ms:", 500),
+        ("max_extrapolation_cycles:", 100),
+    ];
+    let mut widened = String::with_capacity(text.len());
+    for line in text.lines() {
+        let trimmed = line.trim_start();
+        let indent = &line[..line.len() - trimmed.len()];
+        let mut out = line.to_string();
+        for (key, floor) in floors {
+            if let Some(rest) = trimmed.strip_prefix(key) {
+                let (value, comment) = rest.split_once('#').unwrap_or((rest, ""));
+                if let Ok(v) = value.trim().parse::<u64>()
+                    && v < floor
+                {
+                    out = format!("{indent}{key} {floor}  # demo: was {v}; {comment}");
+                }
+            }
+        }
+        widened.push_str(&out);
+        widened.push('\n');
+    }
+    fs::write(target, widened).with_context(|| format!("cannot write {}", target.display()))
+}
+
 /// rt-control ends a run with `phase: done` when its mission finished; a
 /// latched fault ends it `stopped` (safely, but the phase did not happen).
 fn require_done(phase: &str, summary: &Value) -> Result<()> {
@@ -478,8 +521,9 @@ impl Processes {
         self.spawn_with(name, bin, args, logs, None)
     }
 
-    /// `fifo_priority`: run the child under SCHED_FIFO at this priority
-    /// (all its threads), when permitted.
+    /// `fifo_priority`: run the child under real-time scheduling at this
+    /// priority (SCHED_RR, so its own threads share a core fairly; all its
+    /// threads), when permitted.
     fn spawn_with(
         &mut self,
         name: &str,
@@ -506,7 +550,7 @@ impl Processes {
                     let param = libc::sched_param {
                         sched_priority: priority,
                     };
-                    libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
+                    libc::sched_setscheduler(0, libc::SCHED_RR, &param);
                     Ok(())
                 });
             }
