@@ -129,6 +129,9 @@ struct RunArgs {
     /// arm before anything moves); its steps come before any --step.
     #[arg(long)]
     plan: Option<PathBuf>,
+    /// Where the base starts, world X,Y,THETA (default: the plan's start, or the origin).
+    #[arg(long, allow_hyphen_values = true)]
+    initial_pose: Option<String>,
     /// Mission steps in order: base:X,Y,THETA | arm-joints:Q1,...,Q6 | arm-line:X,Y,Z | wait:SECONDS.
     #[arg(long = "step")]
     steps: Vec<String>,
@@ -654,6 +657,14 @@ fn run(args: &RunArgs) -> Result<()> {
     if let Some(p) = &program {
         opts.steps = p.steps().clone();
         opts.initial_pose = p.initial_pose();
+    }
+    if let Some(text) = &args.initial_pose {
+        let v = parse_floats(text, 3, "--initial-pose")?;
+        opts.initial_pose = Pose2 {
+            x: v[0],
+            y: v[1],
+            theta: v[2],
+        };
     }
     let mut push = |s: Step| {
         opts.steps.push(s).map_err(|_| {

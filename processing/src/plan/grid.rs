@@ -278,6 +278,11 @@ impl OccupancyGrid {
 
     /// Marks a disc as occupied (a known obstacle).
     pub fn mark_disc(&mut self, centre: [f64; 2], radius: f64) {
+        // A disc smaller than a cell still occupies the cell it stands in.
+        if let Some(i) = self.cell_of(centre) {
+            self.log_odds[i] = CLAMP;
+            self.observed[i] = true;
+        }
         for i in 0..self.log_odds.len() {
             let p = self.centre(i);
             if (p[0] - centre[0]).hypot(p[1] - centre[1]) <= radius {
@@ -607,7 +612,15 @@ mod tests {
         // 1 m away along a diagonal: exact, not a chamfer approximation.
         let p = [2.0 + 0.6, 1.5 + 0.8];
         let c = g.clearance(p);
-        assert!((c - 1.0).abs() < 0.08, "{c}");
+        // A lower bound: the cell-centre distance less half a cell (the
+        // obstacle cell's extent) and half a cell diagonal (where in its
+        // cell the query point lies), so at most about 1.5 cells short.
+        let cell = 0.05;
+        assert!(c <= 1.0 + 1e-9, "{c} overstates the clearance");
+        assert!(
+            c >= 1.0 - 1.5 * cell - 0.5 * cell * std::f64::consts::SQRT_2,
+            "{c}"
+        );
     }
 
     #[test]

@@ -150,6 +150,8 @@ fn main() -> Result<()> {
         path_arg(&robot_config),
         "--sim-dir".into(),
         path_arg(&run_dir),
+        "--initial-pose".into(),
+        csv(&mission.cell.start),
         "--record".into(),
         path_arg(&survey_log),
         "--exit-when-done".into(),
