@@ -398,10 +398,46 @@ fn part_stands(part: &TriangleMesh) -> Vec<[f64; 3]> {
         .collect()
 }
 
-/// A loop around the part's footprint, inside the cell, back to the start.
+/// A loop around the part's footprint, inside the cell, back to the start:
+/// the widest margin (1.2 m down to 0.6 m) whose route keeps 0.9 m from
+/// every obstacle the mission names, so the LiDAR's protective field stays
+/// clear.
 fn survey_loop(mission: &Mission, part: &TriangleMesh) -> Vec<[f64; 3]> {
+    let clearance = |route: &[[f64; 3]]| {
+        let mut worst = f64::INFINITY;
+        let mut from = [mission.cell.start[0], mission.cell.start[1]];
+        for w in route {
+            for o in &mission.cell.obstacles {
+                worst = worst.min(segment_distance(from, [w[0], w[1]], [o.x, o.y]) - o.r);
+            }
+            from = [w[0], w[1]];
+        }
+        worst
+    };
+    let mut route = Vec::new();
+    for margin in [1.2, 1.1, 1.0, 0.9, 0.8, 0.7, 0.6] {
+        route = survey_loop_with(mission, part, margin);
+        if clearance(&route) >= 0.9 {
+            break;
+        }
+    }
+    route
+}
+
+/// Distance from `p` to the segment `a`–`b`.
+fn segment_distance(a: [f64; 2], b: [f64; 2], p: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let len2 = dx * dx + dy * dy;
+    let t = if len2 > 0.0 {
+        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (a[0] + t * dx - p[0]).hypot(a[1] + t * dy - p[1])
+}
+
+fn survey_loop_with(mission: &Mission, part: &TriangleMesh, margin: f64) -> Vec<[f64; 3]> {
     let (lo, hi) = part.bounds();
-    let margin = 1.2;
     let inner = 0.6; // keep clear of the cell walls
     let [cx0, cy0] = mission.cell.min;
     let [cx1, cy1] = mission.cell.max;
