@@ -48,8 +48,11 @@ pub struct OperatorLink {
     faults: AtomicU32,
     cycles: AtomicU64,
     overruns: AtomicU64,
-    run_start_ns: AtomicU64,
     now_ns: AtomicU64,
+    /// Mission clock: time running, and of it time paused (ns). Written by
+    /// the cycle only (single writer), read by the operator thread.
+    mission_ns: AtomicU64,
+    paused_ns: AtomicU64,
     pose: [AtomicU64; 3],
 }
 
@@ -83,8 +86,9 @@ impl OperatorLink {
             faults: AtomicU32::new(0),
             cycles: AtomicU64::new(0),
             overruns: AtomicU64::new(0),
-            run_start_ns: AtomicU64::new(u64::MAX),
             now_ns: AtomicU64::new(0),
+            mission_ns: AtomicU64::new(0),
+            paused_ns: AtomicU64::new(0),
             pose: [AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0)],
         }
     }
@@ -98,20 +102,12 @@ impl OperatorLink {
     /// cycle; atomics only, no allocation).
     pub fn publish(&self, cycles: u64, now_ns: u64, overruns: u64, c: &Controller) {
         let code = phase_code(c.phase());
-        if code == phase::RUNNING && self.run_start_ns.load(Ordering::Relaxed) == u64::MAX {
-            self.run_start_ns.store(now_ns, Ordering::Relaxed);
-        }
         let p = c.pose();
         self.pose[0].store(p.x.to_bits(), Ordering::Relaxed);
         self.pose[1].store(p.y.to_bits(), Ordering::Relaxed);
         self.pose[2].store(p.theta.to_bits(), Ordering::Relaxed);
-        let pause_code = if !c.pause_requested() {
-            pause::NONE
-        } else if c.held() {
-            pause::HELD
-        } else {
-            pause::STOPPING
-        };
+        let pause_code = pause_code(code, c.pause_requested(), c.held());
+        self.tick_clock(now_ns, code, pause_code);
         self.pause.store(pause_code, Ordering::Relaxed);
         self.steps_done
             .store(c.steps_done() as u32, Ordering::Relaxed);
@@ -121,9 +117,25 @@ impl OperatorLink {
             .store(c.report().latched().count() as u32, Ordering::Relaxed);
         self.cycles.store(cycles, Ordering::Relaxed);
         self.overruns.store(overruns, Ordering::Relaxed);
-        self.now_ns.store(now_ns, Ordering::Relaxed);
         // The phase last: a reader that sees it sees the rest of the cycle.
         self.phase.store(code, Ordering::Release);
+    }
+
+    /// Advances the mission clock to `now_ns`: the time since the previous
+    /// cycle counts only while running (the clock stops at done or stopped),
+    /// and also as paused while `pause_code` is not [`pause::NONE`], so the
+    /// estimate of the time remaining does not grow while the robot holds.
+    /// Single writer (the cycle), atomics only.
+    pub fn tick_clock(&self, now_ns: u64, phase_code: u32, pause_code: u32) {
+        let previous = self.now_ns.swap(now_ns, Ordering::Relaxed);
+        if phase_code != phase::RUNNING || previous == 0 {
+            return;
+        }
+        let dt = now_ns.saturating_sub(previous);
+        self.mission_ns.fetch_add(dt, Ordering::Relaxed);
+        if pause_code != pause::NONE {
+            self.paused_ns.fetch_add(dt, Ordering::Relaxed);
+        }
     }
 
     /// Sets the phase as the cycle would (for examples and tests without a
@@ -135,18 +147,12 @@ impl OperatorLink {
     /// The newest snapshot as a response skeleton (accepted = 0, no reason).
     pub fn snapshot(&self, seq: u64) -> OperatorResponse {
         let code = self.phase.load(Ordering::Acquire);
-        let start = self.run_start_ns.load(Ordering::Relaxed);
-        let now = self.now_ns.load(Ordering::Relaxed);
-        let mission_s = if start == u64::MAX {
-            0.0
-        } else {
-            now.saturating_sub(start) as f64 * 1e-9
-        };
         OperatorResponse {
             seq,
             cycles: self.cycles.load(Ordering::Relaxed),
             overruns: self.overruns.load(Ordering::Relaxed),
-            mission_s,
+            mission_s: self.mission_ns.load(Ordering::Relaxed) as f64 * 1e-9,
+            paused_s: self.paused_ns.load(Ordering::Relaxed) as f64 * 1e-9,
             world_from_base: [0, 1, 2]
                 .map(|i| f64::from_bits(self.pose[i].load(Ordering::Relaxed))),
             phase: code,
@@ -173,7 +179,11 @@ impl OperatorLink {
         match decision {
             Ok(None) => {
                 answer.accepted = 1;
-                answer.set_reason("status");
+                if answer.is_faulted() {
+                    answer.set_reason(&format!("faulted: {} latched", answer.faults));
+                } else {
+                    answer.set_reason("status");
+                }
             }
             Ok(Some((command, note))) => {
                 if self.queue.push(command).is_ok() {
@@ -186,6 +196,20 @@ impl OperatorLink {
             Err(reason) => answer.set_reason(&reason),
         }
         answer
+    }
+}
+
+/// The pause state to report. Only a running mission is paused: after a
+/// fault (or an abort) the controller still remembers the pause request, but
+/// the robot is stopping or stopped for another reason, and reporting `held`
+/// then would hide the fault.
+pub fn pause_code(phase_code: u32, requested: bool, held: bool) -> u32 {
+    if phase_code != phase::RUNNING || !requested {
+        pause::NONE
+    } else if held {
+        pause::HELD
+    } else {
+        pause::STOPPING
     }
 }
 
@@ -393,6 +417,50 @@ mod tests {
             Command::Abort
         );
         assert!(decide(Pause, phase::ENABLING, pause::NONE).is_err());
+    }
+
+    #[test]
+    fn a_fault_while_held_is_reported_as_faulted_not_held() {
+        assert_eq!(pause_code(phase::RUNNING, true, true), pause::HELD);
+        assert_eq!(pause_code(phase::RUNNING, true, false), pause::STOPPING);
+        assert_eq!(pause_code(phase::RUNNING, false, true), pause::NONE);
+        // The fault stops the robot: the controller keeps the pause
+        // request, the report must not say held.
+        for p in [phase::STOPPING, phase::STOPPED, phase::DONE] {
+            assert_eq!(pause_code(p, true, true), pause::NONE, "phase {p}");
+        }
+        let link = OperatorLink::new();
+        link.faults.store(2, Ordering::Relaxed);
+        link.pause
+            .store(pause_code(phase::STOPPED, true, true), Ordering::Relaxed);
+        link.store_phase_for_test(phase::STOPPED);
+        let a = link.handle(&OperatorRequest::new(CommandKind::Status, 1));
+        assert!(a.is_faulted());
+        assert_eq!(a.pause, pause::NONE);
+        assert!(a.reason().starts_with("faulted"), "{}", a.reason());
+    }
+
+    #[test]
+    fn the_mission_clock_leaves_paused_time_out_of_the_active_time() {
+        let link = OperatorLink::new();
+        let s = 1_000_000_000u64;
+        link.tick_clock(s, phase::ENABLING, pause::NONE);
+        // 10 s running, 5 s held, 3 s stopping after resume is not paused.
+        for t in 1..=10 {
+            link.tick_clock(s + t * s, phase::RUNNING, pause::NONE);
+        }
+        for t in 11..=15 {
+            link.tick_clock(s + t * s, phase::RUNNING, pause::HELD);
+        }
+        for t in 16..=18 {
+            link.tick_clock(s + t * s, phase::RUNNING, pause::NONE);
+        }
+        // Done: the clock stops.
+        link.tick_clock(s + 100 * s, phase::DONE, pause::NONE);
+        let a = link.snapshot(1);
+        assert!((a.mission_s - 18.0).abs() < 1e-9, "{}", a.mission_s);
+        assert!((a.paused_s - 5.0).abs() < 1e-9, "{}", a.paused_s);
+        assert!((a.active_s() - 13.0).abs() < 1e-9);
     }
 
     #[test]

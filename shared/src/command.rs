@@ -123,7 +123,10 @@ pub mod phase {
     }
 }
 
-/// Pause state codes ([`OperatorResponse::pause`]).
+/// Pause state codes ([`OperatorResponse::pause`]). Only a running mission
+/// is paused: in any other phase (a fault while held stops the robot, an
+/// abort ends the mission) the code is [`pause::NONE`], and a latched fault
+/// shows in [`OperatorResponse::faults`].
 pub mod pause {
     /// Not paused.
     pub const NONE: u32 = 0;
@@ -173,8 +176,12 @@ pub struct OperatorResponse {
     pub cycles: u64,
     /// Cycles that started a period or more late.
     pub overruns: u64,
-    /// Time since the mission started running, s (0 before).
+    /// Time since the mission started running, s (0 before); the clock
+    /// stops when the mission leaves `running` (done, stopped).
     pub mission_s: f64,
+    /// Of `mission_s`, the time spent paused (stopping or held), s: time
+    /// remaining is estimated from `mission_s - paused_s`.
+    pub paused_s: f64,
     /// `world_from_base` from odometry: x, y (m), theta (rad).
     pub world_from_base: [f64; 3],
     /// 1 accepted, 0 refused.
@@ -200,6 +207,7 @@ impl Default for OperatorResponse {
             cycles: 0,
             overruns: 0,
             mission_s: 0.0,
+            paused_s: 0.0,
             world_from_base: [0.0; 3],
             accepted: 0,
             phase: phase::BUS_BRINGUP,
@@ -237,6 +245,17 @@ impl OperatorResponse {
     /// Whether the command was accepted.
     pub fn is_accepted(&self) -> bool {
         self.accepted != 0
+    }
+
+    /// Whether rt-control has faults latched (it then stops, or has
+    /// stopped, whatever the pause state was).
+    pub fn is_faulted(&self) -> bool {
+        self.faults > 0
+    }
+
+    /// Time the mission has been moving (not paused), s.
+    pub fn active_s(&self) -> f64 {
+        (self.mission_s - self.paused_s).max(0.0)
     }
 
     /// Stores `text`, cut at a character boundary to [`REASON_LEN`] bytes.

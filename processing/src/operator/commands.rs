@@ -179,9 +179,11 @@ fn apply_status(state: &LiveState, a: &OperatorResponse) {
         s.mission.rt_message.clear();
         s.mission.phase = phase::name(a.phase).to_string();
         s.mission.pause = pause_name(a.pause).to_string();
+        s.mission.faulted = a.is_faulted();
         s.mission.steps_done = a.steps_done;
         s.mission.steps_total = a.steps_total;
         s.mission.elapsed_s = a.mission_s;
+        s.mission.paused_s = a.paused_s;
         s.counters.cycles = a.cycles;
         s.counters.cycle_overruns = a.overruns;
         s.counters.faults = u64::from(a.faults);

@@ -20,8 +20,11 @@ pub struct MissionStatus {
     pub name: String,
     /// rt-control's phase (`running`, `done`, …) or `unknown`.
     pub phase: String,
-    /// `none`, `stopping` or `held`.
+    /// `none`, `stopping` or `held` (only while running: a fault while
+    /// held shows as `faulted`, not `held`).
     pub pause: String,
+    /// rt-control has faults latched (the robot stops or has stopped).
+    pub faulted: bool,
     /// rt-control answered the last status request.
     pub rt_connected: bool,
     /// Why not, or the last note.
@@ -30,9 +33,12 @@ pub struct MissionStatus {
     pub steps_done: u32,
     /// Steps in total.
     pub steps_total: u32,
-    /// Time since the mission started running, s.
+    /// Time the mission has been running, s (paused time included).
     pub elapsed_s: f64,
-    /// Estimated time to the end, s (from the mean time per step so far).
+    /// Of `elapsed_s`, the time paused, s.
+    pub paused_s: f64,
+    /// Estimated time to the end, s: the mean active (not paused) time per
+    /// finished step times the steps left.
     pub remaining_s: Option<f64>,
 }
 
@@ -63,14 +69,36 @@ pub struct StationProgress {
 pub struct Counters {
     /// Frames received by the pipeline.
     pub frames: u64,
-    /// Frames dropped (gaps, invalid, overflow).
+    /// Frames fused into the map.
+    pub fused: u64,
+    /// Frames rejected by validation (pose lost, duplicate, …).
+    pub rejected: u64,
+    /// Frame ids never received (dropped before the pipeline).
+    pub missing: u64,
+    /// Frames dropped: rejected plus missing.
     pub drops: u64,
+    /// Frames the live view skipped because it was behind (the pipeline
+    /// got them all the same).
+    pub preview_skipped: u64,
     /// Control cycles that started a period or more late.
     pub cycle_overruns: u64,
     /// Faults latched in rt-control.
     pub faults: u64,
     /// Control cycles run.
     pub cycles: u64,
+}
+
+/// One pipeline stage's counters.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct StageCounter {
+    /// Stage name (`receive`, `validate`, `filter`, `transform`, `accumulate`).
+    pub name: String,
+    /// Frames the stage finished.
+    pub items: u64,
+    /// Its input queue depth when last sampled.
+    pub queue_depth: u64,
+    /// Its input queue capacity.
+    pub queue_capacity: u64,
 }
 
 /// The answer to the last operator command.
@@ -97,6 +125,8 @@ pub struct Snapshot {
     pub stations: Vec<StationProgress>,
     /// Counters.
     pub counters: Counters,
+    /// Per-stage counters of the running pipeline (empty without one).
+    pub stages: Vec<StageCounter>,
     /// `world_from_base` x, y (m), theta (rad).
     pub world_from_base: [f64; 3],
     /// Scanner position in the world, m, when known.
@@ -191,7 +221,9 @@ impl LiveState {
         let spans = lock(&self.spans).clone();
         self.update(|s| {
             let (done, total) = (s.mission.steps_done, s.mission.steps_total);
-            let per_step = (done > 0).then(|| s.mission.elapsed_s / f64::from(done));
+            // Paused time says nothing about how long the steps take.
+            let active = (s.mission.elapsed_s - s.mission.paused_s).max(0.0);
+            let per_step = (done > 0).then(|| active / f64::from(done));
             s.mission.remaining_s = per_step.map(|t| t * f64::from(total.saturating_sub(done)));
             s.stations = station_progress(&spans, done, total, per_step);
         });
@@ -276,6 +308,20 @@ mod tests {
         assert_eq!(whole.len(), 1);
         assert_eq!(whole[0].steps_total, 4);
         assert_eq!(whole[0].remaining_s, None);
+    }
+
+    #[test]
+    fn time_remaining_leaves_paused_time_out() {
+        let state = LiveState::new();
+        state.update(|s| {
+            s.mission.steps_done = 2;
+            s.mission.steps_total = 4;
+            s.mission.elapsed_s = 100.0;
+            s.mission.paused_s = 80.0;
+        });
+        state.refresh_stations();
+        // 20 s active for 2 steps: 10 s per step, 2 left.
+        assert_eq!(state.snapshot().mission.remaining_s, Some(20.0));
     }
 
     #[test]
