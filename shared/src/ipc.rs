@@ -3,12 +3,15 @@
 //! processing subscribes; both call these functions so a mismatch in
 //! buffer sizes or overflow policy cannot happen.
 //!
-//! - [`node`]: a node with iceoryx2's own signal handling off (the
-//!   processes handle SIGINT/SIGTERM themselves) after removing the stale
-//!   resources of dead nodes (a `kill -9`ed peer), so a restarted process
-//!   reconnects.
+//! - [`node`] (and [`open_node`], generic over the service flavour, which
+//!   also reports what it cleaned): a node with iceoryx2's own signal
+//!   handling off (the processes handle SIGINT/SIGTERM themselves) after
+//!   removing the stale resources of dead nodes (a `kill -9`ed peer), so a
+//!   restarted process reconnects.
 //! - [`frames_service`] (`[ScanPoint]` slice + [`FrameHeader`] user header),
-//!   [`lidar_service`], [`state_service`], [`events_service`].
+//!   [`lidar_service`], [`state_service`], [`events_service`] (all generic
+//!   over the flavour: rt-control uses plain `ipc`, processing the
+//!   thread-safe `ipc_threadsafe`, which shares the wire layout).
 //!
 //! ```
 //! use mobiscan_shared::ipc;
@@ -27,17 +30,18 @@
 //! ```
 
 use crate::frame::{FrameHeader, LidarScanMsg, MissionEvent, RobotState, ScanPoint, service};
+use iceoryx2::node::CleanupState;
 use iceoryx2::prelude::*;
 
 /// The iceoryx2 service flavour used (inter-process, one thread per port).
 pub type Ipc = ipc::Service;
 
 /// The frames service.
-pub type FramesService =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [ScanPoint], FrameHeader>;
+pub type FramesService<S = Ipc> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [ScanPoint], FrameHeader>;
 /// A small single-value service.
-pub type ValueService<T> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
+pub type ValueService<T, S = Ipc> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, T, ()>;
 
 /// Why a node or service could not be opened.
 #[derive(Debug, thiserror::Error)]
@@ -66,6 +70,15 @@ pub enum IpcOpenError {
 /// # Errors
 /// [`IpcOpenError::Node`].
 pub fn node(name: &str) -> Result<Node<Ipc>, IpcOpenError> {
+    open_node::<Ipc>(name).map(|(node, _)| node)
+}
+
+/// [`node`] for any service flavour `S`, with what the cleanup of dead
+/// nodes did.
+///
+/// # Errors
+/// [`IpcOpenError::Node`].
+pub fn open_node<S: Service>(name: &str) -> Result<(Node<S>, CleanupState), IpcOpenError> {
     let err = |msg: String| IpcOpenError::Node {
         name: name.to_string(),
         msg,
@@ -74,12 +87,12 @@ pub fn node(name: &str) -> Result<Node<Ipc>, IpcOpenError> {
     let node = NodeBuilder::new()
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Ipc>()
+        .create::<S>()
         .map_err(|e| err(e.to_string()))?;
     // A peer killed with -9 leaves its ports in the services; remove them
     // so the connection counts and queues are those of live processes.
-    let _ = node.try_cleanup_dead_nodes();
-    Ok(node)
+    let cleanup = node.try_cleanup_dead_nodes();
+    Ok((node, cleanup))
 }
 
 /// Environment variable that prefixes every service name (`PREFIX/name`):
@@ -107,7 +120,10 @@ fn service_name(name: &str) -> Result<ServiceName, IpcOpenError> {
 ///
 /// # Errors
 /// [`IpcOpenError::Service`].
-pub fn frames_service(node: &Node<Ipc>, name: &str) -> Result<FramesService, IpcOpenError> {
+pub fn frames_service<S: Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<FramesService<S>, IpcOpenError> {
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<[ScanPoint]>()
         .user_header::<FrameHeader>()
@@ -125,10 +141,10 @@ pub fn frames_service(node: &Node<Ipc>, name: &str) -> Result<FramesService, Ipc
         })
 }
 
-fn value_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
-    node: &Node<Ipc>,
+fn value_service<T: std::fmt::Debug + ZeroCopySend + 'static, S: Service>(
+    node: &Node<S>,
     name: &str,
-) -> Result<ValueService<T>, IpcOpenError> {
+) -> Result<ValueService<T, S>, IpcOpenError> {
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<T>()
         .enable_safe_overflow(service::SAFE_OVERFLOW)
@@ -148,7 +164,9 @@ fn value_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
 ///
 /// # Errors
 /// [`IpcOpenError::Service`].
-pub fn lidar_service(node: &Node<Ipc>) -> Result<ValueService<LidarScanMsg>, IpcOpenError> {
+pub fn lidar_service<S: Service>(
+    node: &Node<S>,
+) -> Result<ValueService<LidarScanMsg, S>, IpcOpenError> {
     value_service(node, &scoped(service::LIDAR))
 }
 
@@ -156,7 +174,9 @@ pub fn lidar_service(node: &Node<Ipc>) -> Result<ValueService<LidarScanMsg>, Ipc
 ///
 /// # Errors
 /// [`IpcOpenError::Service`].
-pub fn state_service(node: &Node<Ipc>) -> Result<ValueService<RobotState>, IpcOpenError> {
+pub fn state_service<S: Service>(
+    node: &Node<S>,
+) -> Result<ValueService<RobotState, S>, IpcOpenError> {
     value_service(node, &scoped(service::ROBOT_STATE))
 }
 
@@ -164,6 +184,19 @@ pub fn state_service(node: &Node<Ipc>) -> Result<ValueService<RobotState>, IpcOp
 ///
 /// # Errors
 /// [`IpcOpenError::Service`].
-pub fn events_service(node: &Node<Ipc>) -> Result<ValueService<MissionEvent>, IpcOpenError> {
-    value_service(node, &scoped(service::MISSION_EVENTS))
+pub fn events_service<S: Service>(
+    node: &Node<S>,
+) -> Result<ValueService<MissionEvent, S>, IpcOpenError> {
+    events_service_named(node, &scoped(service::MISSION_EVENTS))
+}
+
+/// The mission-event service under an explicit `name`.
+///
+/// # Errors
+/// [`IpcOpenError::Service`].
+pub fn events_service_named<S: Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<ValueService<MissionEvent, S>, IpcOpenError> {
+    value_service(node, name)
 }

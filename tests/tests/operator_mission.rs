@@ -11,50 +11,12 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use mobiscan_tests::harness::{Proc, Rig, SimOptions, free_tcp_port, one_at_a_time};
 use serde_json::Value;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::Mutex;
+use std::process::Stdio;
 use std::time::{Duration, Instant};
-
-/// The missions share two cores with everything else: one at a time.
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn bin(name: &str) -> PathBuf {
-    let p = mobiscan_tests::binary(name);
-    assert!(
-        p.exists(),
-        "{} missing: run `cargo build --release --workspace --bins` first",
-        p.display()
-    );
-    p
-}
-
-fn config() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot.yaml")
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// Kills the child on drop (a failed assertion must not leave processes).
-struct Guard(Option<Child>);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        if let Some(c) = &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
 
 fn http(addr: SocketAddr, method: &str, path: &str) -> (u16, Value) {
     let mut tcp = TcpStream::connect(addr).unwrap();
@@ -89,67 +51,31 @@ fn wait_for(addr: SocketAddr, what: &str, secs: u64, ok: impl Fn(&Value) -> bool
 
 struct Mission {
     addr: SocketAddr,
-    rt: Guard,
-    _op: Guard,
-    _sim: Guard,
-    dir: tempfile::TempDir,
+    rt: Option<Proc>,
+    _op: Proc,
+    // Last: the simulator dies after the processes that talk to it.
+    rig: Rig,
 }
 
-fn start(prefix: &str, steps: &[&str], exit_when_done: bool) -> Mission {
-    let dir = tempfile::tempdir().unwrap();
-    let report = dir.path().join("report");
+fn start(tag: &str, steps: &[&str], exit_when_done: bool) -> Mission {
+    let rig = Rig::start(tag, &SimOptions::default()).unwrap();
+    let report = rig.path("report");
     std::fs::create_dir(&report).unwrap();
-    let lidar = free_port();
-    let sim = Command::new(bin("sim"))
-        .args(["run", "--config"])
-        .arg(config())
-        .arg("--dir")
-        .arg(dir.path())
-        .args(["--lidar-port", &lidar.to_string()])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
+    let addr: SocketAddr = format!("127.0.0.1:{}", free_tcp_port().unwrap())
+        .parse()
         .unwrap();
-    let sim = Guard(Some(sim));
-    let t0 = Instant::now();
-    while !dir.path().join("sim-ready").exists() {
-        assert!(t0.elapsed() < Duration::from_secs(30), "sim did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let port = free_port();
-    let addr: SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
-    let op = Command::new(bin("processing"))
-        .env("MOBISCAN_IPC_PREFIX", prefix)
-        .args(["operator", "--commands", "--report"])
+    let mut op = rig.command("processing").unwrap();
+    op.args(["operator", "--commands", "--report"])
         .arg(&report)
-        .args(["--bind", &addr.to_string(), "--mission", prefix])
+        .args(["--bind", &addr.to_string(), "--mission", rig.prefix()])
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let op = Guard(Some(op));
-    let rt = Command::new(bin("rt-control"))
-        .env("MOBISCAN_IPC_PREFIX", prefix)
-        .args(["run", "--config"])
-        .arg(config())
-        .arg("--sim-dir")
-        .arg(dir.path())
-        .args([
-            "--lidar-bind",
-            &format!("127.0.0.1:{lidar}"),
-            "--no-rt",
-            "--operator",
-            "--json",
-            "--max-seconds",
-            "240",
-        ])
+        .stderr(Stdio::null());
+    let op = Proc::spawn("processing operator", &mut op).unwrap();
+    let mut rt = rig.rt_command().unwrap();
+    rt.args(["--operator", "--json", "--max-seconds", "240"])
         .args(steps)
-        .args(exit_when_done.then_some("--exit-when-done"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let rt = Guard(Some(rt));
+        .args(exit_when_done.then_some("--exit-when-done"));
+    let rt = rig.spawn("rt-control", &mut rt).unwrap();
     let t0 = Instant::now();
     while TcpStream::connect(addr).is_err() {
         assert!(
@@ -160,19 +86,21 @@ fn start(prefix: &str, steps: &[&str], exit_when_done: bool) -> Mission {
     }
     Mission {
         addr,
-        rt,
+        rt: Some(rt),
         _op: op,
-        _sim: sim,
-        dir,
+        rig,
     }
 }
 
 impl Mission {
     /// Asks rt-control to quit over its control socket.
     fn quit(&self) {
-        let status = Command::new(bin("rt-control"))
+        let status = self
+            .rig
+            .command("rt-control")
+            .unwrap()
             .arg("ctl")
-            .arg(self.dir.path().join("rt-ctl.sock"))
+            .arg(self.rig.path("rt-ctl.sock"))
             .arg("quit")
             .status()
             .unwrap();
@@ -181,18 +109,11 @@ impl Mission {
 
     /// Waits for rt-control to exit and returns its JSON summary.
     fn finish(mut self) -> Value {
-        let rt = self.rt.0.take().unwrap();
-        let out = rt.wait_with_output().unwrap();
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "rt-control failed: {stderr}");
-        let _ = Command::new(bin("sim"))
-            .arg("ctl")
-            .arg(self.dir.path())
-            .arg("quit")
-            .status();
+        let rt = self.rt.take().unwrap();
+        let out = rt.output(Duration::from_secs(300)).unwrap();
+        let _ = self.rig.sim_ctl("quit");
         // The page server and the simulator are killed when `self` drops.
-        serde_json::from_slice(&out.stdout)
-            .unwrap_or_else(|e| panic!("rt-control JSON: {e}\n{stderr}"))
+        mobiscan_tests::harness::json_of("rt-control", &out).unwrap()
     }
 }
 
@@ -202,9 +123,7 @@ fn num(v: &Value) -> f64 {
 
 #[test]
 fn pause_holds_the_robot_and_resume_finishes_the_mission() {
-    let _one = ONE_AT_A_TIME
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _one = one_at_a_time();
     let m = start(
         "optest-pause",
         &[
@@ -307,9 +226,7 @@ fn pause_holds_the_robot_and_resume_finishes_the_mission() {
 
 #[test]
 fn abort_stops_the_robot_and_ends_the_mission() {
-    let _one = ONE_AT_A_TIME
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _one = one_at_a_time();
     let m = start(
         "optest-abort",
         &["--goal", "3.0,0,0", "--step", "wait:30", "--goal", "0,0,0"],

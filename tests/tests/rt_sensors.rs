@@ -4,7 +4,7 @@
 //! `rt-control listen` subscribers on iceoryx2 shared memory.
 //!
 //! Each test uses its own iceoryx2 service prefix (`MOBISCAN_IPC_PREFIX`)
-//! and its own UDP ports. They still run one at a time: the simulated
+//! and its own UDP ports ([`mobiscan_tests::harness::Rig`]). They still run one at a time: the simulated
 //! scanner ray-casts ~1 M rays/s, and three of them at once starve a
 //! 2-core VM until the arm's 60 ms target watchdog trips (a load artefact,
 //! not what these tests are about). Timeouts are generous; the assertions
@@ -15,177 +15,54 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use mobiscan_tests::harness::{Proc, Rig, SimOptions, one_at_a_time};
 use serde_json::Value;
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
 
-/// One sensor rig at a time (see the module comment).
-static HEAVY: std::sync::Mutex<()> = std::sync::Mutex::new(());
+/// Generous: free-running processes on a shared 2-core VM.
+const LIMIT: Duration = Duration::from_secs(300);
 
-fn heavy() -> std::sync::MutexGuard<'static, ()> {
-    HEAVY
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner)
+fn rig(name: &str, sim_args: &[&str]) -> Rig {
+    Rig::start(name, &SimOptions::sensors().args(sim_args)).unwrap()
 }
 
-fn bin(name: &str) -> PathBuf {
-    let p = mobiscan_tests::binary(name);
-    assert!(
-        p.exists(),
-        "{} missing: run `cargo build --release --workspace --bins` first",
-        p.display()
-    );
-    p
+/// A `rt-control listen` subscriber; returns once it is subscribed.
+fn listen(rig: &Rig, name: &str, args: &[&str]) -> Proc {
+    let ready = rig.path(&format!("{name}.ready"));
+    let mut cmd = rig.command("rt-control").unwrap();
+    cmd.arg("listen")
+        .arg("--ready")
+        .arg(&ready)
+        .arg("--out")
+        .arg(rig.path(&format!("{name}.jsonl")))
+        .args(["--json"])
+        .args(args);
+    let mut child = rig.spawn(name, &mut cmd).unwrap();
+    mobiscan_tests::harness::wait_until("the listener to subscribe", LIMIT, || {
+        ready.exists() || !child.running()
+    })
+    .unwrap();
+    assert!(ready.exists(), "listener {name} died: {}", child.log_tail());
+    child
 }
 
-fn config() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .join("config")
-        .join("robot.yaml")
+fn rt_command(rig: &Rig, args: &[&str]) -> Command {
+    let mut c = rig.rt_command().unwrap();
+    c.args(["--exit-when-done", "--json"]).args(args);
+    c
 }
 
-fn free_udp_port() -> u16 {
-    let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    s.local_addr().unwrap().port()
+/// Runs rt-control to the end of its mission: its JSON summary.
+fn run_rt(rig: &Rig, args: &[&str]) -> Value {
+    rig.run_json("rt-control", &mut rt_command(rig, args), LIMIT)
+        .unwrap()
 }
 
-struct Rig {
-    dir: tempfile::TempDir,
-    prefix: String,
-    lidar: String,
-    tracker: String,
-    scanner: String,
-    sim: Option<Child>,
-}
-
-impl Rig {
-    /// Starts the simulator with sensors and waits until it is ready.
-    fn start(name: &str, sim_args: &[&str]) -> Self {
-        let dir = tempfile::tempdir().unwrap();
-        let addr = |p: u16| format!("127.0.0.1:{p}");
-        let (lp, tp, sp) = (free_udp_port(), free_udp_port(), free_udp_port());
-        let prefix = format!("test-{name}-{}", std::process::id());
-        let sim = Command::new(bin("sim"))
-            .args(["run", "--config"])
-            .arg(config())
-            .arg("--dir")
-            .arg(dir.path())
-            .args(["--lidar-port", &lp.to_string(), "--sensors"])
-            .args(["--tracker-addr", &addr(tp), "--scanner-addr", &addr(sp)])
-            .arg("--truth-out")
-            .arg(dir.path().join("truth.jsonl"))
-            .args(sim_args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let t0 = Instant::now();
-        while !dir.path().join("sim-ready").exists() {
-            assert!(t0.elapsed() < Duration::from_secs(30), "sim did not start");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        Self {
-            dir,
-            prefix,
-            lidar: addr(lp),
-            tracker: addr(tp),
-            scanner: addr(sp),
-            sim: Some(sim),
-        }
-    }
-
-    fn path(&self, f: &str) -> PathBuf {
-        self.dir.path().join(f)
-    }
-
-    /// A `rt-control listen` subscriber; returns once it is subscribed.
-    fn listen(&self, name: &str, args: &[&str]) -> Child {
-        let ready = self.path(&format!("{name}.ready"));
-        let child = Command::new(bin("rt-control"))
-            .env("MOBISCAN_IPC_PREFIX", &self.prefix)
-            .arg("listen")
-            .arg("--ready")
-            .arg(&ready)
-            .arg("--out")
-            .arg(self.path(&format!("{name}.jsonl")))
-            .args(["--json"])
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let t0 = Instant::now();
-        while !ready.exists() {
-            assert!(
-                t0.elapsed() < Duration::from_secs(30),
-                "listener did not start"
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        child
-    }
-
-    fn rt_command(&self, args: &[&str]) -> Command {
-        let mut c = Command::new(bin("rt-control"));
-        c.env("MOBISCAN_IPC_PREFIX", &self.prefix)
-            .args(["run", "--config"])
-            .arg(config())
-            .arg("--sim-dir")
-            .arg(self.dir.path())
-            .args(["--lidar-bind", &self.lidar, "--sensors"])
-            .args([
-                "--tracker-bind",
-                &self.tracker,
-                "--scanner-bind",
-                &self.scanner,
-            ])
-            .args(["--exit-when-done", "--json", "--no-rt"])
-            .args(args);
-        c
-    }
-
-    /// Runs rt-control to the end of its mission: its JSON summary.
-    fn run_rt(&self, args: &[&str]) -> Value {
-        let out = self.rt_command(args).output().unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "rt-control failed: {err}");
-        serde_json::from_slice(&out.stdout)
-            .unwrap_or_else(|e| panic!("rt-control JSON: {e}\n{err}"))
-    }
-
-    fn stop_sim(&mut self) -> Value {
-        let _ = Command::new(bin("sim"))
-            .arg("ctl")
-            .arg(self.dir.path())
-            .arg("quit")
-            .status();
-        let out = self.sim.take().unwrap().wait_with_output().unwrap();
-        assert!(
-            out.status.success(),
-            "sim failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).unwrap()
-    }
-}
-
-impl Drop for Rig {
-    fn drop(&mut self) {
-        if let Some(mut s) = self.sim.take() {
-            let _ = s.kill();
-            let _ = s.wait();
-        }
-    }
-}
-
-fn json_of(child: Child) -> Value {
-    let out = child.wait_with_output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "listener failed: {err}");
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("listener JSON: {e}\n{err}"))
+fn json_of(child: Proc) -> Value {
+    child.json(LIMIT).unwrap()
 }
 
 fn lines(path: &Path) -> Vec<Value> {
@@ -214,8 +91,8 @@ fn dist(a: &Value, b: &Value) -> f64 {
 /// leave a fusable frame with a wrong pose.
 #[test]
 fn frames_match_truth_and_faults_are_flagged() {
-    let _serial = heavy();
-    let mut rig = Rig::start(
+    let _serial = one_at_a_time();
+    let mut rig = rig(
         "truth",
         &[
             "--fault-at",
@@ -226,18 +103,21 @@ fn frames_match_truth_and_faults_are_flagged() {
             "3.0:udp-duplicate 4",
         ],
     );
-    let listener = rig.listen("frames", &["--seconds", "90", "--idle-exit", "3"]);
-    let rt = rig.run_rt(&[
-        "--step",
-        "arm-joints:0.3,-0.3,0.5,0.0,0.6,0.0",
-        "--step",
-        "arm-joints:-0.2,-0.2,0.6,0.1,0.5,0.0",
-        "--step",
-        "wait:4",
-        "--record",
-        rig.path("log.mcap").to_str().unwrap(),
-    ]);
-    let sim = rig.stop_sim();
+    let listener = listen(&rig, "frames", &["--seconds", "90", "--idle-exit", "3"]);
+    let rt = run_rt(
+        &rig,
+        &[
+            "--step",
+            "arm-joints:0.3,-0.3,0.5,0.0,0.6,0.0",
+            "--step",
+            "arm-joints:-0.2,-0.2,0.6,0.1,0.5,0.0",
+            "--step",
+            "wait:4",
+            "--record",
+            rig.path("log.mcap").to_str().unwrap(),
+        ],
+    );
+    let sim = rig.stop_sim().unwrap();
     let heard = json_of(listener);
     assert_eq!(n(&heard, "frames"), n(&rt["sensors"], "frames"), "{heard}");
     // The mission itself may end on an arm comms fault when the VM is
@@ -309,7 +189,9 @@ fn frames_match_truth_and_faults_are_flagged() {
     assert!(max < 1e-3, "max world position error {max} m");
 
     // The MCAP log holds the same frames.
-    let out = Command::new(bin("rt-control"))
+    let out = rig
+        .command("rt-control")
+        .unwrap()
         .arg("log-stats")
         .arg(rig.path("log.mcap"))
         .arg("--json")
@@ -333,29 +215,19 @@ fn frames_match_truth_and_faults_are_flagged() {
 /// keeps reading still gets every frame.
 #[test]
 fn stalled_and_killed_subscribers_do_not_disturb_the_cycle() {
-    let _serial = heavy();
-    let mut rig = Rig::start("stall", &["--points", "2000"]);
-    let stalled = rig.listen("stalled", &["--never-read", "--seconds", "60"]);
-    let reader = rig.listen("reader", &["--seconds", "90", "--idle-exit", "3"]);
-    let victim = rig.listen("victim", &["--seconds", "60"]);
+    let _serial = one_at_a_time();
+    let mut rig = rig("stall", &["--points", "2000"]);
+    let mut stalled = listen(&rig, "stalled", &["--never-read", "--seconds", "60"]);
+    let reader = listen(&rig, "reader", &["--seconds", "90", "--idle-exit", "3"]);
+    let mut victim = listen(&rig, "victim", &["--seconds", "60"]);
     let rt_child = rig
-        .rt_command(&["--step", "wait:6"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
+        .spawn("rt-control", &mut rt_command(&rig, &["--step", "wait:6"]))
         .unwrap();
     std::thread::sleep(Duration::from_secs(3));
-    let mut victim = victim;
-    victim.kill().unwrap(); // SIGKILL: no cleanup of its iceoryx2 resources
-    let out = rt_child.wait_with_output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "rt-control failed: {err}");
-    let rt: Value = serde_json::from_slice(&out.stdout).unwrap();
+    victim.kill9(); // no cleanup of its iceoryx2 resources
+    let rt = rt_child.json(LIMIT).unwrap();
     let _ = rig.stop_sim();
-    let _ = victim.wait();
-    let mut stalled = stalled;
-    let _ = stalled.kill();
-    let _ = stalled.wait();
+    stalled.kill9();
     let heard = json_of(reader);
     assert_eq!(n(&heard, "frame_id_gaps"), 0, "{heard}");
     assert_eq!(rt["phase"], "done", "{}", rt["fault_history"]);
@@ -387,26 +259,29 @@ fn stalled_and_killed_subscribers_do_not_disturb_the_cycle() {
 /// complete chunk is read, at most the chunk in progress is lost.
 #[test]
 fn mcap_log_survives_kill_9() {
-    let _serial = heavy();
-    let mut rig = Rig::start("kill9", &["--points", "2000"]);
+    let _serial = one_at_a_time();
+    let mut rig = rig("kill9", &["--points", "2000"]);
     let log = rig.path("log.mcap");
     let mut rt = rig
-        .rt_command(&["--step", "wait:30", "--record", log.to_str().unwrap()])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
+        .spawn(
+            "rt-control",
+            &mut rt_command(
+                &rig,
+                &["--step", "wait:30", "--record", log.to_str().unwrap()],
+            ),
+        )
         .unwrap();
     // Wait until at least a few chunks are on disk.
-    let t0 = Instant::now();
-    while std::fs::metadata(&log).map_or(0, |m| m.len()) < 10 << 20 {
-        assert!(t0.elapsed() < Duration::from_secs(60), "log does not grow");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    rt.kill().unwrap();
-    let _ = rt.wait();
+    mobiscan_tests::harness::wait_until("the log to grow", Duration::from_secs(60), || {
+        std::fs::metadata(&log).map_or(0, |m| m.len()) >= 10 << 20
+    })
+    .unwrap();
+    rt.kill9();
     let _ = rig.stop_sim();
     let size = std::fs::metadata(&log).unwrap().len();
-    let out = Command::new(bin("rt-control"))
+    let out = rig
+        .command("rt-control")
+        .unwrap()
         .arg("log-stats")
         .arg(&log)
         .arg("--json")

@@ -7,110 +7,63 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use mobiscan_tests::harness::{
+    PREFIX_ENV, Rig, SimOptions, config_path, free_udp_port, unique_prefix,
+};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
+
+/// Generous: two processes on a shared 2-core VM.
+const LIMIT: Duration = Duration::from_secs(300);
 
 fn bin(name: &str) -> PathBuf {
-    let p = mobiscan_tests::binary(name);
-    assert!(
-        p.exists(),
-        "{} missing: run `cargo build --release --workspace --bins` first",
-        p.display()
-    );
-    p
+    mobiscan_tests::harness::bin(name).unwrap()
 }
 
 fn config() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .join("config")
-        .join("robot.yaml")
-}
-
-fn free_udp_port() -> u16 {
-    let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    s.local_addr().unwrap().port()
+    config_path()
 }
 
 struct Run {
     rt: Value,
     sim: Value,
     rt_stderr: String,
-    dir: tempfile::TempDir,
+    rig: Rig,
 }
 
-/// Starts `sim run --lockstep` with `sim_args`, waits for it, runs
-/// `rt-control run --lockstep` with `rt_args`, and returns both summaries.
+/// Starts `sim run` with `sim_args`, waits for it, runs `rt-control run`
+/// with `rt_args` (both `--lockstep` when asked), and returns both summaries.
 fn run_pair(sim_args: &[&str], rt_args: &[&str], lockstep: bool) -> Run {
     run_pair_with(&config(), sim_args, rt_args, lockstep)
 }
 
 fn run_pair_with(config: &Path, sim_args: &[&str], rt_args: &[&str], lockstep: bool) -> Run {
-    let dir = tempfile::tempdir().unwrap();
-    let port = free_udp_port().to_string();
-    let mut sim_cmd = Command::new(bin("sim"));
-    sim_cmd
-        .args(["run", "--config"])
-        .arg(config)
-        .arg("--dir")
-        .arg(dir.path())
-        .args(["--lidar-port", &port])
-        .args(sim_args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    if lockstep {
-        sim_cmd.arg("--lockstep");
+    let opts = SimOptions {
+        config: config.to_path_buf(),
+        lockstep,
+        ..SimOptions::default()
     }
-    let sim = sim_cmd.spawn().unwrap();
-    let t0 = Instant::now();
-    while !dir.path().join("sim-ready").exists() {
-        assert!(t0.elapsed() < Duration::from_secs(20), "sim did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let lidar = format!("127.0.0.1:{port}");
-    let mut rt_cmd = Command::new(bin("rt-control"));
-    rt_cmd
-        .args(["run", "--config"])
-        .arg(config)
-        .arg("--sim-dir")
-        .arg(dir.path())
-        .args([
-            "--lidar-bind",
-            &lidar,
-            "--exit-when-done",
-            "--json",
-            "--no-rt",
-        ])
-        .args(rt_args);
-    if lockstep {
-        rt_cmd.arg("--lockstep");
-    }
-    let rt = rt_cmd.output().unwrap();
-    let rt_stderr = String::from_utf8_lossy(&rt.stderr).into_owned();
-    if !lockstep {
-        let _ = Command::new(bin("sim"))
-            .arg("ctl")
-            .arg(dir.path())
-            .arg("quit")
-            .status();
-    }
-    let sim_out = sim.wait_with_output().unwrap();
-    assert!(rt.status.success(), "rt-control failed: {rt_stderr}");
-    assert!(
-        sim_out.status.success(),
-        "sim failed: {}",
-        String::from_utf8_lossy(&sim_out.stderr)
-    );
-    let rt: Value = serde_json::from_slice(&rt.stdout)
-        .unwrap_or_else(|e| panic!("rt-control JSON: {e}\n{rt_stderr}"));
-    let sim: Value = serde_json::from_slice(&sim_out.stdout).unwrap();
+    .args(sim_args);
+    let mut rig = Rig::start("rt-sim", &opts).unwrap();
+    let mut cmd = rig.rt_command().unwrap();
+    cmd.args(["--exit-when-done", "--json"]).args(rt_args);
+    let out = rig
+        .spawn("rt-control", &mut cmd)
+        .unwrap()
+        .output(LIMIT)
+        .unwrap();
+    let rt_stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let sim = rig.stop_sim();
+    // rt-control's failure is the cause when both fail: report it first.
+    let rt = mobiscan_tests::harness::json_of("rt-control", &out).unwrap();
+    let sim = sim.unwrap();
     Run {
         rt,
         sim,
         rt_stderr,
-        dir,
+        rig,
     }
 }
 
@@ -547,7 +500,7 @@ fn rt_recorded_run_replays_bit_identical() {
     let mut bytes = std::fs::read(trace.path()).unwrap();
     let n = bytes.len();
     bytes.truncate(n - 5);
-    let cut = r.dir.path().join("cut.trace");
+    let cut = r.rig.path("cut.trace");
     std::fs::write(&cut, bytes).unwrap();
     let o = Command::new(bin("rt-control"))
         .arg("replay")
@@ -578,8 +531,9 @@ fn rt_candump_log_replays_through_the_master() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("replay.yaml");
     std::fs::write(&cfg, cfg_text).unwrap();
-    let port = free_udp_port().to_string();
+    let port = free_udp_port().unwrap().to_string();
     let o = Command::new(bin("rt-control"))
+        .env(PREFIX_ENV, unique_prefix("candump"))
         .args(["run", "--config"])
         .arg(&cfg)
         .args([
@@ -610,53 +564,15 @@ fn rt_candump_log_replays_through_the_master() {
 fn rt_sigterm_stops_the_robot_before_exiting() {
     // Free-running, as under systemd: SIGTERM mid-motion must end in a
     // controlled stop with the drives switched off, then exit 0.
-    let dir = tempfile::tempdir().unwrap();
-    let port = free_udp_port().to_string();
-    let sim = Command::new(bin("sim"))
-        .args(["run", "--config"])
-        .arg(config())
-        .arg("--dir")
-        .arg(dir.path())
-        .args(["--lidar-port", &port])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let t0 = Instant::now();
-    while !dir.path().join("sim-ready").exists() {
-        assert!(t0.elapsed() < Duration::from_secs(20));
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let rt = Command::new(bin("rt-control"))
-        .args(["run", "--config"])
-        .arg(config())
-        .arg("--sim-dir")
-        .arg(dir.path())
-        .args([
-            "--lidar-bind",
-            &format!("127.0.0.1:{port}"),
-            "--json",
-            "--no-rt",
-            "--goal",
-            "20,0,0",
-        ])
-        .args(["--max-seconds", "60"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut rig = Rig::start("sigterm", &SimOptions::default()).unwrap();
+    let mut cmd = rig.rt_command().unwrap();
+    cmd.args(["--json", "--goal", "20,0,0", "--max-seconds", "60"]);
+    let rt = rig.spawn("rt-control", &mut cmd).unwrap();
     // Wait until the base moves (the simulator's ground truth is only
     // available at its exit, so poll rt-control's progress by time).
     std::thread::sleep(Duration::from_secs(3));
-    let pid = rt.id().to_string();
-    assert!(
-        Command::new("kill")
-            .args(["-TERM", &pid])
-            .status()
-            .unwrap()
-            .success()
-    );
-    let out = rt.wait_with_output().unwrap();
+    rt.signal(libc::SIGTERM);
+    let out = rt.output(LIMIT).unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
@@ -666,13 +582,7 @@ fn rt_sigterm_stops_the_robot_before_exiting() {
         "a controlled stop ran: {err}"
     );
     assert!(v["faults_latched"].as_array().unwrap().is_empty() || v["phase"] == "stopped");
-    let _ = Command::new(bin("sim"))
-        .arg("ctl")
-        .arg(dir.path())
-        .arg("quit")
-        .status();
-    let sim_out = sim.wait_with_output().unwrap();
-    let s: Value = serde_json::from_slice(&sim_out.stdout).unwrap();
+    let s = rig.stop_sim().unwrap();
     assert!(f(&s["truth"]["base_final_speed"]) < 1e-3, "{}", s["truth"]);
     for d in s["drives"].as_array().unwrap() {
         assert_ne!(d["state"], "OperationEnabled", "drive left enabled: {d}");

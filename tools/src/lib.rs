@@ -1,5 +1,6 @@
-//! mobiscan's tools: benchmarks, data generators, and (later) the hardware
-//! simulator and the end-to-end demo.
+//! mobiscan's tools: benchmarks, data generators, the hardware simulator
+//! and the end-to-end demo; [`launch`] starts the simulator and rt-control
+//! as processes for the benchmarks.
 
 pub mod parts {
     //! Loading a part by name: `blade` (built in) or an STL path.
@@ -33,4 +34,5 @@ pub mod parts {
         Ok(mesh)
     }
 }
+pub mod launch;
 pub mod sim;

@@ -28,7 +28,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use mobiscan_shared::frame::{FrameHeader, MissionEvent, ScanPoint, service};
-use mobiscan_shared::ipc::scoped;
+use mobiscan_shared::ipc::{self as shared_ipc, IpcOpenError, scoped};
 
 use super::FrameData;
 
@@ -84,21 +84,10 @@ impl ServiceNames {
 /// Opening or reading the shared-memory services failed.
 #[derive(Debug, thiserror::Error)]
 pub enum IpcError {
-    /// A service name iceoryx2 does not accept.
-    #[error("iceoryx2 service name `{0}` is not valid")]
-    Name(String),
-    /// The node could not be created.
-    #[error("cannot create iceoryx2 node: {0}")]
-    Node(String),
-    /// A service could not be opened or created (often: the other side
-    /// created it with different QoS or types).
-    #[error("cannot open iceoryx2 service `{service}`: {cause}")]
-    Service {
-        /// Name.
-        service: String,
-        /// iceoryx2's reason.
-        cause: String,
-    },
+    /// The node or a service could not be opened or created (often: the
+    /// other side created it with different QoS or types).
+    #[error(transparent)]
+    Open(#[from] IpcOpenError),
     /// A port could not be created.
     #[error("cannot create iceoryx2 {port} on `{service}`: {cause}")]
     Port {
@@ -119,54 +108,29 @@ pub enum IpcError {
     },
 }
 
-/// Creates the frames service with the contract's QoS (or opens it).
+/// Opens or creates the frames service with the contract's QoS
+/// ([`mobiscan_shared::ipc::frames_service`], the one definition both
+/// processes use).
 ///
 /// # Errors
-/// [`IpcError`] naming the service.
+/// [`IpcError::Open`] naming the service.
 pub fn open_frames_service<S: Service>(
     node: &Node<S>,
     name: &str,
 ) -> Result<PubSubFactory<S, [ScanPoint], FrameHeader>, IpcError> {
-    let sn: ServiceName = name.try_into().map_err(|_| IpcError::Name(name.into()))?;
-    node.service_builder(&sn)
-        .publish_subscribe::<[ScanPoint]>()
-        .user_header::<FrameHeader>()
-        .subscriber_max_buffer_size(service::FRAMES_SUBSCRIBER_BUFFER)
-        .subscriber_max_borrowed_samples(service::FRAMES_MAX_BORROWED)
-        .history_size(service::FRAMES_HISTORY)
-        .max_subscribers(service::MAX_SUBSCRIBERS)
-        .max_publishers(service::MAX_PUBLISHERS)
-        .max_nodes(service::MAX_NODES)
-        .enable_safe_overflow(service::SAFE_OVERFLOW)
-        .open_or_create()
-        .map_err(|e| IpcError::Service {
-            service: name.into(),
-            cause: e.to_string(),
-        })
+    Ok(shared_ipc::frames_service(node, name)?)
 }
 
-/// Creates the mission-events service with the contract's QoS (or opens it).
+/// Opens or creates the mission-events service with the contract's QoS
+/// ([`mobiscan_shared::ipc::events_service_named`]).
 ///
 /// # Errors
-/// [`IpcError`] naming the service.
+/// [`IpcError::Open`] naming the service.
 pub fn open_events_service<S: Service>(
     node: &Node<S>,
     name: &str,
 ) -> Result<PubSubFactory<S, MissionEvent, ()>, IpcError> {
-    let sn: ServiceName = name.try_into().map_err(|_| IpcError::Name(name.into()))?;
-    node.service_builder(&sn)
-        .publish_subscribe::<MissionEvent>()
-        .subscriber_max_buffer_size(service::SMALL_SUBSCRIBER_BUFFER)
-        .history_size(0)
-        .max_subscribers(service::MAX_SUBSCRIBERS)
-        .max_publishers(service::MAX_PUBLISHERS)
-        .max_nodes(service::MAX_NODES)
-        .enable_safe_overflow(service::SAFE_OVERFLOW)
-        .open_or_create()
-        .map_err(|e| IpcError::Service {
-            service: name.into(),
-            cause: e.to_string(),
-        })
+    Ok(shared_ipc::events_service_named(node, name)?)
 }
 
 /// The subscriber side used by `processing serve`.
@@ -187,12 +151,12 @@ impl FrameReceiver {
     /// # Errors
     /// [`IpcError`].
     pub fn try_open(names: &ServiceNames) -> Result<Self, IpcError> {
-        let node = NodeBuilder::new()
-            // serve handles SIGINT/SIGTERM itself (write the fused cloud, then exit).
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<IpcService>()
-            .map_err(|e| IpcError::Node(e.to_string()))?;
-        let cleanup = node.try_cleanup_dead_nodes();
+        // Signal handling off: serve handles SIGINT/SIGTERM itself (write
+        // the fused cloud, then exit).
+        let (node, cleanup) = shared_ipc::open_node::<IpcService>(&format!(
+            "processing-serve-{}",
+            std::process::id()
+        ))?;
         let frames_service = open_frames_service(&node, &names.frames)?;
         let frames = frames_service
             .subscriber_builder()

@@ -10,15 +10,15 @@
 //! bench-control [--seconds 10] [--config config/robot.yaml] [--no-rt] [--json]
 //! ```
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Parser;
 use mobiscan_processing::spatial::knn::KdTreeSearch;
+use mobiscan_tools::launch::{Running, SimLaunch, SimRig};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -41,18 +41,6 @@ struct Cli {
     /// One JSON object on stdout.
     #[arg(long)]
     json: bool,
-}
-
-fn sibling(name: &str) -> Result<PathBuf> {
-    let me = std::env::current_exe()?;
-    let p = me.parent().context("no exe dir")?.join(name);
-    if !p.exists() {
-        bail!(
-            "{} not found (build the workspace binaries: cargo build --release --workspace --bins)",
-            p.display()
-        );
-    }
-    Ok(p)
 }
 
 /// Repeated k-d tree build + 16-NN over a pseudo-random cloud until `stop`.
@@ -84,52 +72,24 @@ fn steal_ticks() -> u64 {
         .unwrap_or(0)
 }
 
-fn free_port() -> Result<u16> {
-    Ok(std::net::UdpSocket::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
-}
-
 fn scenario(cli: &Cli, loaded: bool) -> Result<Value> {
-    let dir = std::env::temp_dir().join(format!(
-        "bench-control-{}-{}",
-        std::process::id(),
-        u8::from(loaded)
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir)?;
-    let port = free_port()?.to_string();
-    let mut sim = Command::new(sibling("sim")?)
-        .args(["run", "--config"])
-        .arg(&cli.config)
-        .arg("--dir")
-        .arg(&dir)
-        .args(["--lidar-port", &port])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .context("cannot start sim")?;
-    if !cli.no_rt {
-        // The simulator stands in for hardware that has its own CPUs: run it
-        // at SCHED_FIFO below rt-control so the load starves neither.
-        let param = libc::sched_param { sched_priority: 70 };
-        // SAFETY: plain syscall on our child's pid.
-        let rc =
-            unsafe { libc::sched_setscheduler(sim.id() as libc::pid_t, libc::SCHED_FIFO, &param) };
-        if rc != 0 {
-            eprintln!(
-                "bench-control: cannot raise the simulator's priority ({}); its starvation may cause faults",
-                std::io::Error::last_os_error()
-            );
-        }
-    }
-    let t0 = Instant::now();
-    while !dir.join("sim-ready").exists() {
-        if t0.elapsed() > Duration::from_secs(20) {
-            let _ = sim.kill();
-            bail!("sim did not start");
-        }
-        std::thread::sleep(Duration::from_millis(20));
+    let mut rig = SimRig::start(
+        if loaded {
+            "bench-control-loaded"
+        } else {
+            "bench-control-idle"
+        },
+        &SimLaunch {
+            config: cli.config.clone(),
+            sensors: false,
+            args: Vec::new(),
+            // The simulator stands in for hardware that has its own CPUs:
+            // SCHED_FIFO below rt-control so the load starves neither.
+            fifo_priority: (!cli.no_rt).then_some(70),
+        },
+    )?;
+    if let Some(w) = &rig.priority_warning {
+        eprintln!("bench-control: {w}");
     }
     let stop = Arc::new(AtomicBool::new(false));
     let rounds = Arc::new(AtomicU64::new(0));
@@ -141,18 +101,8 @@ fn scenario(cli: &Cli, loaded: bool) -> Result<Value> {
         // Let the load reach full occupancy first.
         std::thread::sleep(Duration::from_millis(500));
     }
-    let mut rt = Command::new(sibling("rt-control")?);
-    rt.args(["run", "--config"])
-        .arg(&cli.config)
-        .arg("--sim-dir")
-        .arg(&dir)
-        .args([
-            "--lidar-bind",
-            &format!("127.0.0.1:{port}"),
-            "--json",
-            "--max-seconds",
-            &cli.seconds.to_string(),
-        ])
+    let mut rt = rig.rt_command()?;
+    rt.args(["--json", "--max-seconds", &cli.seconds.to_string()])
         .args([
             "--step",
             "base:1.0,0,0",
@@ -167,26 +117,15 @@ fn scenario(cli: &Cli, loaded: bool) -> Result<Value> {
         rt.arg("--no-rt");
     }
     let steal0 = steal_ticks();
-    let out = rt.output().context("cannot run rt-control")?;
+    let rt = Running::spawn("rt-control", &mut rt, rig.dir())?;
+    let out = rt.wait_json(Duration::from_secs_f64(cli.seconds + 120.0));
     let steal = steal_ticks().saturating_sub(steal0);
     stop.store(true, Ordering::Relaxed);
     if let Some(h) = loader {
         let _ = h.join();
     }
-    let _ = Command::new(sibling("sim")?)
-        .arg("ctl")
-        .arg(&dir)
-        .arg("quit")
-        .status();
-    let _ = sim.wait();
-    let _ = std::fs::remove_dir_all(&dir);
-    if !out.status.success() {
-        bail!(
-            "rt-control failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    let v: Value = serde_json::from_slice(&out.stdout).context("rt-control JSON")?;
+    let _ = rig.quit();
+    let v = out?;
     let warnings: Vec<Value> = v["rt"]["warnings"].as_array().cloned().unwrap_or_default();
     Ok(json!({
         "scenario": if loaded { "loaded" } else { "idle" },

@@ -33,6 +33,7 @@ use mobiscan_processing::pipeline::stats::LatencyHistogram;
 use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, ScanPoint, flags, service};
 use mobiscan_shared::ipc;
 use mobiscan_shared::pose::Pose3;
+use mobiscan_tools::launch::{Running, SimLaunch, SimRig, sibling};
 use serde_json::{Value, json};
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
@@ -81,18 +82,6 @@ struct Cli {
     /// Internal: frames the receiver expects.
     #[arg(long, hide = true, default_value_t = 0)]
     frames: usize,
-}
-
-fn sibling(name: &str) -> Result<PathBuf> {
-    let me = std::env::current_exe()?;
-    let p = me.parent().context("no exe dir")?.join(name);
-    if !p.exists() {
-        bail!(
-            "{} not found (build the workspace binaries: cargo build --release --workspace --bins)",
-            p.display()
-        );
-    }
-    Ok(p)
 }
 
 /// The profile of frame `k`: a wavy surface ~0.3 m in front of the
@@ -153,80 +142,39 @@ fn sleep_until(deadline: Instant) {
 
 // ------------------------------------------------------------------ control
 
-fn free_port() -> Result<u16> {
-    Ok(std::net::UdpSocket::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
-}
-
 /// sim + rt-control for `seconds`: the cycle's wake-up latency figures.
 fn control_run(cli: &Cli, tag: &str) -> Result<Value> {
-    let dir = std::env::temp_dir().join(format!("bench-pipeline-{}-{tag}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir)?;
-    let port = free_port()?.to_string();
-    let mut sim = Command::new(sibling("sim")?)
-        .args(["run", "--config"])
-        .arg(&cli.config)
-        .arg("--dir")
-        .arg(&dir)
-        .args(["--lidar-port", &port])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .context("cannot start sim")?;
-    if !cli.no_rt {
-        // The simulator stands in for hardware with its own CPUs (as in bench-control).
-        let param = libc::sched_param { sched_priority: 70 };
-        // SAFETY: plain syscall on our child's pid.
-        unsafe { libc::sched_setscheduler(sim.id() as libc::pid_t, libc::SCHED_FIFO, &param) };
-    }
-    let t0 = Instant::now();
-    while !dir.join("sim-ready").exists() {
-        if t0.elapsed() > Duration::from_secs(30) {
-            let _ = sim.kill();
-            bail!("sim did not start");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let mut rt = Command::new(sibling("rt-control")?);
-    rt.args(["run", "--config"])
-        .arg(&cli.config)
-        .arg("--sim-dir")
-        .arg(&dir)
-        .args([
-            "--lidar-bind",
-            &format!("127.0.0.1:{port}"),
-            "--json",
-            "--max-seconds",
-            &cli.seconds.to_string(),
-            "--step",
-            "base:1.0,0,0",
-            "--step",
-            "arm-line:0.5,0.1,0.6",
-            "--step",
-            "base:0,0,0",
-            "--step",
-            "wait:1000",
-        ]);
+    let mut rig = SimRig::start(
+        &format!("bench-pipeline-{tag}"),
+        &SimLaunch {
+            config: cli.config.clone(),
+            sensors: false,
+            args: Vec::new(),
+            // The simulator stands in for hardware with its own CPUs (as in bench-control).
+            fifo_priority: (!cli.no_rt).then_some(70),
+        },
+    )?;
+    let mut rt = rig.rt_command()?;
+    rt.args([
+        "--json",
+        "--max-seconds",
+        &cli.seconds.to_string(),
+        "--step",
+        "base:1.0,0,0",
+        "--step",
+        "arm-line:0.5,0.1,0.6",
+        "--step",
+        "base:0,0,0",
+        "--step",
+        "wait:1000",
+    ]);
     if cli.no_rt {
         rt.arg("--no-rt");
     }
-    let out = rt.output().context("cannot run rt-control")?;
-    let _ = Command::new(sibling("sim")?)
-        .arg("ctl")
-        .arg(&dir)
-        .arg("quit")
-        .status();
-    let _ = sim.wait();
-    let _ = std::fs::remove_dir_all(&dir);
-    if !out.status.success() {
-        bail!(
-            "rt-control failed: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
-    }
-    let v: Value = serde_json::from_slice(&out.stdout).context("rt-control JSON")?;
+    let out = Running::spawn("rt-control", &mut rt, rig.dir())?
+        .wait_json(Duration::from_secs_f64(cli.seconds + 120.0));
+    let _ = rig.quit();
+    let v = out?;
     Ok(json!({
         "cycles": v["timing"]["cycles"],
         "wake_latency": v["timing"]["wake_latency"],
