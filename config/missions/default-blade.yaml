@@ -23,20 +23,20 @@ scanner:
   max_incidence_deg: 65
   point_spacing: 0.001
   sweep_length: 0.30   # one line-scan pass
-  sweep_speed: 0.15   # 0.5 mm between profiles at 300 Hz
+  sweep_speed: 0.25   # the arm's Cartesian limit; 0.8 mm between profiles at 300 Hz
   body_radius: 0.05
 
 robot:
-  config: ../robot.yaml   # arm model, footprint, mounting (relative to this file)
+  config: ../robot-omni.yaml   # arm model, base, footprint, mounting (relative to this file)
   link_radius: 0.05
   clearance: 0.02
-  settle_s: 2.0
+  settle_s: 1.0
   home: [0.0, -0.6, 1.2, 0.0, 0.9, 0.0]
 
 cell:
   min: [-1.5, -3.0]
   max: [5.5, 3.0]
-  start: [-0.8, -2.2, 0.0]
+  start: [-0.5, -2.0, 0.0]
   obstacles:               # seen by the (simulated) LiDAR survey
     - { x: 4.6, y: 2.2, r: 0.25 }
     - { x: -0.8, y: 2.3, r: 0.3 }

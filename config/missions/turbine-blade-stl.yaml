@@ -1,13 +1,13 @@
 # Second example: the turbine-blade STL from the test data
 # (cad_models/jigsaw_blade.stl, 0.05 x 0.09 x 0.06 model units), scaled to
-# about 0.7 x 1.4 x 0.9 m and standing on a stand in the middle of the cell.
+# about 0.5 x 0.9 x 0.6 m and standing on a stand in the middle of the cell.
 # `data:` paths resolve against $MOBISCAN_DATA (default ../shared/data);
 # other relative paths against this file's folder. Schema: docs/planning.md.
 name: turbine-blade-stl
 
 part:
   model: { file: "data:cad_models/jigsaw_blade.stl" }
-  scale: 15.0
+  scale: 10.0
   pose: [2.0, 0.0, 0.9, 0.0, 0.0, 0.0]
 
 tolerances:
@@ -24,12 +24,12 @@ scanner:
   sweep_speed: 0.15
 
 robot:
-  config: ../robot.yaml
+  config: ../robot-omni.yaml
 
 cell:
   min: [-1.5, -3.0]
   max: [5.5, 3.0]
-  start: [-0.8, -2.2, 0.0]
+  start: [-0.5, -2.0, 0.0]
   obstacles:
     - { x: 4.6, y: 2.2, r: 0.25 }
 

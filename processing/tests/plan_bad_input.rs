@@ -91,7 +91,7 @@ fn unknown_and_bad_keys_are_refused_naming_the_key() {
             "planning.coverage_target",
         ),
         (
-            "start: [-0.8, -2.2, 0.0]",
+            "start: [-0.5, -2.0, 0.0]",
             "start: [-9.0, -2.2, 0.0]",
             "cell.start",
         ),
@@ -114,7 +114,7 @@ fn unknown_and_bad_keys_are_refused_naming_the_key() {
 
 #[test]
 fn start_inside_an_obstacle_is_refused() {
-    let msg = plan_error("start: [-0.8, -2.2, 0.0]", "start: [4.6, 2.2, 0.0]");
+    let msg = plan_error("start: [-0.5, -2.0, 0.0]", "start: [4.6, 2.2, 0.0]");
     assert!(msg.starts_with("edited.yaml: key `cell.start`"), "{msg}");
     assert!(msg.contains("move the start"), "{msg}");
 }

@@ -1069,16 +1069,21 @@ impl Controller {
             self.step_idx += 1;
             self.step_started = false;
         }
+        // Inside the warning field the speed limits shrink to a fraction of
+        // their maximum. The command is capped, not multiplied: scaling the
+        // pose controller's proportional output would also stretch its
+        // final approach (the slow exponential tail) by the same factor.
         let scale = if self.field.warning >= self.d.min_points {
             self.d.warning_scale
         } else {
             1.0
         };
-        Twist2 {
-            vx: (twist.vx * scale).clamp(-self.d.max_linear, self.d.max_linear),
-            vy: (twist.vy * scale).clamp(-self.d.max_linear, self.d.max_linear),
-            wz: (twist.wz * scale).clamp(-self.d.max_angular, self.d.max_angular),
-        }
+        cap_twist(
+            twist,
+            scale * self.d.max_linear,
+            scale * self.d.max_angular,
+            self.kin.holonomic(),
+        )
     }
 
     fn arm_motion_done(&mut self) -> bool {
@@ -1265,12 +1270,80 @@ impl Controller {
     }
 }
 
+/// `twist` brought within the speed limits. A differential base is scaled
+/// down uniformly so it keeps its path curvature; a holonomic one has its
+/// translation and rotation capped independently (it turns while it
+/// drives, and a turn must not slow the drive).
+fn cap_twist(twist: Twist2, max_linear: f64, max_angular: f64, holonomic: bool) -> Twist2 {
+    let linear = twist.vx.hypot(twist.vy);
+    let linear_factor = if linear > max_linear {
+        max_linear / linear
+    } else {
+        1.0
+    };
+    let angular_factor = if twist.wz.abs() > max_angular {
+        max_angular / twist.wz.abs()
+    } else {
+        1.0
+    };
+    let (linear_factor, angular_factor) = if holonomic {
+        (linear_factor, angular_factor)
+    } else {
+        let both = linear_factor.min(angular_factor);
+        (both, both)
+    };
+    Twist2 {
+        vx: twist.vx * linear_factor,
+        vy: twist.vy * linear_factor,
+        wz: twist.wz * angular_factor,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn cfg() -> RobotConfig {
         RobotConfig::from_yaml_str(RobotConfig::EXAMPLE_YAML, "example").unwrap()
+    }
+
+    #[test]
+    fn warning_cap_limits_speed_but_keeps_slow_commands_and_curvature() {
+        let fast = Twist2 {
+            vx: 0.8,
+            vy: 0.0,
+            wz: 0.4,
+        };
+        let capped = cap_twist(fast, 0.24, 0.3, false);
+        assert!((capped.vx - 0.24).abs() < 1e-12);
+        // Same curvature (w / v) as commanded.
+        assert!((capped.wz / capped.vx - 0.5).abs() < 1e-12);
+        // A command already under the cap (the final approach) is untouched.
+        let slow = Twist2 {
+            vx: 0.05,
+            vy: 0.0,
+            wz: 0.1,
+        };
+        assert_eq!(cap_twist(slow, 0.24, 0.3, false), slow);
+        assert_eq!(cap_twist(slow, 0.24, 0.3, true), slow);
+        // A fast turn in place is held at the angular cap.
+        let turn = Twist2 {
+            vx: 0.0,
+            vy: 0.0,
+            wz: -1.0,
+        };
+        assert!((cap_twist(turn, 0.24, 0.3, false).wz + 0.3).abs() < 1e-12);
+        // Holonomic: the turn is capped without slowing the drive, and the
+        // drive is capped by its speed over ground (not per axis).
+        let omni = Twist2 {
+            vx: 0.6,
+            vy: 0.8,
+            wz: 1.0,
+        };
+        let capped = cap_twist(omni, 0.24, 0.3, true);
+        assert!((capped.vx.hypot(capped.vy) - 0.24).abs() < 1e-12);
+        assert!((capped.vy / capped.vx - 0.8 / 0.6).abs() < 1e-12);
+        assert!((capped.wz - 0.3).abs() < 1e-12);
     }
 
     #[test]

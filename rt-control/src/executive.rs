@@ -147,6 +147,14 @@ impl<B: CanBus, L: ArmLink, C: Clock> ExecutiveBuilder<B, L, C> {
         self
     }
 
+    /// Stores the number of completed cycles here after every cycle (one
+    /// relaxed store), for a supervisor outside the real-time path such as
+    /// the systemd watchdog thread ([`mobiscan_shared::systemd::Watchdog`]).
+    pub fn progress(mut self, cycles: std::sync::Arc<std::sync::atomic::AtomicU64>) -> Self {
+        self.exec.progress = Some(cycles);
+        self
+    }
+
     /// The executive.
     pub fn create(self) -> Executive<B, L, C> {
         self.exec
@@ -166,6 +174,7 @@ pub struct Executive<B, L, C> {
     telemetry: Option<std::sync::Arc<crate::telemetry::Telemetry>>,
     cfg: ExecutiveConfig,
     operator: Option<std::sync::Arc<crate::operator::OperatorLink>>,
+    progress: Option<std::sync::Arc<std::sync::atomic::AtomicU64>>,
 }
 
 /// Why the run ended abnormally.
@@ -191,6 +200,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 telemetry: None,
                 cfg: ExecutiveConfig::default(),
                 operator: None,
+                progress: None,
             },
         }
     }
@@ -362,6 +372,9 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 }
             }
             cycle += 1;
+            if let Some(p) = &self.progress {
+                p.store(cycle, Ordering::Relaxed);
+            }
             if self.controller.finished() || self.cfg.max_cycles.is_some_and(|m| cycle >= m) {
                 break;
             }

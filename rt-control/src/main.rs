@@ -38,9 +38,11 @@ use mobiscan_rt_control::telemetry::{EventSink, Telemetry};
 use mobiscan_rt_control::trace::{TraceReader, TraceWriter};
 use mobiscan_shared::config::{CanBackendKind, RobotConfig};
 use mobiscan_shared::mobile::Pose2;
+use mobiscan_shared::systemd::{Notifier, Watchdog};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 #[global_allocator]
 static ALLOC: CountingAlloc = CountingAlloc;
@@ -578,6 +580,7 @@ struct Parts {
     trace: Option<TraceWriter>,
     telemetry: Option<Arc<Telemetry>>,
     ecfg: ExecutiveConfig,
+    progress: Arc<AtomicU64>,
 }
 
 fn execute<B: CanBus, L: ArmLink, C: Clock>(
@@ -592,7 +595,8 @@ fn execute<B: CanBus, L: ArmLink, C: Clock>(
     let lockstep = std::any::type_name::<C>().contains("Lockstep");
     let mut b = Executive::builder(parts.controller, bus, link, clock)
         .config(parts.ecfg)
-        .lidar(parts.lidar);
+        .lidar(parts.lidar)
+        .progress(parts.progress);
     if let Some(s) = parts.ctl {
         b = b.control(s);
     }
@@ -755,6 +759,12 @@ fn run(args: &RunArgs) -> Result<()> {
         period_ns,
         max_cycles,
     };
+    // systemd (Type=notify): READY once the first cycle has run, then a
+    // status line now and then; the watchdog pings only while cycles complete.
+    let notifier = Notifier::from_env();
+    let progress = Arc::new(AtomicU64::new(0));
+    let _watchdog = Watchdog::spawn(notifier, progress.clone())?;
+    let _service_status = ServiceStatus::spawn(notifier, progress.clone(), period_ns)?;
     let (summary, json_value, trace) = if args.lockstep {
         let dir = args
             .sim_dir
@@ -776,6 +786,7 @@ fn run(args: &RunArgs) -> Result<()> {
             trace,
             telemetry: streams.telemetry.clone(),
             ecfg,
+            progress,
         };
         execute(parts, backends.bus, link, clock, &events, &rt_report, |c| {
             c.quit();
@@ -789,6 +800,7 @@ fn run(args: &RunArgs) -> Result<()> {
             trace,
             telemetry: streams.telemetry.clone(),
             ecfg,
+            progress,
         };
         execute(
             parts,
@@ -808,6 +820,7 @@ fn run(args: &RunArgs) -> Result<()> {
             trace,
             telemetry: streams.telemetry.clone(),
             ecfg,
+            progress,
         };
         execute(
             parts,
@@ -819,6 +832,8 @@ fn run(args: &RunArgs) -> Result<()> {
             |_| {},
         )?
     };
+    // A failed notification only matters to systemd, which then times out.
+    let _ = notifier.stopping();
     drop(events);
     let _ = logger.join();
     let (sensors_json, record_json) = streams.stop()?;
@@ -847,6 +862,57 @@ fn run(args: &RunArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Tells systemd the service is ready once the control cycle has completed
+/// its first cycle, then reports the cycle count every few seconds. Runs
+/// beside the cycle and reads only its progress counter.
+struct ServiceStatus {
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl ServiceStatus {
+    fn spawn(notifier: Notifier, progress: Arc<AtomicU64>, period_ns: u64) -> Result<Self> {
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let thread_stop = stop.clone();
+        let thread = std::thread::Builder::new()
+            .name("systemd-status".into())
+            .spawn(move || {
+                const STATUS_EVERY: std::time::Duration = std::time::Duration::from_secs(5);
+                let poll = std::time::Duration::from_millis(10);
+                let mut ready = false;
+                let mut since_status = std::time::Duration::ZERO;
+                while !thread_stop.load(Ordering::Relaxed) {
+                    std::thread::sleep(poll);
+                    let cycles = progress.load(Ordering::Relaxed);
+                    if !ready && cycles > 0 {
+                        ready = true;
+                        let hz = 1e9 / period_ns.max(1) as f64;
+                        let _ = notifier.ready(&format!("control cycle running at {hz:.0} Hz"));
+                    }
+                    since_status += poll;
+                    if ready && since_status >= STATUS_EVERY {
+                        since_status = std::time::Duration::ZERO;
+                        let _ = notifier.status(&format!("{cycles} cycles"));
+                    }
+                }
+            })
+            .context("cannot start the systemd status thread")?;
+        Ok(Self {
+            stop,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for ServiceStatus {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 /// The receiver, telemetry and recorder threads of one run.
@@ -963,7 +1029,7 @@ fn set_rcvbuf(sock: &std::net::UdpSocket, bytes: i32) {
 impl Streams {
     /// Stops the threads, finishes the log; the sensor and recording reports.
     fn stop(mut self) -> Result<(serde_json::Value, serde_json::Value)> {
-        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.stop.store(true, Ordering::Relaxed);
         for t in self.threads.drain(..) {
             let _ = t.join();
         }

@@ -698,6 +698,14 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
     };
     let joint_time =
         |a: &Joints, b: &Joints| JointMove::try_new(a, b, limits).map_or(0.0, |m| m.duration());
+    let slow_zone = robot.slow_zone_radius();
+    let speed_scale = |points: &[[f64; 2]]| {
+        let near = match points {
+            [a, b] => !grid.segment_is_clear(*a, *b, slow_zone),
+            _ => points.iter().any(|p| grid.clearance(*p) < slow_zone),
+        };
+        if near { robot.warning_speed_scale } else { 1.0 }
+    };
     let mut plan_stations = Vec::with_capacity(tour.len());
     let mut at = cell.start;
     let mut path_length = 0.0;
@@ -723,14 +731,38 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
             if len < 1e-6 {
                 continue;
             }
-            let h = (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]);
-            time += trapezoid(wrap_angle(h - heading).abs(), v_ang, a_ang)
-                + trapezoid(len, v_lin, a_lin);
+            // rt-control caps the speeds while its warning field sees
+            // anything: the segment (and a turn at its start) runs slow
+            // wherever it comes that close to the part or an obstacle.
+            let drive_scale = speed_scale(&[w[0], w[1]]);
+            if robot.holonomic {
+                // Turns to the station's heading while it drives the first
+                // segment, then keeps it.
+                let turn = wrap_angle(pose[2] - heading).abs();
+                time += trapezoid(len, v_lin * drive_scale, a_lin).max(trapezoid(
+                    turn,
+                    v_ang * drive_scale,
+                    a_ang,
+                ));
+                heading = pose[2];
+            } else {
+                // Turns in place towards each waypoint, then drives.
+                let h = (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]);
+                time += trapezoid(
+                    wrap_angle(h - heading).abs(),
+                    v_ang * speed_scale(&[w[0]]),
+                    a_ang,
+                ) + trapezoid(len, v_lin * drive_scale, a_lin);
+                heading = h;
+            }
             path_length += len;
-            heading = h;
-            base_path.push([w[1][0], w[1][1], h]);
+            base_path.push([w[1][0], w[1][1], heading]);
         }
-        time += trapezoid(wrap_angle(pose[2] - heading).abs(), v_ang, a_ang);
+        time += trapezoid(
+            wrap_angle(pose[2] - heading).abs(),
+            v_ang * speed_scale(&[[pose[0], pose[1]]]),
+            a_ang,
+        );
         if base_path.len() > 1 {
             let last = base_path.len() - 1;
             base_path[last] = pose;

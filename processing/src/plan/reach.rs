@@ -24,6 +24,11 @@ use mobiscan_shared::pose::Pose3;
 use super::coverage::View;
 use crate::mesh::TriangleMesh;
 
+/// Path-following error allowed for on top of the protective field, m
+/// (the base controller settles within 1 cm of a goal; survey noise and
+/// the grid's cell size take the rest).
+pub const TRACKING_MARGIN: f64 = 0.05;
+
 /// IK waypoints per sweep (start, end and evenly between).
 pub const SWEEP_WAYPOINTS: usize = 5;
 
@@ -50,6 +55,15 @@ pub struct RobotModel {
     pub home: Joints,
     /// Base speed and acceleration limits (linear m/s, m/s²; angular rad/s, rad/s²).
     pub base_limits: [f64; 4],
+    /// How far beyond the protective field the warning field reaches at
+    /// rest, m: anything closer slows the base.
+    pub warning_margin: f64,
+    /// The fraction of the speed limits allowed inside the warning field.
+    pub warning_speed_scale: f64,
+    /// An omnidirectional (mecanum) base: it drives in any direction and
+    /// turns while it drives, instead of turning in place towards each
+    /// waypoint.
+    pub holonomic: bool,
 }
 
 /// A sweep solved from a station.
@@ -137,6 +151,9 @@ impl RobotModel {
                 l.max_angular_speed,
                 l.max_angular_accel,
             ],
+            warning_margin: cfg.safety.warning_margin,
+            warning_speed_scale: cfg.safety.warning_speed_scale,
+            holonomic: cfg.base_kinematics().holonomic(),
         })
     }
 
@@ -149,14 +166,31 @@ impl RobotModel {
         world_from_base * self.base_from_arm
     }
 
-    /// Clearance a base path needs (half the width plus the safety margin).
-    pub fn drive_radius(&self) -> f64 {
-        0.5 * self.footprint.1 + self.protective_margin
+    /// Half-diagonal of the LiDAR protective field at rest (the footprint
+    /// grown by the safety margin on every side): the distance its corners
+    /// sweep when the base turns in place.
+    pub fn protective_field_radius(&self) -> f64 {
+        (0.5 * self.footprint.0 + self.protective_margin)
+            .hypot(0.5 * self.footprint.1 + self.protective_margin)
     }
 
-    /// Clearance a station needs: the base turns in place there.
+    /// Clearance below which the LiDAR's warning field sees something and
+    /// the base runs at its reduced speed limits.
+    pub fn slow_zone_radius(&self) -> f64 {
+        self.protective_field_radius() + self.warning_margin
+    }
+
+    /// Clearance a base path needs. The base turns in place at every
+    /// waypoint, so the whole protective field must stay clear of
+    /// everything the survey saw, plus room for path-following error.
+    pub fn drive_radius(&self) -> f64 {
+        self.protective_field_radius() + TRACKING_MARGIN
+    }
+
+    /// Clearance a station needs: the base turns in place there and stands
+    /// still while the arm sweeps, so the same as a path.
     pub fn station_radius(&self) -> f64 {
-        (0.5 * self.footprint.0).hypot(0.5 * self.footprint.1) + 0.5 * self.protective_margin
+        self.drive_radius()
     }
 
     /// Longest distance from the shoulder (joint 2) to the wrist centre.
