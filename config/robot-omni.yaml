@@ -1,7 +1,8 @@
 # mobiscan robot configuration: the same robot as robot.yaml on an
 # omnidirectional base (four mecanum wheels, CiA 402 drives on nodes 1-4).
 # It drives sideways along a part instead of turning in place at every
-# station, which is why the demo missions use it.
+# station, which is why the demo missions use it, and a faster Cartesian
+# limit for the sweeps (see arm.cartesian).
 # Units: metres, radians, seconds unless a key says ms. Unknown keys are errors.
 
 cycle:
@@ -73,8 +74,8 @@ arm:
     max_velocity: [2.0, 2.0, 2.0, 3.0, 3.0, 3.0]
     max_acceleration: [8.0, 8.0, 8.0, 12.0, 12.0, 12.0]
   cartesian:
-    max_linear_speed: 0.25
-    max_linear_accel: 1.0
+    max_linear_speed: 0.4     # robot.yaml: 0.25 (this arm scans at 0.4 m/s)
+    max_linear_accel: 2.0     # robot.yaml: 1.0
     max_angular_speed: 1.0
 
 lidar:

@@ -20,10 +20,10 @@ scanner:
   standoff: 0.30       # scanner origin to the middle of the measuring range
   line_length: 0.20    # laser line at the stand-off
   depth_of_field: 0.16
-  max_incidence_deg: 65
+  max_incidence_deg: 60   # beyond this the scanner starts to lose returns
   point_spacing: 0.001
   sweep_length: 0.30   # one line-scan pass
-  sweep_speed: 0.25   # the arm's Cartesian limit; 0.8 mm between profiles at 300 Hz
+  sweep_speed: 0.4    # the arm's Cartesian limit; 1.3 mm between profiles at 300 Hz
   body_radius: 0.05
 
 robot:

@@ -398,7 +398,9 @@ impl Default for ScannerModel {
     fn default() -> Self {
         Self {
             points: 4000,
-            half_angle: 15f64.to_radians(),
+            // A 0.20 m line at the 0.30 m stand-off, as the demo missions'
+            // scanner section says (planning and the simulated sensor agree).
+            half_angle: (0.10f64 / 0.30).atan(),
             min_range: 0.1,
             max_range: 0.45,
             range_sigma: 30e-6,
