@@ -18,7 +18,7 @@ scanner:
   standoff: 0.30
   line_length: 0.20
   depth_of_field: 0.16
-  max_incidence_deg: 65
+  max_incidence_deg: 60   # beyond this the scanner starts to lose returns
   point_spacing: 0.001
   sweep_length: 0.30
   sweep_speed: 0.15
