@@ -10,6 +10,13 @@
 //! `recording.chunk_bytes` with CRCs, the chunk in progress closed every
 //! `recording.flush_ms`, so a `kill -9` loses at most that chunk.
 //!
+//! A write error (a full disk: `ENOSPC`, or `EFBIG` past a file-size
+//! limit) ends the recording, never the mission: it is logged once, later
+//! messages are discarded, and [`Recorder::finish`] still returns the
+//! statistics, with `failed` set and `frames_durable` saying how many
+//! frames reached the file in complete chunks before the failure (all of
+//! them are in the log, which opens like one cut off by a crash).
+//!
 //! ```
 //! use mobiscan_rt_control::recorder::{Recorder, RecMsg};
 //! use mobiscan_rt_control::sensors::SensorCounters;
@@ -31,6 +38,8 @@
 //! drop((tx, tx2));
 //! let stats = rec.finish().unwrap();
 //! assert_eq!(stats.frames, 1);
+//! assert_eq!(stats.frames_durable, 1);
+//! assert!(!stats.failed);
 //! let (items, _) = read_log(&path).unwrap();
 //! assert!(matches!(&items[0], LogItem::Frame(f) if f.header.frame_id == 4));
 //! std::fs::remove_dir_all(&dir).unwrap();
@@ -124,6 +133,12 @@ pub struct RecordStats {
     pub flushes: u64,
     /// Write errors (the first ends writing; later messages are discarded).
     pub write_errors: u64,
+    /// Frames in chunks that reached the file (flushed or finished): the
+    /// log holds at least these even when writing failed later.
+    pub frames_durable: u64,
+    /// Writing failed (disk full, I/O error): the log has no summary and
+    /// ends at the last complete chunk.
+    pub failed: bool,
 }
 
 /// The recorder thread.
@@ -209,17 +224,26 @@ impl Recorder {
                     if failed.is_none() && last_flush.elapsed() >= flush {
                         last_flush = Instant::now();
                         st.flushes += 1;
-                        if let Err(e) = w.flush() {
-                            st.write_errors += 1;
-                            tracing::error!("recording stopped: {e}");
-                            failed = Some(e);
+                        match w.flush() {
+                            Ok(()) => st.frames_durable = st.frames,
+                            Err(e) => {
+                                st.write_errors += 1;
+                                tracing::error!("recording stopped: {e}");
+                                failed = Some(e);
+                            }
                         }
                     }
                 }
-                match failed {
-                    Some(e) => Err(e),
-                    None => w.finish().map(|()| st),
+                // A failed recording was reported when it failed; the
+                // mission's summary still needs what was written.
+                if failed.is_some() {
+                    st.failed = true;
+                    return Ok(st);
                 }
+                w.finish().map(|()| {
+                    st.frames_durable = st.frames;
+                    st
+                })
             })
             .map_err(RecorderStartError::Thread)?;
         Ok((
@@ -242,10 +266,11 @@ impl Recorder {
     }
 
     /// Waits for the thread (after every [`RecorderTx`] was dropped) and
-    /// returns what it wrote.
+    /// returns what it wrote. A write error during the run does not make
+    /// this fail: it was logged then, and the statistics say `failed`.
     ///
     /// # Errors
-    /// The first write error.
+    /// Writing the last chunk, the summary or the footer failed.
     pub fn finish(self) -> Result<RecordStats, WriteLogError> {
         match self.handle.join() {
             Ok(r) => r,

@@ -50,6 +50,9 @@
 //! w.write_frame(&header, &points).unwrap();
 //! w.write_event(&MissionEvent { host_time_ns: 5, kind: 2, value: 0 }).unwrap();
 //! w.finish().unwrap();
+//! use std::os::unix::fs::PermissionsExt;
+//! let mode = std::fs::metadata(&path).unwrap().permissions().mode();
+//! assert_eq!(mode & 0o007, 0, "other users can neither read nor write a log");
 //! let mut r = LogReader::open(&path).unwrap();
 //! let mut frames = 0;
 //! while let Some(item) = r.next_item() {
@@ -615,6 +618,26 @@ pub enum WriteLogError {
     },
 }
 
+/// File mode of a new log: owner read-write, group read, nothing for others.
+pub const LOG_MODE: u32 = 0o640;
+
+fn open_log_file(path: &Path) -> std::io::Result<File> {
+    use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+    let file = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(LOG_MODE)
+        .open(path)?;
+    // The mode applies only when the file is created: an older, wider file
+    // at the same path keeps its bits unless narrowed here.
+    let mode = file.metadata()?.permissions().mode() & 0o7777;
+    if mode & !LOG_MODE != 0 {
+        file.set_permissions(std::fs::Permissions::from_mode(mode & LOG_MODE))?;
+    }
+    Ok(file)
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Channels {
     points: u16,
@@ -650,13 +673,18 @@ impl std::fmt::Debug for LogWriter {
 impl LogWriter {
     /// Creates (truncates) `path` and writes the header, schemas and channels.
     ///
+    /// The log is readable by its owner and group only ([`LOG_MODE`], and
+    /// less if the umask says so): a scan of a customer's part is not for
+    /// every local user. An existing file is narrowed to that mode too.
+    ///
     /// # Errors
     /// [`WriteLogError`].
     pub fn create(path: &Path, opts: &LogWriterOptions) -> Result<Self, WriteLogError> {
-        let file = File::create(path).map_err(|source| WriteLogError::Create {
+        let create_err = |source| WriteLogError::Create {
             path: path.to_path_buf(),
             source,
-        })?;
+        };
+        let file = open_log_file(path).map_err(create_err)?;
         let werr = |source| WriteLogError::Write {
             path: path.to_path_buf(),
             source,
@@ -1439,6 +1467,20 @@ mod tests {
         })
         .unwrap();
         w.finish().unwrap();
+    }
+
+    #[test]
+    fn a_log_is_not_readable_by_other_users_even_over_a_wider_file() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("wide.mcap");
+        std::fs::write(&path, b"old").unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o666)).unwrap();
+        write_log(&path, 2, 16 * 1024);
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o640, "{mode:o}");
+        let (_, stats) = read_log(&path).unwrap();
+        assert_eq!(stats.frames, 2);
     }
 
     #[test]

@@ -11,7 +11,8 @@
 //!                          serial-replug | serial-garbage | obstacle X Y R | estop-press |
 //!                          estop-release | tracker-occlude MS | tracker-silent MS |
 //!                          tracker-clock-jump MS | scanner-clock-jump MS | udp-duplicate N |
-//!                          udp-truncate N | quit)
+//!                          udp-truncate N | can-error N | can-bus-off MS | scanner-drop N |
+//!                          scanner-reorder N | scanner-duplicate N | quit)
 //! ```
 //! At exit the ground-truth summary is printed as one JSON object on
 //! stdout and written to DIR/sim-summary.json.

@@ -12,6 +12,8 @@
 //! ```
 //! use mobiscan_tools::sim::{FaultCommand, parse_fault_at};
 //! assert_eq!(parse_fault_at("1.5:drive-fault 2").unwrap(), (1_500_000_000, FaultCommand::DriveFault(2)));
+//! assert_eq!(FaultCommand::parse("can-bus-off 300").unwrap(), FaultCommand::CanBusOff(300.0));
+//! assert_eq!(FaultCommand::parse("scanner-reorder 4").unwrap(), FaultCommand::ScannerReorder(4));
 //! assert!(FaultCommand::parse("warp 9").is_err());
 //! ```
 
@@ -72,6 +74,19 @@ pub enum FaultCommand {
     UdpDuplicate(u32),
     /// The next N profile datagrams are cut short.
     UdpTruncate(u32),
+    /// N CAN error frames (protocol violation, controller problem) reach
+    /// rt-control, as SocketCAN delivers them with error reporting on.
+    CanErrorFrames(u32),
+    /// The bus goes bus-off for this many ms (sim time): one bus-off error
+    /// frame, then no frame in either direction (the drives' RPDO watchdogs
+    /// see nothing), then a "restarted" error frame and traffic resumes.
+    CanBusOff(f64),
+    /// The next N profile datagrams are lost.
+    ScannerDrop(u32),
+    /// Each of the next N profile datagrams arrives after its successor.
+    ScannerReorder(u32),
+    /// The next N profile datagrams are sent twice.
+    ScannerDuplicate(u32),
     /// End the simulation.
     Quit,
 }
@@ -79,7 +94,10 @@ pub enum FaultCommand {
 impl FaultCommand {
     /// Parses `drive-fault N`, `heartbeat-loss N`, `heartbeat-restore N`,
     /// `serial-unplug`, `serial-replug`, `serial-garbage`, `obstacle X Y R`,
-    /// `estop-press`, `estop-release`, `quit`.
+    /// `estop-press`, `estop-release`, `tracker-occlude MS`,
+    /// `tracker-silent MS`, `tracker-clock-jump MS`, `scanner-clock-jump MS`,
+    /// `udp-duplicate N`, `udp-truncate N`, `can-error N`, `can-bus-off MS`,
+    /// `scanner-drop N`, `scanner-reorder N`, `scanner-duplicate N`, `quit`.
     ///
     /// # Errors
     /// An unknown command or bad number.
@@ -123,10 +141,54 @@ impl FaultCommand {
             Some("scanner-clock-jump") => Self::ScannerClockJump(num(1)?),
             Some("udp-duplicate") => Self::UdpDuplicate(num(1)?.abs() as u32),
             Some("udp-truncate") => Self::UdpTruncate(num(1)?.abs() as u32),
+            Some("can-error") => Self::CanErrorFrames(num(1)?.abs() as u32),
+            Some("can-bus-off") => Self::CanBusOff(num(1)?.abs()),
+            Some("scanner-drop") => Self::ScannerDrop(num(1)?.abs() as u32),
+            Some("scanner-reorder") => Self::ScannerReorder(num(1)?.abs() as u32),
+            Some("scanner-duplicate") => Self::ScannerDuplicate(num(1)?.abs() as u32),
             Some("quit") => Self::Quit,
             _ => bail!("unknown simulator command {s:?}"),
         })
     }
+}
+
+/// Error classes of a Linux CAN error frame (`linux/can/error.h`), carried
+/// in the `can_id` beside `CAN_ERR_FLAG`.
+pub mod err_class {
+    /// Controller problems (`CAN_ERR_CRTL`).
+    pub const CRTL: u32 = 0x0004;
+    /// Protocol violations (`CAN_ERR_PROT`).
+    pub const PROT: u32 = 0x0008;
+    /// No acknowledgement on transmission (`CAN_ERR_ACK`).
+    pub const ACK: u32 = 0x0020;
+    /// Bus off (`CAN_ERR_BUSOFF`).
+    pub const BUSOFF: u32 = 0x0040;
+    /// The controller restarted (`CAN_ERR_RESTARTED`).
+    pub const RESTARTED: u32 = 0x0100;
+}
+
+/// A Linux error frame of `class` (`CAN_ERR_DLC` = 8 data bytes; byte 1
+/// says "error passive" for controller problems, byte 2 "bit stuffing"
+/// for protocol violations).
+///
+/// ```
+/// use mobiscan_tools::sim::{err_class, error_frame};
+/// use mobiscan_shared::canopen::{CanFrame, FrameError, CAN_ERR_FLAG};
+/// let f = error_frame(err_class::BUSOFF);
+/// assert_eq!(u32::from_le_bytes([f[0], f[1], f[2], f[3]]), CAN_ERR_FLAG | 0x40);
+/// assert_eq!(CanFrame::from_linux_bytes(&f), Err(FrameError::ErrorFrame));
+/// ```
+pub fn error_frame(class: u32) -> [u8; LINUX_FRAME_LEN] {
+    let mut b = [0u8; LINUX_FRAME_LEN];
+    b[..4].copy_from_slice(&(mobiscan_shared::canopen::CAN_ERR_FLAG | class).to_le_bytes());
+    b[4] = 8;
+    if class & err_class::CRTL != 0 {
+        b[8 + 1] = 0x10; // CAN_ERR_CRTL_RX_PASSIVE
+    }
+    if class & err_class::PROT != 0 {
+        b[8 + 2] = 0x04; // CAN_ERR_PROT_STUFF
+    }
+    b
 }
 
 /// Parses `SECONDS:COMMAND`.
@@ -307,6 +369,10 @@ pub struct Truth {
     pub ticks: u64,
     /// LiDAR scans sent.
     pub lidar_scans: u64,
+    /// CAN error frames sent to rt-control (`can-error`, `can-bus-off`).
+    pub can_error_frames: u64,
+    /// CAN frames lost while the bus was off (both directions).
+    pub can_frames_lost_bus_off: u64,
 }
 
 /// The simulator.
@@ -324,6 +390,8 @@ pub struct Sim {
     last_lidar_ns: Option<u64>,
     lidar_seq: u32,
     serial_unplugged: bool,
+    /// Bus-off until this sim time (ns), then a restart.
+    bus_off_until_ns: Option<u64>,
     can: UnixDatagram,
     can_peer: PathBuf,
     lockstep: UnixDatagram,
@@ -454,6 +522,7 @@ impl Sim {
             last_lidar_ns: None,
             lidar_seq: 0,
             serial_unplugged: false,
+            bus_off_until_ns: None,
             can_peer: opts.dir.join("can-rt.sock"),
             can,
             lockstep_peer: opts.dir.join("lockstep-rt.sock"),
@@ -494,6 +563,10 @@ impl Sim {
     /// Sends frames as datagrams of up to 64 16-byte `can_frame`s (the
     /// socket queues only a few datagrams, so bursts are batched).
     fn send_frames(&mut self, frames: &[CanFrame]) {
+        if self.bus_off_until_ns.is_some() {
+            self.truth.can_frames_lost_bus_off += frames.len() as u64;
+            return;
+        }
         for f in frames {
             self.log_frame(f);
         }
@@ -503,11 +576,24 @@ impl Sim {
         }
     }
 
+    /// Sends raw 16-byte `can_frame`s (error frames) as one datagram.
+    fn send_raw(&mut self, frames: &[[u8; LINUX_FRAME_LEN]]) {
+        self.truth.can_error_frames += frames.len() as u64;
+        for chunk in frames.chunks(64) {
+            let bytes: Vec<u8> = chunk.iter().flatten().copied().collect();
+            let _ = self.can.send_to(&bytes, &self.can_peer);
+        }
+    }
+
     fn process_can(&mut self) {
         let mut buf = [0u8; 64 * LINUX_FRAME_LEN + 1];
         let mut out = Vec::new();
         while let Ok(n) = self.can.recv(&mut buf) {
             if n % LINUX_FRAME_LEN != 0 {
+                continue;
+            }
+            if self.bus_off_until_ns.is_some() {
+                self.truth.can_frames_lost_bus_off += (n / LINUX_FRAME_LEN) as u64;
                 continue;
             }
             for raw in buf[..n].chunks_exact(LINUX_FRAME_LEN) {
@@ -608,6 +694,32 @@ impl Sim {
             FaultCommand::Quit => {
                 is_fault = false;
                 self.quit = true;
+            }
+            FaultCommand::CanErrorFrames(n) => {
+                // Survivable noise on the wire: nothing the robot must stop for.
+                is_fault = false;
+                let classes = [err_class::PROT, err_class::CRTL, err_class::ACK];
+                let frames: Vec<[u8; LINUX_FRAME_LEN]> = (0..*n)
+                    .map(|i| error_frame(classes[i as usize % classes.len()]))
+                    .collect();
+                self.send_raw(&frames);
+            }
+            FaultCommand::CanBusOff(ms) => {
+                self.send_raw(&[error_frame(err_class::BUSOFF)]);
+                self.bus_off_until_ns = Some(self.now_ns + (ms * 1e6) as u64);
+            }
+            FaultCommand::ScannerDrop(_)
+            | FaultCommand::ScannerReorder(_)
+            | FaultCommand::ScannerDuplicate(_) => {
+                is_fault = false;
+                if let Ok(mut f) = self.sensor_faults.lock() {
+                    match cmd {
+                        FaultCommand::ScannerDrop(n) => f.scanner_drop += n,
+                        FaultCommand::ScannerReorder(n) => f.scanner_reorder += n,
+                        FaultCommand::ScannerDuplicate(n) => f.scanner_duplicate += n,
+                        _ => {}
+                    }
+                }
             }
             FaultCommand::TrackerOcclude(_)
             | FaultCommand::TrackerSilent(_)
@@ -769,6 +881,11 @@ impl Sim {
     }
 
     fn tick(&mut self, to_ns: u64, host_arm_tx: u64) {
+        if self.bus_off_until_ns.is_some_and(|t| self.now_ns >= t) {
+            // The controller recovers (SocketCAN's restart-ms) and says so.
+            self.bus_off_until_ns = None;
+            self.send_raw(&[error_frame(err_class::RESTARTED)]);
+        }
         self.process_arm(host_arm_tx);
         self.process_can();
         self.physics(to_ns);

@@ -539,6 +539,13 @@ pub struct SensorFaults {
     pub truncate: u32,
     /// Stop the tracker (all packets lost) until this host time.
     pub tracker_silent_until: u64,
+    /// Lose the next N profile datagrams (never sent).
+    pub scanner_drop: u32,
+    /// Hold each of the next N profile datagrams back until after the one
+    /// that follows it (delivered out of order).
+    pub scanner_reorder: u32,
+    /// Send the next N profile datagrams twice.
+    pub scanner_duplicate: u32,
 }
 
 /// Sensor simulation settings.
@@ -607,6 +614,10 @@ pub struct SensorStats {
     pub duplicated: u64,
     /// Truncated datagrams sent.
     pub truncated: u64,
+    /// Profile datagrams lost on purpose (`scanner-drop`).
+    pub profiles_dropped: u64,
+    /// Profile datagrams delivered after their successor (`scanner-reorder`).
+    pub profiles_reordered: u64,
     /// Largest time a profile took to ray-cast, µs.
     pub max_cast_us: u64,
     /// Total ray-casting time, µs.
@@ -816,11 +827,17 @@ pub fn spawn(
                     let mut buf = vec![0u8; PROFILE_MAX_LEN];
                     let mut dup = 0u32;
                     let mut trunc = 0u32;
+                    let mut drop_n = 0u32;
+                    let mut reorder = 0u32;
+                    let mut swapped = false;
                     while !sh.stop.load(Ordering::Relaxed) {
                         let now = mono_ns();
                         if let Ok(mut f) = sh.faults.lock() {
                             clock.jump_ns += std::mem::take(&mut f.scanner_jump_ns);
                             trunc += std::mem::take(&mut f.truncate);
+                            drop_n += std::mem::take(&mut f.scanner_drop);
+                            reorder += std::mem::take(&mut f.scanner_reorder);
+                            dup += std::mem::take(&mut f.scanner_duplicate);
                         }
                         if now >= next {
                             let t = now;
@@ -849,10 +866,30 @@ pub fn spawn(
                                 // ray cast slower than it delays the datagram
                                 // further (positive latency noise, as on a
                                 // busy device), never the exposure stamp.
-                                queue.push_back(Pending {
-                                    due: (t + opts.scanner_latency_ns).max(mono_ns()) + jitter,
-                                    bytes: buf[..n].to_vec(),
-                                });
+                                let mut due =
+                                    (t + opts.scanner_latency_ns).max(mono_ns()) + jitter;
+                                if reorder > 0 && !swapped {
+                                    // Held back one and a half periods: it
+                                    // leaves after the next profile, which
+                                    // itself goes out on time (a swapped pair).
+                                    reorder -= 1;
+                                    due += period + period / 2;
+                                    st.profiles_reordered += 1;
+                                    swapped = true;
+                                } else {
+                                    swapped = false;
+                                }
+                                if drop_n > 0 {
+                                    // Lost on the wire: measured (and in the
+                                    // truth file), never sent.
+                                    drop_n -= 1;
+                                    st.profiles_dropped += 1;
+                                } else {
+                                    queue.push_back(Pending {
+                                        due,
+                                        bytes: buf[..n].to_vec(),
+                                    });
+                                }
                                 st.profiles_sent += 1;
                                 st.points_sent += pts.len() as u64;
                                 st.dust_sent += dust.len() as u64;
