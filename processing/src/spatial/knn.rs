@@ -4,27 +4,38 @@
 //! distances to its k nearest neighbours. Querying a k-d tree once per point
 //! in file order, as PCL and Open3D do, walks the tree from the root again
 //! for every point and misses the cache on most steps. This engine
-//! ([`NeighbourSearch`]) works on the Morton-sorted array instead:
+//! ([`NeighbourSearch`]) is a grid accelerator on the Morton-sorted array
+//! instead (an implicit octree: no tree is built, only a sort):
 //!
 //! 1. The points are sorted along a Morton curve and copied into
 //!    structure-of-arrays buffers in that order. The sorted keys form an
 //!    implicit octree (see [`super::morton`]), cut into leaves of at most
-//!    about k points.
+//!    about 1.5 k points; leaves are handed to the threads in curve order,
+//!    in contiguous chunks, so each thread works on one region at a time.
 //! 2. For each leaf, the runs of its 26 neighbouring cells at the same level
-//!    are found by binary search, once for all the leaf's points. Every
-//!    point of the leaf then scans those contiguous runs in a tight,
-//!    vectorisable loop, skipping runs whose box lies beyond the distance
-//!    that already holds k candidates, and selects the k smallest.
+//!    are found by galloping search from the leaf's position (or taken from
+//!    the previous leaf's block, which mostly overlaps), and their points
+//!    are copied once into a small contiguous buffer. Every point of the
+//!    leaf computes its distances to that buffer in one vectorised pass,
+//!    counts how many fall within the previous point's k-th distance (its
+//!    neighbour on the curve, so of similar density), widening that radius
+//!    until k do, gathers only those (branch-free) and sorts the k smallest
+//!    in fixed scratch buffers: no allocation per point.
 //! 3. The result is exact when the k-th distance is within the point's
 //!    clearance to the edge of the 3×3×3 block of cells (triangle
-//!    inequality). Points that fail (isolated outliers, the sparse edge of a
-//!    scan) are redone by an exact best-first search of the implicit octree,
-//!    seeded with the bound the first pass found.
+//!    inequality). Points that fail (isolated outliers, dust, the sparse
+//!    edge of a scan), and leaves whose block is too full to scan for each
+//!    point, are redone one by one: from a squared distance known to hold k
+//!    points, the 3×3×3 block of the finest cells at least that wide
+//!    contains every candidate; it is scanned if small, else searched depth
+//!    first (nearest child first, small cells scanned whole, vectorised).
 //!
 //! [`KdTreeSearch`] is the plain alternative: one [kiddo] k-d tree query per
 //! point, in Morton order. It is kept as the reference the fast engine is
-//! tested against and as the baseline in the benchmark (building kiddo's tree
-//! alone takes longer than this engine's whole run at 10 M points).
+//! tested against (`cargo bench -p mobiscan-processing --bench sor -- CLOUD
+//! open3d 20 2 --check` compares every point of a real cloud) and as the
+//! baseline in the benchmark (building kiddo's tree alone takes longer than
+//! this engine's whole run at 10 M points).
 //!
 //! Distances are computed in the coordinate type (`f32` or `f64`) with the
 //! operation order `((dx·dx + dy·dy) + dz·dz)`, the same as FLANN and
@@ -41,14 +52,15 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-use std::collections::BinaryHeap;
 use std::num::NonZero;
 use std::sync::Mutex;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
-use super::morton::{BITS_PER_AXIS, MortonFrame, OctreeCell, cell_run, octree_leaves};
+use super::morton::{
+    BITS_PER_AXIS, MortonFrame, OctreeCell, cell_run_near, deinterleave, octree_leaves,
+};
 
 /// Coordinate types the engines run on.
 pub trait Real:
@@ -200,36 +212,50 @@ impl<S: Real> std::fmt::Debug for NeighbourSearch<'_, S> {
 
 /// Leaves hold at most this many times k points.
 const LEAF_POINTS_PER_K: f64 = 1.5;
-/// Search radii, squared, as multiples of the previous point's k-th: the
-/// loose one bounds the runs scanned, the tight share of it is tried first.
-const TAU_LOOSE: f64 = 1.69;
-const TIGHT_SHARE: f64 = 0.5;
-/// Each retry widens the squared search radius by this factor.
-const TAU_GROWTH: f64 = 1.25;
-/// Runs of at most this many points are scanned whole by the exact search.
-const EXACT_SCAN_RUN: usize = 32;
+/// The first squared radius tried, as a multiple of the previous point's
+/// k-th squared distance, ...
+const HINT_START: f64 = 1.0;
+/// ... the factor each retry widens it by, ...
+const HINT_GROWTH: f64 = 1.25;
+/// ... and how many radii are tried before all candidates are sorted.
+const HINT_TRIES: usize = 4;
+/// A block holding more than this many points per leaf point (of the
+/// leaf size) is not scanned for every point of the leaf: its points are
+/// searched one by one instead.
+const CANDIDATES_PER_LEAF_POINT: usize = 24;
+/// Cells of at most this many points are scanned whole by the exact search
+/// (a vectorised scan of a few hundred points costs less than splitting).
+const EXACT_SCAN_RUN: usize = 256;
+/// The exact search's candidate pool is cut back to k past this many k.
+const POOL_PER_K: usize = 4;
 /// A finest-level leaf this large is tested for coincident points first.
 const DUPLICATE_LEAF: usize = 1024;
 
-/// One neighbouring run and its (widened) box.
-#[derive(Debug, Clone, Copy)]
-struct Run {
-    start: usize,
-    end: usize,
-    lo: [f64; 3],
-    hi: [f64; 3],
+/// The runs of the last 3×3×3 block looked up (index `9·z + 3·y + x` of
+/// the offsets plus one), for reuse by the next.
+#[derive(Default)]
+struct BlockCache {
+    valid: bool,
+    level: u32,
+    coords: [u64; 3],
+    runs: [(usize, usize); 27],
 }
 
 #[derive(Default)]
 struct Scratch<S> {
-    runs: Vec<Run>,
+    leaf_block: BlockCache,
+    point_block: BlockCache,
+    runs: Vec<OctreeCell>,
+    /// The leaf's candidates, gathered (structure of arrays).
+    cx: Vec<S>,
+    cy: Vec<S>,
+    cz: Vec<S>,
     distances: Vec<S>,
     selected: Vec<u64>,
-    /// How many of `selected` the last selection filled.
-    chosen: usize,
     sorted: Vec<S>,
-    heap: BinaryHeap<u64>,
     stack: Vec<(OctreeCell, f64)>,
+    children: Vec<(OctreeCell, f64)>,
+    pool: Vec<u64>,
     failed: Vec<(usize, f64)>,
     tau: Option<S>,
 }
@@ -324,6 +350,7 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
         )]
         let leaf_points = ((k as f64 * LEAF_POINTS_PER_K) as usize).max(8);
         let leaves = octree_leaves(&index.keys, leaf_points);
+        let candidate_cap = CANDIDATES_PER_LEAF_POINT * leaf_points;
         let mut in_sorted_order = vec![V::default(); n];
         let mut slices: Vec<(&mut [V], &OctreeCell)> = Vec::with_capacity(leaves.len());
         let mut rest: &mut [V] = &mut in_sorted_order;
@@ -337,7 +364,7 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
             .into_par_iter()
             .for_each_init(Scratch::default, |s, (out, leaf)| {
                 s.failed.clear();
-                index.solve_leaf(leaf, k, &reduce, s, out);
+                index.solve_leaf(leaf, candidate_cap, k, &reduce, s, out);
                 if !s.failed.is_empty()
                     && let Ok(mut all) = failures.lock()
                 {
@@ -346,11 +373,15 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
                 progress(leaf.len() as u64);
             });
         let failures = failures.into_inner().unwrap_or_default();
+        tracing::debug!(
+            leaves = leaves.len(),
+            searched_one_by_one = failures.len(),
+            "all-kNN"
+        );
         let redone: Vec<(usize, V)> = failures
             .par_iter()
             .map_init(Scratch::default, |s, &(pos, bound)| {
-                let p = [index.x[pos], index.y[pos], index.z[pos]];
-                index.exact_k_nearest(p, k, bound, s);
+                index.point_k_nearest(pos, k, bound, candidate_cap, s);
                 (pos, reduce(&s.sorted))
             })
             .collect();
@@ -371,9 +402,135 @@ impl<S: Real> SortedIndex<S> {
         [self.x[pos], self.y[pos], self.z[pos]]
     }
 
+    /// Absolute slack on distances: rounding in coordinates of this size.
+    fn slack_abs(&self) -> f64 {
+        let quantum = self.frame.quantum();
+        let scale =
+            self.frame.low().iter().map(|c| c.abs()).fold(0.0, f64::max) + quantum * 2f64.powi(22);
+        scale * S::SLACK
+    }
+
+    /// Fills `runs` with the non-empty runs of the 3×3×3 block of cells at
+    /// `level` around the cell `coords` (whose own run, when known, is
+    /// `own`), searching near sorted position `near`; returns the number of
+    /// points they hold. Runs the previous block (in `cache`) shares are
+    /// taken from it: consecutive leaves in Morton order are mostly
+    /// siblings, whose blocks overlap by a third to two thirds.
+    fn block_runs(
+        &self,
+        level: u32,
+        coords: [u64; 3],
+        own: Option<(usize, usize)>,
+        near: usize,
+        runs: &mut Vec<OctreeCell>,
+        cache: &mut BlockCache,
+    ) -> usize {
+        runs.clear();
+        let cells = 1u64 << level;
+        let mut total = 0;
+        let mut fresh = [(0usize, 0usize); 27];
+        let shift = if cache.valid && cache.level == level {
+            let shift = [0, 1, 2].map(|a| coords[a].wrapping_sub(cache.coords[a]).cast_signed());
+            shift.iter().all(|v| (-2..=2).contains(v)).then_some(shift)
+        } else {
+            None
+        };
+        let mut slot = 0;
+        for dz in -1i64..=1 {
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    let d = [dx, dy, dz];
+                    let this = slot;
+                    slot += 1;
+                    let mut cell = [0u64; 3];
+                    let mut inside = true;
+                    for a in 0..3 {
+                        let c = coords[a].wrapping_add_signed(d[a]);
+                        inside &= c < cells;
+                        cell[a] = c;
+                    }
+                    if !inside {
+                        continue;
+                    }
+                    let shared = shift.and_then(|shift| {
+                        let r = [0, 1, 2].map(|a| d[a] + shift[a]);
+                        r.iter().all(|v| (-1..=1).contains(v)).then(|| {
+                            #[allow(clippy::cast_sign_loss, clippy::cast_possible_truncation)]
+                            let index = ((r[2] + 1) * 9 + (r[1] + 1) * 3 + (r[0] + 1)) as usize;
+                            cache.runs[index]
+                        })
+                    });
+                    let (start, end) = match (own, shared) {
+                        (Some(run), _) if d == [0, 0, 0] => run,
+                        (_, Some(run)) => run,
+                        _ => cell_run_near(&self.keys, level, cell, near),
+                    };
+                    fresh[this] = (start, end);
+                    if start < end {
+                        runs.push(OctreeCell {
+                            level,
+                            coords: cell,
+                            start,
+                            end,
+                        });
+                        total += end - start;
+                    }
+                }
+            }
+        }
+        *cache = BlockCache {
+            valid: true,
+            level,
+            coords,
+            runs: fresh,
+        };
+        total
+    }
+
+    /// The exact extent of the 3×3×3 block of cells at `level` around
+    /// `coords`, shrunk by a quantum (the rounding of [`MortonFrame::cell`]);
+    /// no points lie beyond the cube, so a side at its edge is unlimited.
+    fn block_region(&self, level: u32, coords: [u64; 3]) -> ([f64; 3], [f64; 3]) {
+        let quantum = self.frame.quantum();
+        let side = super::morton::cell_side(level);
+        let cells = 1u64 << level;
+        let low = self.frame.low();
+        let mut region_lo = [f64::NEG_INFINITY; 3];
+        let mut region_hi = [f64::INFINITY; 3];
+        for a in 0..3 {
+            #[allow(clippy::cast_precision_loss)]
+            if coords[a] > 0 {
+                region_lo[a] = low[a] + ((coords[a] - 1) * side) as f64 * quantum + quantum;
+            }
+            #[allow(clippy::cast_precision_loss)]
+            if coords[a] + 2 <= cells {
+                region_hi[a] = low[a] + ((coords[a] + 2) * side) as f64 * quantum - quantum;
+            }
+        }
+        (region_lo, region_hi)
+    }
+
+    /// Copies the points of `s.runs` into the contiguous candidate buffers,
+    /// sized for the distances and the selection.
+    fn gather(&self, s: &mut Scratch<S>) {
+        s.cx.clear();
+        s.cy.clear();
+        s.cz.clear();
+        for run in &s.runs {
+            s.cx.extend_from_slice(&self.x[run.start..run.end]);
+            s.cy.extend_from_slice(&self.y[run.start..run.end]);
+            s.cz.extend_from_slice(&self.z[run.start..run.end]);
+        }
+        let candidates = s.cx.len();
+        s.distances.clear();
+        s.distances.resize(candidates, S::default());
+        grow(&mut s.selected, candidates);
+    }
+
     fn solve_leaf<V, F>(
         &self,
         leaf: &OctreeCell,
+        candidate_cap: usize,
         k: usize,
         reduce: &F,
         s: &mut Scratch<S>,
@@ -394,73 +551,46 @@ impl<S: Real> SortedIndex<S> {
             out.fill(value);
             return;
         }
-        // The runs of the 3×3×3 block of cells around the leaf.
-        s.runs.clear();
-        let cells = 1u64 << leaf.level;
-        for dz in -1i64..=1 {
-            for dy in -1i64..=1 {
-                for dx in -1i64..=1 {
-                    let d = [dx, dy, dz];
-                    let mut coords = [0u64; 3];
-                    let mut inside = true;
-                    for a in 0..3 {
-                        let c = leaf.coords[a].wrapping_add_signed(d[a]);
-                        inside &= c < cells;
-                        coords[a] = c;
-                    }
-                    if !inside {
-                        continue;
-                    }
-                    let (start, end) = if d == [0, 0, 0] {
-                        (leaf.start, leaf.end)
-                    } else {
-                        cell_run(&self.keys, leaf.level, coords)
-                    };
-                    if start < end {
-                        let (lo, hi) = self.frame.cell_box(leaf.level, coords);
-                        s.runs.push(Run { start, end, lo, hi });
-                    }
-                }
-            }
+        let total = self.block_runs(
+            leaf.level,
+            leaf.coords,
+            Some((leaf.start, leaf.end)),
+            leaf.start,
+            &mut s.runs,
+            &mut s.leaf_block,
+        );
+        if total > candidate_cap.max(8 * leaf.len()) {
+            // A sparse leaf beside dense cells: scanning them all for each
+            // point costs more than a search per point.
+            s.failed
+                .extend((leaf.start..leaf.end).map(|pos| (pos, f64::INFINITY)));
+            s.tau = None;
+            return;
         }
-        // The 3×3×3 block's exact extent; no points lie beyond the cube, so
-        // a side at the cube's edge has unlimited clearance.
-        let quantum = self.frame.quantum();
-        let side = super::morton::cell_side(leaf.level);
-        let low = self.frame.low();
-        let mut region_lo = [f64::NEG_INFINITY; 3];
-        let mut region_hi = [f64::INFINITY; 3];
-        for a in 0..3 {
-            #[allow(clippy::cast_precision_loss)]
-            if leaf.coords[a] > 0 {
-                region_lo[a] = low[a] + ((leaf.coords[a] - 1) * side) as f64 * quantum + quantum;
-            }
-            #[allow(clippy::cast_precision_loss)]
-            if leaf.coords[a] + 2 <= cells {
-                region_hi[a] = low[a] + ((leaf.coords[a] + 2) * side) as f64 * quantum - quantum;
-            }
-        }
-        let scale = low.iter().map(|c| c.abs()).fold(0.0, f64::max) + quantum * 2f64.powi(22);
-        let slack_abs = scale * S::SLACK;
+        let (region_lo, region_hi) = self.block_region(leaf.level, leaf.coords);
+        let slack_abs = self.slack_abs();
+        // Every candidate of the block, gathered once for all the leaf's
+        // points into contiguous buffers: each point then scans them in one
+        // vectorised pass instead of 27 short ones.
+        self.gather(s);
         // The previous point's k-th distance (kept across leaves: neighbours
-        // in Morton order have similar density) bounds this one's scan.
+        // in Morton order have similar density) bounds this one's selection.
         let mut tau = s.tau;
         for (slot, pos) in (leaf.start..leaf.end).enumerate() {
             let p = self.point(pos);
-            let p64 = p.map(Into::<f64>::into);
-            self.select_in_runs(p, p64, k, tau, s);
-            if s.chosen < k {
+            distances_to(p, &s.cx, &s.cy, &s.cz, &mut s.distances);
+            let hint = tau.map(|t| S::from_f64(t.into() * HINT_START));
+            let kept = select_k_smallest(&s.distances, k, hint, &mut s.selected);
+            if kept < k {
                 // Fewer than k points in the whole block.
                 s.failed.push((pos, f64::INFINITY));
                 tau = None;
                 continue;
             }
-            let kth_sq: f64 = S::from_key(s.selected[k - 1]).into();
-            tau = Some(S::from_f64(kth_sq * TAU_LOOSE));
-            let clearance = (0..3)
-                .map(|a| (p64[a] - region_lo[a]).min(region_hi[a] - p64[a]))
-                .fold(f64::INFINITY, f64::min);
-            if kth_sq.sqrt() <= clearance * (1.0 - S::SLACK) - slack_abs {
+            let kth = S::from_key(s.selected[k - 1]);
+            tau = Some(kth);
+            let kth_sq: f64 = kth.into();
+            if within_region(p, kth_sq, region_lo, region_hi, slack_abs) {
                 s.sorted.clear();
                 s.sorted
                     .extend(s.selected[..k].iter().map(|&key| S::from_key(key)));
@@ -472,88 +602,72 @@ impl<S: Real> SortedIndex<S> {
         s.tau = tau;
     }
 
-    /// Fills `s.selected` with the sorted keys of the `k` smallest squared
-    /// distances from `p` to the points of `s.runs` (fewer if the runs hold
-    /// fewer). A threshold `tau` that turns out to keep at least `k` values
-    /// lets whole runs and most values be skipped; the result is exact
-    /// either way.
-    #[inline]
-    fn select_in_runs(
+    /// A squared distance that holds at least `k` points around the point
+    /// at sorted position `pos`: the farthest of the `k` points around it in
+    /// Morton order (usually near it in space too).
+    fn window_bound(&self, pos: usize, k: usize) -> f64 {
+        let n = self.keys.len();
+        let first = pos.saturating_sub(k / 2).min(n.saturating_sub(k));
+        let p = self.point(pos);
+        (first..(first + k).min(n))
+            .map(|q| squared(p, self.x[q], self.y[q], self.z[q]).into())
+            .fold(0.0, f64::max)
+    }
+
+    /// The k nearest of the point at sorted position `pos`, exactly, given
+    /// a squared distance `bound_sq` known to hold at least k points (or
+    /// infinity). The 3×3×3 block of the finest cells at least as wide as
+    /// that ball contains it: its points are scanned when there are at most
+    /// `candidate_cap` of them, else the block's cells are searched depth
+    /// first. Leaves the sorted squared distances in `s.sorted`.
+    fn point_k_nearest(
         &self,
-        p: [S; 3],
-        p64: [f64; 3],
+        pos: usize,
         k: usize,
-        tau: Option<S>,
+        bound_sq: f64,
+        candidate_cap: usize,
         s: &mut Scratch<S>,
     ) {
-        let mut count = 0;
-        if let Some(loose) = tau {
-            // Distances to every point of the runs within the loose radius,
-            // then the k smallest among those within the tight one, else
-            // among those within the loose one.
-            let loose64: f64 = loose.into();
-            let prune = loose64 * (1.0 + 4.0 * S::SLACK);
-            s.distances.clear();
-            for run in &s.runs {
-                if box_distance_sq(p64, run.lo, run.hi) > prune {
-                    continue;
-                }
-                append_distances(
-                    p,
-                    &self.x[run.start..run.end],
-                    &self.y[run.start..run.end],
-                    &self.z[run.start..run.end],
-                    &mut s.distances,
-                );
-            }
-            // Find the smallest of a few radii that holds k points by
-            // counting (cheap, vectorised), then gather only those: about k
-            // of a few hundred pass, so a predictable branch beats a
-            // branch-free compaction.
-            let mut radius_sq = loose64 * TIGHT_SHARE;
-            for _ in 0..4 {
-                let tau = S::from_f64(radius_sq.min(loose64));
-                if count_at_most(&s.distances, tau) >= k {
-                    s.selected.clear();
-                    s.selected.extend(
-                        s.distances
-                            .iter()
-                            .filter(|&&d| d <= tau)
-                            .map(|d| d.to_key()),
-                    );
-                    count = s.selected.len();
-                    break;
-                }
-                if radius_sq >= loose64 {
-                    break;
-                }
-                radius_sq *= TAU_GROWTH;
+        let bound_sq = if bound_sq.is_finite() {
+            bound_sq
+        } else {
+            self.window_bound(pos, k)
+        };
+        let quantum = self.frame.quantum();
+        let slack_abs = self.slack_abs();
+        let reach = bound_sq.sqrt() * (1.0 + S::SLACK) + slack_abs + 2.0 * quantum;
+        let mut level = BITS_PER_AXIS;
+        #[allow(clippy::cast_precision_loss)]
+        while level > 0 && (super::morton::cell_side(level) as f64) * quantum < reach {
+            level -= 1;
+        }
+        let coords = deinterleave(self.keys[pos] >> (3 * (BITS_PER_AXIS - level)));
+        let total = self.block_runs(level, coords, None, pos, &mut s.runs, &mut s.point_block);
+        let p = self.point(pos);
+        if total <= candidate_cap {
+            self.gather(s);
+            distances_to(p, &s.cx, &s.cy, &s.cz, &mut s.distances);
+            let kept = select_k_smallest(
+                &s.distances,
+                k,
+                Some(S::from_f64(bound_sq)),
+                &mut s.selected,
+            );
+            s.sorted.clear();
+            s.sorted
+                .extend(s.selected[..kept].iter().map(|&key| S::from_key(key)));
+            if kept == k || kept == self.keys.len() {
+                return;
             }
         }
-        if count < k {
-            s.distances.clear();
-            for run in &s.runs {
-                append_distances(
-                    p,
-                    &self.x[run.start..run.end],
-                    &self.y[run.start..run.end],
-                    &self.z[run.start..run.end],
-                    &mut s.distances,
-                );
-            }
-            grow(&mut s.selected, s.distances.len());
-            for (slot, d) in s.selected.iter_mut().zip(&s.distances) {
-                *slot = d.to_key();
-            }
-            count = s.distances.len();
+        let p64 = p.map(Into::<f64>::into);
+        s.stack.clear();
+        for run in &s.runs {
+            let (lo, hi) = self.frame.cell_box(run.level, run.coords);
+            s.stack.push((*run, box_distance_sq(p64, lo, hi)));
         }
-        let chosen = &mut s.selected[..count];
-        if count > k {
-            chosen.select_nth_unstable(k - 1);
-        }
-        let kept = count.min(k);
-        chosen[..kept].sort_unstable();
-        s.chosen = kept;
+        s.stack.sort_unstable_by(|a, b| b.1.total_cmp(&a.1));
+        self.exact_k_nearest(p, k, bound_sq, s);
     }
 
     fn all_coincide(&self, leaf: &OctreeCell) -> bool {
@@ -566,38 +680,46 @@ impl<S: Real> SortedIndex<S> {
         })
     }
 
-    /// Exact k nearest of `p` by best-first search of the implicit octree;
-    /// `bound_sq` is a squared distance known to hold at least k points.
-    /// Leaves the sorted squared distances in `s.sorted`.
+    /// Exact k nearest of `p` by depth-first search (nearest child first) of
+    /// the implicit octree below the cells in `s.stack` (pushed farthest
+    /// first), which must hold every point within `bound_sq`, a squared
+    /// distance known to hold at least k points. Leaves the sorted squared
+    /// distances in `s.sorted`.
     fn exact_k_nearest(&self, p: [S; 3], k: usize, bound_sq: f64, s: &mut Scratch<S>) {
         let p64 = p.map(Into::<f64>::into);
-        s.heap.clear();
-        s.stack.clear();
-        let root = OctreeCell {
-            level: 0,
-            coords: [0; 3],
-            start: 0,
-            end: self.keys.len(),
-        };
-        s.stack.push((root, 0.0));
         let widen = 1.0 + 4.0 * S::SLACK;
-        let mut children: Vec<(OctreeCell, f64)> = Vec::with_capacity(8);
+        // Candidates within the current k-th distance, as keys; pruned back
+        // to the k smallest whenever it grows past a few k.
+        s.pool.clear();
+        let mut worst = bound_sq;
+        let mut worst_s = S::from_f64(bound_sq);
+        let mut children = std::mem::take(&mut s.children);
         while let Some((cell, box_sq)) = s.stack.pop() {
-            let worst = match s.heap.peek() {
-                Some(&top) if s.heap.len() == k => S::from_key(top).into(),
-                _ => bound_sq,
-            };
             if box_sq > worst * widen {
                 continue;
             }
             if cell.len() <= EXACT_SCAN_RUN || cell.level == BITS_PER_AXIS {
-                for pos in cell.start..cell.end {
-                    let key = squared(p, self.x[pos], self.y[pos], self.z[pos]).to_key();
-                    if s.heap.len() < k {
-                        s.heap.push(key);
-                    } else if s.heap.peek().is_some_and(|&top| key < top) {
-                        s.heap.pop();
-                        s.heap.push(key);
+                // Small cells are scanned whole, vectorised, rather than split.
+                let (start, end) = (cell.start, cell.end);
+                s.distances.clear();
+                s.distances.resize(cell.len(), S::default());
+                distances_to(
+                    p,
+                    &self.x[start..end],
+                    &self.y[start..end],
+                    &self.z[start..end],
+                    &mut s.distances,
+                );
+                let have = s.pool.len();
+                s.pool.resize(have + cell.len(), 0);
+                let added = compact_at_most(&s.distances, worst_s, &mut s.pool[have..]);
+                s.pool.truncate(have + added);
+                if s.pool.len() >= POOL_PER_K * k {
+                    s.pool.select_nth_unstable(k - 1);
+                    s.pool.truncate(k);
+                    if let Some(&top) = s.pool.iter().max() {
+                        worst_s = S::from_key(top);
+                        worst = worst_s.into();
                     }
                 }
                 continue;
@@ -627,28 +749,121 @@ impl<S: Real> SortedIndex<S> {
             children.sort_unstable_by(|a, b| b.1.total_cmp(&a.1));
             s.stack.extend_from_slice(&children);
         }
+        s.children = children;
+        if s.pool.len() > k {
+            s.pool.select_nth_unstable(k - 1);
+            s.pool.truncate(k);
+        }
+        s.pool.sort_unstable();
         s.sorted.clear();
-        s.sorted.extend(s.heap.drain().map(S::from_key));
-        s.sorted.sort_unstable_by_key(|d| d.to_key());
+        s.sorted.extend(s.pool.iter().map(|&key| S::from_key(key)));
     }
 }
 
-/// Appends the squared distances from `p` to the points `(x, y, z)`.
-/// Compiled for several instruction sets and picked at run time.
+/// Whether the ball of squared radius `radius_sq` around `p` lies inside the
+/// box `[lo, hi]` with `slack_abs` to spare (then no point outside the box
+/// can be nearer than the ball's edge).
+#[inline]
+fn within_region<S: Real>(
+    p: [S; 3],
+    radius_sq: f64,
+    lo: [f64; 3],
+    hi: [f64; 3],
+    slack_abs: f64,
+) -> bool {
+    let p64 = p.map(Into::<f64>::into);
+    let clearance = (0..3)
+        .map(|a| (p64[a] - lo[a]).min(hi[a] - p64[a]))
+        .fold(f64::INFINITY, f64::min);
+    radius_sq.sqrt() <= clearance * (1.0 - S::SLACK) - slack_abs
+}
+
+/// Writes the squared distances from `p` to the points `(x, y, z)` into
+/// `out` (all five the same length). Compiled for several instruction sets
+/// and picked at run time.
 #[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.2"))]
-fn append_distances<S: Real>(p: [S; 3], x: &[S], y: &[S], z: &[S], out: &mut Vec<S>) {
-    out.extend(
-        x.iter()
-            .zip(y)
-            .zip(z)
-            .map(|((&x, &y), &z)| squared(p, x, y, z)),
-    );
+fn distances_to<S: Real>(p: [S; 3], x: &[S], y: &[S], z: &[S], out: &mut [S]) {
+    for (((slot, &x), &y), &z) in out.iter_mut().zip(x).zip(y).zip(z) {
+        *slot = squared(p, x, y, z);
+    }
 }
 
 /// How many of `distances` are at most `tau` (vectorised).
 #[multiversion::multiversion(targets("x86_64+avx2", "x86_64+sse4.2"))]
 fn count_at_most<S: Real>(distances: &[S], tau: S) -> usize {
     distances.iter().map(|&d| usize::from(d <= tau)).sum()
+}
+
+/// Writes the keys of the `distances` at most `tau` to the front of `out`
+/// (at least as long as `distances`) and returns how many. Branch-free:
+/// every key is stored, and the write position advances only past those
+/// that pass, so no misprediction depends on the data.
+#[inline]
+fn compact_at_most<S: Real>(distances: &[S], tau: S, out: &mut [u64]) -> usize {
+    let mut n = 0;
+    let mut blocks = distances.chunks_exact(8);
+    let mut base = 0;
+    for block in &mut blocks {
+        // Candidates come in runs of nearby points: most blocks of eight
+        // hold none within `tau`, and a vectorised test skips them.
+        if block.iter().fold(false, |any, &d| any | (d <= tau)) {
+            for &d in block {
+                // `n` never passes the values read so far: in bounds.
+                if let Some(slot) = out.get_mut(n) {
+                    *slot = d.to_key();
+                }
+                n += usize::from(d <= tau);
+            }
+        }
+        base += 8;
+    }
+    let _ = base;
+    for &d in blocks.remainder() {
+        if let Some(slot) = out.get_mut(n) {
+            *slot = d.to_key();
+        }
+        n += usize::from(d <= tau);
+    }
+    n
+}
+
+/// Leaves the keys of the `min(k, len)` smallest `distances`, ascending,
+/// at the front of `out` (at least as long as `distances`) and returns how
+/// many. `hint` is a squared distance expected to hold about k of them (the
+/// previous, neighbouring point's k-th): the smallest of a few radii from it
+/// that holds k is found by counting, and only those values are gathered and
+/// sorted. The result is exact whatever the hint.
+fn select_k_smallest<S: Real>(
+    distances: &[S],
+    k: usize,
+    hint: Option<S>,
+    out: &mut [u64],
+) -> usize {
+    let mut count = None;
+    if let Some(hint) = hint {
+        let mut radius_sq: f64 = hint.into();
+        for _ in 0..HINT_TRIES {
+            let tau = S::from_f64(radius_sq);
+            if count_at_most(distances, tau) >= k {
+                count = Some(compact_at_most(distances, tau, out));
+                break;
+            }
+            radius_sq *= HINT_GROWTH;
+        }
+    }
+    let count = count.unwrap_or_else(|| {
+        for (slot, d) in out.iter_mut().zip(distances) {
+            *slot = d.to_key();
+        }
+        distances.len()
+    });
+    let chosen = &mut out[..count];
+    if count > k {
+        chosen.select_nth_unstable(k - 1);
+    }
+    let kept = count.min(k);
+    chosen[..kept].sort_unstable();
+    kept
 }
 
 /// Makes `buffer` at least `len` long, growing only (no clearing).
@@ -867,6 +1082,111 @@ mod tests {
             .map_k_nearest(10, |d| (d.len(), d[d.len() - 1]), &|_| {})
             .unwrap();
         assert_eq!(got, vec![(2, 25.0), (2, 25.0)]);
+    }
+
+    /// Checks every point's k nearest against brute force, for several k
+    /// (including k ≥ n).
+    fn assert_exact<S: Real>(points: &[[S; 3]], ks: &[usize], what: &str) {
+        let search = NeighbourSearch::build(points).unwrap();
+        for &k in ks {
+            let got = search
+                .map_k_nearest(k, |d| (d.len(), fingerprint(d)), &|_| {})
+                .unwrap();
+            for (i, g) in got.iter().enumerate() {
+                let want = brute(points, i, k);
+                assert_eq!(
+                    *g,
+                    (want.len(), fingerprint(&want)),
+                    "{what}: k={k} point {i}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn degenerate_clouds_match_brute_force() {
+        // Collinear, evenly spaced (every distance tied) and randomly spaced.
+        let even: Vec<[f32; 3]> = (0..700).map(|i| [i as f32 * 0.5, 0.0, 0.0]).collect();
+        assert_exact(&even, &[1, 4, 20, 51], "collinear even");
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let line: Vec<[f32; 3]> = (0..700)
+            .map(|_| {
+                let t: f32 = rng.random_range(-10.0..10.0);
+                [t, 2.0 * t, -t]
+            })
+            .collect();
+        assert_exact(&line, &[1, 7, 20, 50], "collinear random");
+        // All points equal, below and above the coincident-leaf shortcut.
+        for n in [40, DUPLICATE_LEAF + 10] {
+            let same = vec![[0.25f32, -3.0, 7.5]; n];
+            assert_exact(&same, &[1, 20, 50], "all equal");
+        }
+        // k at and beyond the cloud's size.
+        let small: Vec<[f64; 3]> = (0..30)
+            .map(|i| [f64::from(i % 5), f64::from(i / 5), 0.5 * f64::from(i % 3)])
+            .collect();
+        assert_exact(&small, &[29, 30, 31, 100], "k >= n");
+        // Heavy duplication: a few distinct sites, each copied many times.
+        let sites: Vec<[f32; 3]> = (0..2000)
+            .map(|i| {
+                let s = (i % 7) as f32;
+                [s * 0.01, (s * 0.37).sin(), 0.0]
+            })
+            .collect();
+        assert_exact(&sites, &[1, 5, 50, 400], "duplicated sites");
+    }
+
+    #[test]
+    fn sparse_points_beside_dense_clusters_match_brute_force() {
+        // Isolated points at every scale around a very dense cluster: their
+        // leaves are coarse and their blocks hold the whole cluster, so the
+        // search takes the per-point paths (window bound, coarser block,
+        // depth-first search).
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+        let mut points: Vec<[f32; 3]> = (0..4000)
+            .map(|_| {
+                [
+                    rng.random_range(0.0..0.001),
+                    rng.random_range(0.0..0.001),
+                    rng.random_range(0.0..0.001),
+                ]
+            })
+            .collect();
+        for e in 0..12 {
+            let r = 0.002 * 2f32.powi(e);
+            points.push([r, 0.0005, 0.0005]);
+            points.push([-r, r, 0.0]);
+            // Small clusters (dust) at a distance.
+            for j in 0..4 {
+                points.push([0.0005, -r, 0.0001 * j as f32]);
+            }
+        }
+        assert_exact(&points, &[1, 3, 20, 50], "dense + sparse");
+    }
+
+    #[test]
+    fn random_clouds_of_many_shapes_match_brute_force() {
+        for seed in 0..8u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(100 + seed);
+            let n = rng.random_range(50..1500);
+            let points: Vec<[f32; 3]> = (0..n)
+                .map(|_| {
+                    let (u, v, w): (f32, f32, f32) = (rng.random(), rng.random(), rng.random());
+                    match seed % 4 {
+                        0 => [u, v, w],         // volume
+                        1 => [u, v, 0.001 * w], // thin plane
+                        2 => {
+                            // sphere shell
+                            let (a, b) = (u * std::f32::consts::TAU, v * std::f32::consts::PI);
+                            [a.cos() * b.sin(), a.sin() * b.sin(), b.cos()]
+                        }
+                        _ => [u.powi(6), v.powi(6), w.powi(6)], // density spanning decades
+                    }
+                })
+                .collect();
+            let k = rng.random_range(1..60);
+            assert_exact(&points, &[k, k + 1], &format!("seed {seed}"));
+        }
     }
 
     #[test]

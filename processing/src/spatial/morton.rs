@@ -210,6 +210,55 @@ pub fn cell_run(keys: &[u64], level: u32, coords: [u64; 3]) -> (usize, usize) {
     (start, end)
 }
 
+/// As [`cell_run`], but searching outwards from position `near` (galloping):
+/// `O(log d)` steps for a run `d` positions away, all of them close to
+/// `near` in memory, instead of `O(log n)` steps across the whole array.
+/// Neighbouring cells of the same level are mostly close in Morton order.
+#[inline]
+pub fn cell_run_near(keys: &[u64], level: u32, coords: [u64; 3], near: usize) -> (usize, usize) {
+    let (low, high) = key_range(level, coords);
+    let start = partition_point_near(keys, near, |k| k < low);
+    let end = partition_point_near(keys, start, |k| k < high);
+    (start, end)
+}
+
+/// `keys.partition_point(pred)` for a predicate true on a prefix of `keys`,
+/// found by exponential search outwards from `near`.
+fn partition_point_near(keys: &[u64], near: usize, pred: impl Fn(u64) -> bool) -> usize {
+    let n = keys.len();
+    let near = near.min(n);
+    if keys.get(near).is_some_and(|&k| pred(k)) {
+        // The answer is in (near, n]: every position below `low` passes.
+        let mut low = near + 1;
+        let mut step = 1;
+        loop {
+            let probe = near.saturating_add(step);
+            match keys.get(probe) {
+                Some(&k) if pred(k) => {
+                    low = probe + 1;
+                    step *= 2;
+                }
+                Some(_) => return low + keys[low..probe].partition_point(|&k| pred(k)),
+                None => return low + keys[low..].partition_point(|&k| pred(k)),
+            }
+        }
+    } else {
+        // The answer is in [0, near]: position `high` (if any) fails.
+        let mut high = near;
+        let mut step = 1;
+        loop {
+            let Some(probe) = near.checked_sub(step) else {
+                return keys[..high].partition_point(|&k| pred(k));
+            };
+            if pred(keys[probe]) {
+                return probe + 1 + keys[probe + 1..high].partition_point(|&k| pred(k));
+            }
+            high = probe;
+            step *= 2;
+        }
+    }
+}
+
 /// Splits sorted `keys` into the leaves of an octree with at most
 /// `max_points` points each (cells at the finest level may hold more when
 /// points coincide). Leaves come in key order and tile `0..keys.len()`.
@@ -300,6 +349,41 @@ mod tests {
             next = leaf.end;
         }
         assert_eq!(next, 2000);
+    }
+
+    #[test]
+    fn galloping_search_finds_the_same_runs_from_anywhere() {
+        let points: Vec<[f32; 3]> = (0..3000)
+            .map(|i| {
+                let t = i as f32 * 0.11;
+                [t.sin() * (1.0 + t * 0.01), t.cos(), (t * 0.07).sin()]
+            })
+            .collect();
+        let frame = MortonFrame::fit(&points).unwrap();
+        let (keys, _) = frame.sorted_keys(&points);
+        for level in [0, 1, 3, 6, 9, BITS_PER_AXIS] {
+            for &pos in &[0, 1, 17, 999, 2998, 2999] {
+                let cell = deinterleave(keys[pos] >> (3 * (BITS_PER_AXIS - level)));
+                // The cell itself and its neighbours (some empty), from
+                // every kind of starting position.
+                for d in [[0i64, 0, 0], [1, 0, 0], [-1, 1, 0], [1, 1, 1], [-1, -1, -1]] {
+                    let coords = [0, 1, 2].map(|a| cell[a].wrapping_add_signed(d[a]));
+                    if coords.iter().any(|&c| c >= 1 << level) {
+                        continue; // beyond the cube: never asked for
+                    }
+                    let want = cell_run(&keys, level, coords);
+                    for near in [0, pos, want.0, want.1, 1500, 2999, 3000, 5000] {
+                        assert_eq!(
+                            cell_run_near(&keys, level, coords, near),
+                            want,
+                            "level {level} cell {coords:?} from {near}"
+                        );
+                    }
+                }
+            }
+        }
+        let empty: [u64; 0] = [];
+        assert_eq!(cell_run_near(&empty, 3, [1, 2, 3], 0), (0, 0));
     }
 
     #[test]
