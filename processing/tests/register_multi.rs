@@ -72,6 +72,76 @@ mod tests {
         assert!(result.edges.iter().filter(|e| e.used).count() >= 9);
     }
 
+    /// Views already placed in one frame (as a tracked mission's stations
+    /// are), three of them off by a small "tracking error": the in-place
+    /// mode finds each view's correction, and leaves well-placed ones
+    /// where they are.
+    #[test]
+    fn in_place_views_get_their_tracking_corrections() {
+        let Some(conf) = DataDir::locate().require("stanford_bunny_scans/bun.conf") else {
+            return;
+        };
+        let dir = conf.parent().unwrap();
+        let poses = parse_bun_conf(&std::fs::read_to_string(&conf).unwrap()).unwrap();
+        let names = ["bun000", "bun045", "bun090", "bun270", "bun315", "chin"];
+        let mut views = Vec::new();
+        let mut errors = Vec::new();
+        for (k, name) in names.iter().enumerate() {
+            let file = format!("{name}.ply");
+            let world_from_scan = poses.iter().find(|(f, _)| *f == file).unwrap().1;
+            let scan = read_cloud(dir.join(&file), &ReadOptions::default())
+                .unwrap()
+                .cloud;
+            let placed = transformed(&scan, &world_from_scan);
+            // About 0.3° and 1 mm at the centroid for every other view.
+            let error = if k % 2 == 1 {
+                let s = k as f64;
+                let small = Rigid::from_parts(
+                    nalgebra::Translation3::new(0.0006, -0.0005 * s / 3.0, 0.0004),
+                    nalgebra::UnitQuaternion::from_euler_angles(0.003, -0.002, 0.001 * s),
+                );
+                about_center(&small, centroid(&placed))
+            } else {
+                Rigid::identity()
+            };
+            views.push(transformed(&placed, &error));
+            errors.push(error);
+        }
+        let config = MultiConfig {
+            in_place: true,
+            ..MultiConfig::default()
+        };
+        // The published poses are good to about 0.1°, so the reference is
+        // the same registration of the views without the added errors.
+        let exact: Vec<PointCloud> = views
+            .iter()
+            .zip(&errors)
+            .map(|(v, e)| transformed(v, &e.inverse()))
+            .collect();
+        let baseline = register_multi(&exact, &config).unwrap();
+        let result = register_multi(&views, &config).unwrap();
+        let mut lines = Vec::new();
+        for (k, name) in names.iter().enumerate() {
+            let got = result.world_from_view[k].unwrap_or_else(|| panic!("{name} was not placed"));
+            let base = baseline.world_from_view[k].unwrap();
+            // The correction undoes the added error on top of the baseline's.
+            let want = base * errors[k].inverse();
+            let e = PoseError::between(&got, &want, centroid(&views[k]));
+            let added = PoseError::between(&errors[k], &Rigid::identity(), centroid(&views[k]));
+            lines.push(format!(
+                "{name}: added {:.3}° {:.3} mm, left {:.4}° {:.4} mm",
+                added.rotation_deg,
+                added.displacement * 1e3,
+                e.rotation_deg,
+                e.displacement * 1e3
+            ));
+            assert!(e.within(0.02, 0.00005), "{}", lines.join("\n"));
+        }
+        eprintln!("{}", lines.join("\n"));
+        assert!(result.edges.iter().any(|e| e.used && e.stage == "refine"));
+        assert!(result.edges.iter().all(|e| e.stage != "coarse"));
+    }
+
     #[test]
     fn command_line_writes_poses_and_the_merged_cloud() {
         let Some(conf) = DataDir::locate().require("stanford_bunny_scans/bun.conf") else {

@@ -69,6 +69,11 @@ pub struct MultiConfig {
     pub max_edge_displacement: f64,
     /// ICP re-registration rounds of every pair from the optimised poses.
     pub refine_rounds: usize,
+    /// The views are already in one frame (each station's cloud placed by
+    /// the tracker): skip the coarse stage and start every view at the
+    /// identity, so the result is each view's correction, a check of the
+    /// tracking between stations.
+    pub in_place: bool,
 }
 
 impl Default for MultiConfig {
@@ -80,6 +85,7 @@ impl Default for MultiConfig {
             max_edge_rotation_deg: 2.0,
             max_edge_displacement: 1.0,
             refine_rounds: 2,
+            in_place: false,
         }
     }
 }
@@ -235,12 +241,14 @@ pub fn register_multi(
         .collect::<Result<_, _>>()?;
     seconds.prepare = t0.elapsed().as_secs_f64();
     let centroids: Vec<[f64; 3]> = views.iter().map(super::eval::centroid).collect();
-    // 1. Pairwise registration of every pair.
+    // 1. Pairwise registration of every pair (views already in one frame
+    // need none: they start where they are).
     let t0 = Instant::now();
     let all_pairs: Vec<(usize, usize)> = (0..n)
         .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
         .collect();
-    let coarse_edges: Vec<Result<Edge, (usize, usize, String)>> = all_pairs
+    let coarse_pairs: &[(usize, usize)] = if config.in_place { &[] } else { &all_pairs };
+    let coarse_edges: Vec<Result<Edge, (usize, usize, String)>> = coarse_pairs
         .par_iter()
         .map(|&(i, j)| {
             let mut pair = config.pair.clone();
@@ -282,7 +290,11 @@ pub fn register_multi(
         rotation_deg: config.max_edge_rotation_deg,
         displacement: config.max_edge_displacement * voxel,
     };
-    let mut poses = spanning_tree(n, config.reference, &edges);
+    let mut poses = if config.in_place {
+        vec![Some(Rigid::identity()); n]
+    } else {
+        spanning_tree(n, config.reference, &edges)
+    };
     let mut dropped = robust_optimise(
         &mut poses,
         &mut edges,

@@ -40,6 +40,12 @@ pub(crate) struct RegisterMultiArgs {
     /// Pairs overlapping less than this share give no edge.
     #[arg(long, default_value_t = 0.15)]
     min_edge_fitness: f64,
+    /// The views are already in one frame (e.g. the per-station clouds of a
+    /// tracked mission): no coarse stage, every view starts at the
+    /// identity, and each result is that view's correction, a check of the
+    /// tracking between stations (`corrections` in the report).
+    #[arg(long)]
+    in_place: bool,
     /// Downsample the merged cloud to this voxel (default: keep every point).
     #[arg(long)]
     merged_voxel: Option<f64>,
@@ -82,6 +88,7 @@ pub(crate) fn run(args: &RegisterMultiArgs) -> Result<()> {
             ..RegisterConfig::default()
         },
         min_edge_fitness: args.min_edge_fitness,
+        in_place: args.in_place,
         ..MultiConfig::default()
     };
     let result = register_multi(&views, &config).map_err(|e| match e {
@@ -128,7 +135,37 @@ pub(crate) fn run(args: &RegisterMultiArgs) -> Result<()> {
         .iter()
         .filter(|p| p.is_some())
         .count();
+    // How far registration moved each view from where it came in: for
+    // tracked views, the tracking's station-to-station disagreement.
+    // The displacement is taken at the view's centroid, so a small turn of
+    // a view far from the origin does not read as a large shift.
+    let corrections: Vec<serde_json::Value> = result
+        .world_from_view
+        .iter()
+        .zip(&views)
+        .map(|(pose, view)| match pose {
+            Some(p) => {
+                let c = nalgebra::Point3::from(mobiscan_processing::register::eval::centroid(view));
+                json!({
+                    "rotation_deg": transform::rotation_error_deg(p, &transform::Rigid::identity()),
+                    "translation_mm_at_centroid": (p * c - c).norm() * 1e3,
+                })
+            }
+            None => serde_json::Value::Null,
+        })
+        .collect();
+    let worst = |key: &str| {
+        corrections
+            .iter()
+            .filter_map(|c| c[key].as_f64())
+            .fold(0.0, f64::max)
+    };
+    let (worst_rotation_deg, worst_translation_mm) =
+        (worst("rotation_deg"), worst("translation_mm_at_centroid"));
     let report = json!({
+        "in_place": args.in_place,
+        "corrections": corrections,
+        "max_correction": { "rotation_deg": worst_rotation_deg, "translation_mm_at_centroid": worst_translation_mm },
         "reference": args.views.get(result.reference),
         "views": args.views.iter().zip(&result.world_from_view).zip(&files).map(|((path, pose), file)| json!({
             "file": path,
@@ -162,6 +199,11 @@ pub(crate) fn run(args: &RegisterMultiArgs) -> Result<()> {
         println!("{report}");
     } else {
         let used = result.edges.iter().filter(|e| e.used).count();
+        if args.in_place {
+            eprintln!(
+                "largest correction of a view: {worst_rotation_deg:.4}° / {worst_translation_mm:.3} mm at its centroid"
+            );
+        }
         eprintln!(
             "{placed} of {} views registered into {}'s frame ({used} edges); wrote {} and {}; {:.2} s",
             views.len(),
