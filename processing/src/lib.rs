@@ -12,6 +12,7 @@
 //! - [`inspect`]: best fit to the design model, deviations, coverage, the report.
 //! - [`reconstruct`]: TSDF fusion and surface extraction.
 //! - [`operator`]: the operator page (HTTP), live state, commands to rt-control.
+//! - [`foxglove`]: the live stream for the Foxglove app (WebSocket, standard schemas).
 //! - [`plan`]: missions: environment model, coverage planning, stations, base paths.
 //! - [`survey`]: LiDAR survey scans with base poses from a recorded log, for the planner.
 //! - [`pipeline`]: the live/replay frame pipeline (validate, filter, world, voxel fusion).
@@ -20,6 +21,7 @@
 pub mod calib;
 pub mod cloud;
 pub mod denoise;
+pub mod foxglove;
 pub mod geometry;
 pub mod inspect;
 pub mod io;

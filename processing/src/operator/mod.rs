@@ -39,6 +39,7 @@
 pub mod commands;
 pub mod files;
 pub mod http;
+pub mod live;
 pub mod state;
 
 pub use state::{LiveState, Snapshot, StationSpan};

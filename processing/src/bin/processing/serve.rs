@@ -1,9 +1,17 @@
 //! `processing serve --config robot.yaml`: frames from iceoryx2 shared
 //! memory through the pipeline; on MISSION_COMPLETE or SIGINT/SIGTERM, the
-//! global SOR and the fused cloud in `--out DIR`.
+//! global SOR and the fused cloud in `--out DIR`. With `--operator ADDR`
+//! the operator page and with `--foxglove ADDR` the Foxglove stream show
+//! the mission live ([`crate::operator::LiveView`]).
+//!
+//! Under systemd (`Type=notify`): `READY=1` once subscribed and listening,
+//! a `STATUS=` line with the counters with every progress log, `STOPPING=1`
+//! on the way out, and `WATCHDOG=1` only while the receive loop turns (a
+//! loop stuck in a full pipeline stops the pings and systemd restarts us).
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -15,6 +23,9 @@ use mobiscan_processing::pipeline::output::{OutputOptions, write_outputs_with};
 use mobiscan_processing::pipeline::{FrameData, Fusion, Pipeline, PipelineParams};
 use mobiscan_shared::config::RobotConfig;
 use mobiscan_shared::frame::event_kind;
+use mobiscan_shared::systemd::{Notifier, Watchdog};
+
+use crate::operator::{LiveArgs, LiveView};
 
 #[derive(Args, Debug)]
 pub(crate) struct ServeArgs {
@@ -42,6 +53,8 @@ pub(crate) struct ServeArgs {
     /// Stop after this many seconds (as if SIGTERM arrived).
     #[arg(long)]
     max_seconds: Option<f64>,
+    #[command(flatten)]
+    live: LiveArgs,
 }
 
 static TERMINATE: AtomicBool = AtomicBool::new(false);
@@ -111,6 +124,26 @@ pub(crate) fn finish_and_write<F: FrameData>(
     Ok(fusion)
 }
 
+/// The systemd status line: frames received, fused, dropped, queued.
+fn status_line<F: FrameData>(
+    pipeline: &Pipeline<F>,
+    missions: u64,
+    preview_skipped: u64,
+) -> String {
+    let s = pipeline.stats();
+    let ld = |a: &AtomicU64| a.load(Ordering::Relaxed);
+    format!(
+        "frames {} received, {} fused, {} rejected, {} missing; {} queued; {} missions written; {} not previewed",
+        ld(&s.frames_in),
+        ld(&s.frames_fused),
+        s.rejected_total(),
+        ld(&s.missing_ids),
+        pipeline.frames_queued(),
+        missions,
+        preview_skipped,
+    )
+}
+
 pub(crate) fn run(args: &ServeArgs) -> Result<()> {
     let config = RobotConfig::load(&args.config)?;
     let params = PipelineParams::from_config(&config.pipeline);
@@ -128,14 +161,33 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
             "removed stale iceoryx2 resources of {cleaned} dead node(s) ({cleanup_failed} failed)"
         );
     }
+    let live = LiveView::start(&args.live, &out)?;
+    let notifier = Notifier::from_env();
+    // One turn of the receive loop is progress: the loop waits for nothing
+    // but a full pipeline, so a stuck stage stops the count.
+    let progress = Arc::new(AtomicU64::new(0));
+    let _watchdog =
+        Watchdog::spawn(notifier, Arc::clone(&progress)).context("systemd watchdog thread")?;
     let started = Instant::now();
     let mut pipeline = Pipeline::try_start(&params)?;
+    live.feed()
+        .set_pipeline(Arc::clone(pipeline.stats()), pipeline.capacities());
+    let ready = format!(
+        "subscribed to {}{}{}",
+        names.frames,
+        if live.describe().is_empty() { "" } else { "; " },
+        live.describe()
+    );
+    if let Err(e) = notifier.ready(&ready) {
+        tracing::warn!(target: "pipeline", "systemd READY: {e}");
+    }
     let mut last_log = Instant::now();
     let mut missions = 0u64;
     let mut events_seen = 0u64;
     let log_every = Duration::from_secs_f64(args.log_interval.max(0.05));
     let deadline = args.max_seconds.map(Duration::from_secs_f64);
     loop {
+        progress.fetch_add(1, Ordering::Relaxed);
         let mut busy = false;
         let mut complete = false;
         while let Some(event) = receiver.receive_event()? {
@@ -150,6 +202,8 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
         // take everything waiting before closing the mission.
         while let Some(frame) = receiver.receive_frame()? {
             busy = true;
+            live.feed()
+                .offer(FrameData::header(&frame), FrameData::points(&frame));
             pipeline.submit(frame)?;
         }
         let stop =
@@ -165,16 +219,22 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
                 "seconds": started.elapsed().as_secs_f64(),
             });
             let done = std::mem::replace(&mut pipeline, Pipeline::try_start(&params)?);
+            if stop || args.exit_on_complete {
+                let _ = notifier.stopping();
+            }
             finish_and_write(done, &out, !args.no_sor, args.json, &extra)?;
             if stop || args.exit_on_complete {
                 return Ok(());
             }
+            live.feed()
+                .set_pipeline(Arc::clone(pipeline.stats()), pipeline.capacities());
             tracing::info!(target: "pipeline", "mission {missions} written to {}; serving the next", out.display());
             continue;
         }
         if last_log.elapsed() >= log_every {
             last_log = Instant::now();
             tracing::info!(target: "pipeline", "{}", pipeline.stats().json(pipeline.capacities()));
+            let _ = notifier.status(&status_line(&pipeline, missions, live.feed().skipped()));
         }
         if !busy {
             // Nothing waiting: poll again shortly (a frame every ~3.3 ms at 300 Hz).
