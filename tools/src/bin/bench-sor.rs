@@ -9,7 +9,7 @@
 //! Each tool runs as its own process on the same file (binary PCD, so every
 //! reader sees the same `f32` values). Times are the SOR call alone (each
 //! tool's own timer: mobiscan's `seconds`, Open3D's `remove_statistical_outlier`,
-//! PCL's `[done, X ms]`), best of the repeats; peak memory is the whole
+//! PCL's `[done, X ms]`), the median of the repeats; peak memory is the whole
 //! process's maximum resident set (from `/usr/bin/time`). Agreement is the
 //! kept set compared point for point: mobiscan `--mode open3d` against
 //! Open3D with Open3D's defaults (k = 20, n = 2), `--mode pcl` against PCL
@@ -34,7 +34,7 @@ struct Args {
     /// Synthetic cloud sizes (points).
     #[arg(long, value_delimiter = ',', default_value = "1000000,10000000")]
     sizes: Vec<usize>,
-    /// Timed repeats per tool (best is reported).
+    /// Timed repeats per tool (the median is reported).
     #[arg(long, default_value_t = 3)]
     repeats: usize,
     /// Skip the real scans.
@@ -124,14 +124,14 @@ fn main() -> Result<()> {
             ("open3d", "open3d", 20usize, 2.0f64),
             ("pcl", "pcl", 50, 1.0),
         ] {
-            let ours = best_of(args.repeats, || {
+            let ours = median_of(args.repeats, || {
                 run_ours(&processing, path, mode, k, ratio, &cloud, &args.cache)
             })?;
             let theirs = match peer {
-                "open3d" if have_open3d => Some(best_of(args.repeats, || {
+                "open3d" if have_open3d => Some(median_of(args.repeats, || {
                     run_open3d(path, k, ratio, &cloud, &args.cache)
                 })?),
-                "pcl" if have_pcl => Some(best_of(args.repeats, || {
+                "pcl" if have_pcl => Some(median_of(args.repeats, || {
                     run_pcl(path, k, ratio, &args.cache)
                 })?),
                 _ => None,
@@ -173,23 +173,19 @@ fn human(n: usize) -> String {
     }
 }
 
-fn best_of(repeats: usize, mut run: impl FnMut() -> Result<Run>) -> Result<Run> {
-    let mut best: Option<Run> = None;
+/// Runs `run` `repeats` times and keeps the run with the median time (the
+/// machine is shared: the median resists one slow or lucky run) and the
+/// highest peak memory of all.
+fn median_of(repeats: usize, mut run: impl FnMut() -> Result<Run>) -> Result<Run> {
+    let mut runs = Vec::new();
     for _ in 0..repeats.max(1) {
-        let r = run()?;
-        best = match best {
-            Some(b) if b.seconds <= r.seconds => Some(Run {
-                peak_mb: b.peak_mb.max(r.peak_mb),
-                ..b
-            }),
-            Some(b) => Some(Run {
-                peak_mb: b.peak_mb.max(r.peak_mb),
-                ..r
-            }),
-            None => Some(r),
-        };
+        runs.push(run()?);
     }
-    best.context("no runs")
+    let peak_mb = runs.iter().map(|r| r.peak_mb).fold(0.0, f64::max);
+    runs.sort_by(|a, b| a.seconds.total_cmp(&b.seconds));
+    let middle = runs.len() / 2;
+    let median = runs.into_iter().nth(middle).context("no runs")?;
+    Ok(Run { peak_mb, ..median })
 }
 
 /// The path of another binary built beside this one.
