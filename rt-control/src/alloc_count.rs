@@ -1,6 +1,8 @@
 //! A counting global allocator: proves that the control cycle allocates
 //! nothing after start-up. Allocations are counted only on a thread while it
-//! is inside a [`CycleScope`].
+//! is inside a [`CycleScope`] (the cycle) or a [`ReceiverScope`] (the
+//! tracker and scanner receiver threads: receive, stamp, publish), each
+//! kind on its own counter.
 //!
 //! Install it in a binary or test with
 //! `#[global_allocator] static A: CountingAlloc = CountingAlloc;`.
@@ -22,9 +24,11 @@ use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 static CYCLE_ALLOCS: AtomicU64 = AtomicU64::new(0);
+static RECEIVER_ALLOCS: AtomicU64 = AtomicU64::new(0);
 
 thread_local! {
     static IN_CYCLE: Cell<bool> = const { Cell::new(false) };
+    static IN_RECEIVER: Cell<bool> = const { Cell::new(false) };
 }
 
 /// The system allocator, counting allocations made inside a cycle scope.
@@ -37,6 +41,9 @@ fn note() {
     let inside = IN_CYCLE.try_with(Cell::get).unwrap_or(false);
     if inside {
         CYCLE_ALLOCS.fetch_add(1, Ordering::Relaxed);
+    }
+    if IN_RECEIVER.try_with(Cell::get).unwrap_or(false) {
+        RECEIVER_ALLOCS.fetch_add(1, Ordering::Relaxed);
     }
 }
 
@@ -69,6 +76,44 @@ unsafe impl GlobalAlloc for CountingAlloc {
 /// Allocations counted inside cycle scopes so far (all threads).
 pub fn cycle_allocations() -> u64 {
     CYCLE_ALLOCS.load(Ordering::Relaxed)
+}
+
+/// Allocations counted inside receiver scopes so far (all threads).
+pub fn receiver_allocations() -> u64 {
+    RECEIVER_ALLOCS.load(Ordering::Relaxed)
+}
+
+/// Marks the current thread as a sensor receiver past its start-up until
+/// dropped: what it allocates from then on is counted in
+/// [`receiver_allocations`].
+///
+/// ```
+/// use mobiscan_rt_control::alloc_count::{ReceiverScope, receiver_allocations};
+/// let before = receiver_allocations();
+/// {
+///     let _scope = ReceiverScope::enter();
+///     let buf = [0u8; 64]; // on the stack: no allocation
+///     assert_eq!(buf.len(), 64);
+/// }
+/// assert_eq!(receiver_allocations(), before);
+/// ```
+#[derive(Debug)]
+pub struct ReceiverScope {
+    _private: (),
+}
+
+impl ReceiverScope {
+    /// Enters the scope.
+    pub fn enter() -> Self {
+        IN_RECEIVER.with(|c| c.set(true));
+        Self { _private: () }
+    }
+}
+
+impl Drop for ReceiverScope {
+    fn drop(&mut self) {
+        IN_RECEIVER.with(|c| c.set(false));
+    }
 }
 
 /// Marks the current thread as inside the real-time cycle until dropped.

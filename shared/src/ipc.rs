@@ -39,6 +39,10 @@ pub type Ipc = ipc::Service;
 /// The frames service.
 pub type FramesService<S = Ipc> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [ScanPoint], FrameHeader>;
+/// The event service beside a publish-subscribe service (same name,
+/// other messaging pattern): the publisher notifies after each send so a
+/// subscriber can sleep in the kernel until a sample is there.
+pub type EventService<S = Ipc> = iceoryx2::service::port_factory::event::PortFactory<S>;
 /// A small single-value service.
 pub type ValueService<T, S = Ipc> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, T, ()>;
@@ -84,8 +88,15 @@ pub fn open_node<S: Service>(name: &str) -> Result<(Node<S>, CleanupState), IpcO
         msg,
     };
     let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+    // iceoryx2's default configuration cleans dead nodes inside
+    // `NodeBuilder::create` and discards the count, so an explicit cleanup
+    // afterwards always reported 0 after a `kill -9`. Switch that off and
+    // do the cleanup here, where its result is kept.
+    let mut config = Config::global_config().clone();
+    config.global.node.cleanup_dead_nodes_on_creation = false;
     let node = NodeBuilder::new()
         .name(&node_name)
+        .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<S>()
         .map_err(|e| err(e.to_string()))?;
@@ -133,6 +144,29 @@ pub fn frames_service<S: Service>(
         .history_size(service::FRAMES_HISTORY)
         .max_subscribers(service::MAX_SUBSCRIBERS)
         .max_publishers(service::MAX_PUBLISHERS)
+        .max_nodes(service::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| IpcOpenError::Service {
+            name: name.to_string(),
+            msg: e.to_string(),
+        })
+}
+
+/// Opens or creates the event service that signals new frames on the
+/// frames service `name` (the same name; iceoryx2 keeps messaging
+/// patterns apart). rt-control's scanner thread notifies after every
+/// delivered frame; `processing serve` waits on it with a bounded timeout.
+///
+/// # Errors
+/// [`IpcOpenError::Service`].
+pub fn frames_event_service<S: Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<EventService<S>, IpcOpenError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(service::MAX_PUBLISHERS)
+        .max_listeners(service::MAX_SUBSCRIBERS)
         .max_nodes(service::MAX_NODES)
         .open_or_create()
         .map_err(|e| IpcOpenError::Service {

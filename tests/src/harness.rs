@@ -565,6 +565,35 @@ impl Rig {
         Proc::spawn_logged(name, cmd, &self.path(&format!("{name}.stderr")))
     }
 
+    /// Waits until the rig's frames service has at least `count`
+    /// subscribers (a `processing serve` or `rt-control listen` that has
+    /// subscribed), up to `limit`.
+    ///
+    /// # Errors
+    /// [`HarnessError::Timeout`]; [`HarnessError::Io`] when the service
+    /// cannot be opened.
+    pub fn wait_for_frame_subscribers(
+        &self,
+        count: usize,
+        limit: Duration,
+    ) -> Result<(), HarnessError> {
+        use iceoryx2::service::port_factory::PortFactory;
+        use mobiscan_shared::frame::service;
+        use mobiscan_shared::ipc;
+        let open_err = |e: ipc::IpcOpenError| HarnessError::Io {
+            what: "open the frames service".into(),
+            source: std::io::Error::other(e.to_string()),
+        };
+        let node = ipc::node(&format!("{}-probe", self.prefix)).map_err(open_err)?;
+        let svc = ipc::frames_service(&node, &format!("{}/{}", self.prefix, service::FRAMES))
+            .map_err(open_err)?;
+        wait_until(
+            &format!("{count} subscriber(s) on the frames service"),
+            limit,
+            || svc.dynamic_config().number_of_subscribers() >= count,
+        )
+    }
+
     /// Sends `sim ctl DIR COMMAND` (e.g. `quit`).
     ///
     /// # Errors

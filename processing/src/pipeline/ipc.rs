@@ -10,6 +10,12 @@
 //! threads; it shares the wire layout with the plain `ipc` flavour a
 //! publisher may use.
 //!
+//! Waiting: rt-control's scanner thread notifies the frames event service
+//! (same name as the frames service) after each delivered frame;
+//! [`FrameReceiver::wait_for_frames`] sleeps on it in the kernel with a
+//! bounded timeout instead of polling, so the receiver neither burns a core
+//! nor sleeps through a frame.
+//!
 //! On start the receiver removes the stale resources of dead nodes (a
 //! `processing serve` killed with `kill -9` leaves its node and
 //! subscriber registered), so a restarted serve reconnects cleanly.
@@ -17,12 +23,17 @@
 //! ```no_run
 //! use mobiscan_processing::pipeline::ipc::{FrameReceiver, ServiceNames};
 //! let rx = FrameReceiver::try_open(&ServiceNames::default()).unwrap();
-//! while let Some(frame) = rx.receive_frame().unwrap() {
-//!     println!("frame {} with {} points", frame.user_header().frame_id, frame.len());
+//! loop {
+//!     // Sleeps until rt-control signals a frame (at most 10 ms).
+//!     rx.wait_for_frames(std::time::Duration::from_millis(10)).unwrap();
+//!     while let Some(frame) = rx.receive_frame().unwrap() {
+//!         println!("frame {} with {} points", frame.user_header().frame_id, frame.len());
+//!     }
 //! }
 //! ```
 
 use iceoryx2::node::CleanupState;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
@@ -31,6 +42,7 @@ use mobiscan_shared::frame::{FrameHeader, MissionEvent, ScanPoint, service};
 use mobiscan_shared::ipc::{self as shared_ipc, IpcOpenError, scoped};
 
 use super::FrameData;
+use std::time::Duration;
 
 /// The iceoryx2 service flavour used here (samples are `Send`).
 pub type IpcService = ipc_threadsafe::Service;
@@ -138,6 +150,8 @@ pub fn open_events_service<S: Service>(
 pub struct FrameReceiver {
     names: ServiceNames,
     frames: Subscriber<IpcService, [ScanPoint], FrameHeader>,
+    /// Woken by rt-control's notifier after each delivered frame.
+    frames_listener: Listener<IpcService>,
     events: Subscriber<IpcService, MissionEvent, ()>,
     cleanup: CleanupState,
     // Last: ports must drop before their node.
@@ -157,6 +171,26 @@ impl FrameReceiver {
             "processing-serve-{}",
             std::process::id()
         ))?;
+        // Events and the wake-up listener first, the frames subscriber
+        // last: whoever sees this subscriber on the frames service (a
+        // publisher waiting for it) can rely on the rest being there.
+        let events_service = open_events_service(&node, &names.events)?;
+        let events = events_service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| IpcError::Port {
+                port: "subscriber",
+                service: names.events.clone(),
+                cause: e.to_string(),
+            })?;
+        let frames_listener = shared_ipc::frames_event_service(&node, &names.frames)?
+            .listener_builder()
+            .create()
+            .map_err(|e| IpcError::Port {
+                port: "listener",
+                service: names.frames.clone(),
+                cause: e.to_string(),
+            })?;
         let frames_service = open_frames_service(&node, &names.frames)?;
         let frames = frames_service
             .subscriber_builder()
@@ -167,18 +201,10 @@ impl FrameReceiver {
                 service: names.frames.clone(),
                 cause: e.to_string(),
             })?;
-        let events_service = open_events_service(&node, &names.events)?;
-        let events = events_service
-            .subscriber_builder()
-            .create()
-            .map_err(|e| IpcError::Port {
-                port: "subscriber",
-                service: names.events.clone(),
-                cause: e.to_string(),
-            })?;
         Ok(Self {
             names: names.clone(),
             frames,
+            frames_listener,
             events,
             cleanup,
             _node: node,
@@ -199,6 +225,40 @@ impl FrameReceiver {
             service: self.names.frames.clone(),
             cause: format!("{e:?}"),
         })
+    }
+
+    /// Sleeps in the kernel until rt-control signals a new frame or
+    /// `timeout` passes, returning at once when frames are already
+    /// waiting: `true` when there is something to receive. A bounded
+    /// timeout keeps the caller's other duties (mission events, which are
+    /// not signalled, and its stop flag) on a short leash; a signal
+    /// (SIGTERM) ends the wait early.
+    ///
+    /// No frame can be missed between the check and the wait: the
+    /// notification for a frame is sent after the frame, and stays pending
+    /// in the listener until collected.
+    ///
+    /// # Errors
+    /// [`IpcError::Receive`] when the subscriber lost its connection or
+    /// the wait itself failed.
+    pub fn wait_for_frames(&self, timeout: Duration) -> Result<bool, IpcError> {
+        let err = |cause: String| IpcError::Receive {
+            service: self.names.frames.clone(),
+            cause,
+        };
+        if self
+            .frames
+            .has_samples()
+            .map_err(|e| err(format!("{e:?}")))?
+        {
+            return Ok(true);
+        }
+        match self.frames_listener.timed_wait(|_| {}, timeout) {
+            Ok(_) => {}
+            Err(ListenerWaitError::InterruptSignal) => return Ok(false),
+            Err(e) => return Err(err(format!("{e:?}"))),
+        }
+        self.frames.has_samples().map_err(|e| err(format!("{e:?}")))
     }
 
     /// The next mission event, if one is waiting (never blocks).

@@ -315,6 +315,9 @@ impl<F: FrameData> Pipeline<F> {
                     let t = Instant::now();
                     let h = *frame.header();
                     stats.frames_in.fetch_add(1, Ordering::Relaxed);
+                    stats
+                        .points_received
+                        .fetch_add(frame.points().len() as u64, Ordering::Relaxed);
                     if h.flags & flags::SEQ_GAP != 0 {
                         stats.scanner_gaps.fetch_add(1, Ordering::Relaxed);
                     }

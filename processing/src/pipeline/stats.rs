@@ -162,6 +162,8 @@ pub struct PipelineStats {
     pub truncated: AtomicU64,
     /// Mission events seen.
     pub events: AtomicU64,
+    /// Points in every frame received (valid or not): the throughput.
+    pub points_received: AtomicU64,
     /// Points in valid frames.
     pub points_in: AtomicU64,
     /// Points dropped: no return / non-finite.
@@ -226,6 +228,7 @@ impl PipelineStats {
             },
             "events": ld(&self.events),
             "points": {
+                "received": ld(&self.points_received),
                 "in_valid_frames": ld(&self.points_in),
                 "dropped_invalid": ld(&self.points_invalid),
                 "dropped_range": ld(&self.points_range),

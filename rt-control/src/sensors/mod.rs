@@ -103,6 +103,12 @@ macro_rules! counters {
             pub fn to_json(&self) -> serde_json::Value {
                 let mut m = serde_json::Map::new();
                 $(m.insert(stringify!($name).into(), self.$name.load(Ordering::Relaxed).into());)*
+                // The receiver threads' allocations after start-up (zero
+                // when the counting allocator is installed and all is well).
+                m.insert(
+                    "receiver_allocations".into(),
+                    crate::alloc_count::receiver_allocations().into(),
+                );
                 serde_json::Value::Object(m)
             }
         }
@@ -144,6 +150,10 @@ counters! {
     frames_loan_failed,
     /// Frames sent while no subscriber was connected.
     frames_without_subscriber,
+    /// Wake-ups of waiting subscribers that could not be sent (the frame
+    /// itself was delivered; a subscriber then finds it at its next
+    /// bounded wait).
+    frames_notify_failed,
     /// Frames not fusable (flags).
     frames_unfusable,
     /// Frames flagged INTERPOLATED.
@@ -168,6 +178,9 @@ counters! {
     record_dropped,
     /// Profiles received while a plan had the scanner off (not published).
     frames_scanner_off,
+    /// Dead iceoryx2 nodes (e.g. a `kill -9`ed subscriber) whose stale
+    /// resources the scanner thread removed.
+    stale_nodes_cleaned,
 }
 
 impl SensorCounters {
@@ -181,5 +194,10 @@ impl SensorCounters {
     /// Adds one to a counter.
     pub fn inc(c: &AtomicU64) {
         c.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// A counter's value.
+    pub fn get(c: &AtomicU64) -> u64 {
+        c.load(Ordering::Relaxed)
     }
 }

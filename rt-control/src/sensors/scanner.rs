@@ -44,8 +44,10 @@
 use super::history::PoseHistory;
 use super::stamp::{Stamp, stamp};
 use super::{SensorCounters, SensorSetup};
+use crate::alloc_count::ReceiverScope;
 use crate::recorder::{FrameBuf, RecMsg, RecorderTx};
 use iceoryx2::port::BackpressureAction;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::BackpressureStrategy;
 use iceoryx2::sample_mut::SampleMut;
@@ -93,7 +95,17 @@ pub fn scan_point(p: ProfilePoint) -> ScanPoint {
 
 type FrameSample = SampleMut<Ipc, [ScanPoint], FrameHeader>;
 type FramePublisher = Publisher<Ipc, [ScanPoint], FrameHeader>;
-type Publishing<'a> = Option<(&'a iceoryx2::node::Node<Ipc>, &'a FramePublisher)>;
+type Publishing<'a> = Option<&'a FramesOut>;
+
+/// The shared-memory side of the scanner thread: the frames publisher and
+/// the notifier that wakes subscribers waiting on the frames event
+/// service (a subscriber then sleeps in the kernel instead of polling).
+struct FramesOut {
+    publisher: FramePublisher,
+    notifier: Notifier<Ipc>,
+    // Last: ports must drop before their node.
+    node: iceoryx2::node::Node<Ipc>,
+}
 
 struct Held {
     header: FrameHeader,
@@ -264,7 +276,7 @@ impl ScannerReceiver {
                         return;
                     }
                 };
-                me.run(&sock, &stop, now, publishing.as_ref().map(|(n, p)| (n, p)));
+                me.run(&sock, &stop, now, publishing.as_ref());
             })?;
         match ready_rx.recv_timeout(Duration::from_secs(30)) {
             Ok(Ok(())) => Ok(h),
@@ -273,20 +285,17 @@ impl ScannerReceiver {
         }
     }
 
-    #[allow(clippy::type_complexity)]
-    fn publisher_parts(
-        &self,
-    ) -> anyhow::Result<
-        Option<(
-            iceoryx2::node::Node<Ipc>,
-            Publisher<Ipc, [ScanPoint], FrameHeader>,
-        )>,
-    > {
+    fn publisher_parts(&self) -> anyhow::Result<Option<FramesOut>> {
         if !self.setup.publish {
             return Ok(None);
         }
         let node = ipc::node("rt-control-scanner")?;
-        let svc = ipc::frames_service(&node, &ipc::scoped(service::FRAMES))?;
+        let name = ipc::scoped(service::FRAMES);
+        let svc = ipc::frames_service(&node, &name)?;
+        let notifier = ipc::frames_event_service(&node, &name)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("frames notifier: {e}"))?;
         let counters = self.counters.clone();
         let publisher = svc
             .publisher_builder()
@@ -299,7 +308,11 @@ impl ScannerReceiver {
             })
             .create()
             .map_err(|e| anyhow::anyhow!("frames publisher: {e}"))?;
-        Ok(Some((node, publisher)))
+        Ok(Some(FramesOut {
+            publisher,
+            notifier,
+            node,
+        }))
     }
 
     fn run(
@@ -315,7 +328,13 @@ impl ScannerReceiver {
         let mut timeout_short = false;
         let _ = sock.set_read_timeout(Some(Duration::from_millis(50)));
         let mut last_cleanup = now();
+        // Allocations are counted once the first frame is out: the first
+        // loan and send connect the publisher to its subscribers.
+        let mut scope = None;
         while !stop.load(Ordering::Relaxed) {
+            if scope.is_none() && SensorCounters::get(&self.counters.frames) > 0 {
+                scope = Some(ReceiverScope::enter());
+            }
             let want_short = !held.is_empty();
             if want_short != timeout_short {
                 let t = if want_short { 1 } else { 50 };
@@ -328,10 +347,10 @@ impl ScannerReceiver {
                     // Never block and never grow: decide the oldest now.
                     if let Some(h) = held.pop_front() {
                         SensorCounters::inc(&self.counters.frames_forced);
-                        self.force(h, now);
+                        self.force(h, now, publishing);
                     }
                 }
-                if let Some(h) = self.take(&buf[..n], t, publishing.map(|p| p.1)) {
+                if let Some(h) = self.take(&buf[..n], t, publishing.map(|p| &p.publisher)) {
                     let _ = held.push_back(h);
                 }
             }
@@ -345,20 +364,24 @@ impl ScannerReceiver {
                     if h.waited {
                         SensorCounters::inc(&self.counters.frames_waited);
                     }
-                    self.send(h, now);
+                    self.send(h, now, publishing);
                 }
             }
             // A peer killed with -9 keeps its queue in the service until
             // someone removes it; do it here (off the cycle thread).
-            if let Some((node, _)) = publishing
+            if let Some(out) = publishing
                 && t.saturating_sub(last_cleanup) > 1_000_000_000
             {
                 last_cleanup = t;
-                let _ = node.try_cleanup_dead_nodes();
+                let cleaned = out.node.try_cleanup_dead_nodes().cleanups;
+                self.counters
+                    .stale_nodes_cleaned
+                    .fetch_add(cleaned, Ordering::Relaxed);
             }
         }
+        drop(scope);
         while let Some(h) = held.pop_front() {
-            self.force(h, now);
+            self.force(h, now, publishing);
         }
     }
 
@@ -398,12 +421,12 @@ impl ScannerReceiver {
 
     /// Decides a held frame without waiting any longer (deciding "at the
     /// end of time" yields extrapolated or lost) and sends it.
-    fn force(&mut self, mut h: Held, now: fn() -> u64) {
+    fn force(&mut self, mut h: Held, now: fn() -> u64, publishing: Publishing<'_>) {
         let _ = self.decide(&mut h.header, u64::MAX);
-        self.send(h, now);
+        self.send(h, now, publishing);
     }
 
-    fn send(&mut self, mut h: Held, now: fn() -> u64) {
+    fn send(&mut self, mut h: Held, now: fn() -> u64, publishing: Publishing<'_>) {
         h.header.published_ns = now();
         if let Some(mut s) = h.sample.take() {
             *s.user_header_mut() = h.header;
@@ -412,7 +435,17 @@ impl ScannerReceiver {
                     SensorCounters::inc(&self.counters.frames_published);
                     SensorCounters::inc(&self.counters.frames_without_subscriber);
                 }
-                Ok(_) => SensorCounters::inc(&self.counters.frames_published),
+                Ok(_) => {
+                    SensorCounters::inc(&self.counters.frames_published);
+                    // Wake waiting subscribers. Non-blocking (a datagram
+                    // per listener, `try_send`): a listener whose socket
+                    // is full already has a wake-up pending.
+                    if let Some(out) = publishing
+                        && out.notifier.notify().is_err()
+                    {
+                        SensorCounters::inc(&self.counters.frames_notify_failed);
+                    }
+                }
                 Err(_) => SensorCounters::inc(&self.counters.frames_loan_failed),
             }
         }

@@ -26,6 +26,7 @@
 
 use super::SensorCounters;
 use super::history::{PoseHistory, TrackerSample};
+use crate::alloc_count::ReceiverScope;
 use crate::recorder::{RecMsg, RecorderTx};
 use mobiscan_shared::sensors::{TRACKER_LEN, TrackerPacket};
 use mobiscan_shared::timesync::{ClockMap, ClockMapConfig, Observation};
@@ -134,11 +135,18 @@ impl TrackerReceiver {
                 // One byte more than a valid datagram, so an oversized one
                 // is seen as such rather than cut to a valid length.
                 let mut buf = [0u8; TRACKER_LEN + 1];
+                // Counted from the first datagram on (start-up: the first
+                // one initialises lazily what the later ones reuse).
+                let mut scope = None;
                 while !stop.load(Ordering::Relaxed) {
                     if let Ok(n) = sock.recv(&mut buf) {
                         self.handle(&buf[..n], now());
+                        if scope.is_none() {
+                            scope = Some(ReceiverScope::enter());
+                        }
                     }
                 }
+                drop(scope);
             })
     }
 }

@@ -9,14 +9,17 @@
 //!                [--no-rt] [--no-control] [--compare-frames 2000] [--json]
 //! ```
 //!
-//! The stream: a publisher in this process plays rt-control's scanner
-//! thread (loans a slice from shared memory, fills the profile in place,
-//! writes the header, sends; never blocks: a full subscriber queue is a
-//! counted drop) at absolute deadlines `--hz` per second, each frame's
-//! exposure midpoint being its deadline. `processing serve` runs as its own
-//! process and reports what it received and fused, and the latency from
-//! exposure to accumulated. Meanwhile `sim` + `rt-control` run their 500 Hz
-//! cycle (as in `bench-control`), once during the stream and once without.
+//! The stream is the real chain, as processes: `sim run --sensors` (the
+//! tracker at ~1 kHz and the line scanner at `--hz` × `--points`, every
+//! profile ray-cast against the part) → `rt-control run --sensors` (clock
+//! maps, pose interpolation, `world_from_scanner`, points written straight
+//! into a loaned iceoryx2 slice, sent and signalled without ever blocking;
+//! refusals counted at the source) → `processing serve` (waits on the
+//! frames event, reads in place, fuses). rt-control's own 500 Hz cycle is
+//! measured in the same run, and again in a run of the same mission with
+//! the sensors off (the jitter without the stream). Sent, dropped and
+//! received are the processes' own counters; latency is serve's, exposure
+//! midpoint → accumulated.
 //!
 //! The comparison: the same frames (header + 4000 points, 64 184 bytes)
 //! from this process to a receiver process of this binary, over iceoryx2
@@ -33,14 +36,12 @@ use mobiscan_processing::pipeline::stats::LatencyHistogram;
 use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, ScanPoint, flags, service};
 use mobiscan_shared::ipc;
 use mobiscan_shared::pose::Pose3;
-use mobiscan_tools::launch::{Running, SimLaunch, SimRig, sibling};
+use mobiscan_tools::launch::{Running, SimLaunch, SimRig};
 use serde_json::{Value, json};
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 #[derive(Parser, Debug, Clone)]
@@ -140,122 +141,129 @@ fn sleep_until(deadline: Instant) {
     }
 }
 
-// ------------------------------------------------------------------ control
+// -------------------------------------------------------------------- chain
 
-/// sim + rt-control for `seconds`: the cycle's wake-up latency figures.
-fn control_run(cli: &Cli, tag: &str) -> Result<Value> {
+/// What one run of the chain reported.
+struct ChainRun {
+    /// rt-control's JSON summary.
+    rt: Value,
+    /// processing serve's JSON summary (with the stream).
+    serve: Option<Value>,
+    /// The simulator's JSON summary.
+    sim: Value,
+    /// Wall seconds of the rt-control run.
+    seconds: f64,
+}
+
+/// `sim` (+ `--sensors`: the tracker and the line scanner, ray-cast against
+/// the part, at `--hz` × `--points`) → `rt-control run` (`--sensors`:
+/// stamps and publishes every profile zero-copy) → `processing serve`, all
+/// as processes, for `--seconds` of mission; without `stream` the same
+/// simulator and rt-control with the sensors off (the control cycle's
+/// jitter without the stream).
+fn chain_run(cli: &Cli, stream: bool) -> Result<ChainRun> {
+    let n = cli.points.clamp(1, MAX_POINTS);
     let mut rig = SimRig::start(
-        &format!("bench-pipeline-{tag}"),
+        if stream {
+            "bench-pipeline-stream"
+        } else {
+            "bench-pipeline-idle"
+        },
         &SimLaunch {
             config: cli.config.clone(),
-            sensors: false,
-            args: Vec::new(),
+            sensors: stream,
+            args: [
+                "--points".to_string(),
+                n.to_string(),
+                "--scanner-hz".to_string(),
+                cli.hz.to_string(),
+            ]
+            .into_iter()
+            .filter(|_| stream)
+            .collect(),
             // The simulator stands in for hardware with its own CPUs (as in bench-control).
             fifo_priority: (!cli.no_rt).then_some(70),
         },
     )?;
+    if let Some(w) = &rig.priority_warning {
+        eprintln!("bench-pipeline: {w}");
+    }
+    let serve = if stream {
+        let mut cmd = rig.command("processing")?;
+        cmd.args(["serve", "--config"])
+            .arg(&cli.config)
+            .arg("--out")
+            .arg(rig.dir().join("fused"))
+            .args(["--no-sor", "--json"]);
+        let serve = Running::spawn("serve", &mut cmd, rig.dir())?;
+        // rt-control publishes from its first profile: have serve
+        // subscribed first, or those frames go to nobody.
+        let probe = ipc::node(&format!("bench-pipeline-probe-{}", std::process::id()))?;
+        let svc = ipc::frames_service(&probe, &format!("{}/{}", rig.prefix(), service::FRAMES))?;
+        let t0 = Instant::now();
+        while svc.dynamic_config().number_of_subscribers() == 0 {
+            if t0.elapsed() > Duration::from_secs(60) {
+                bail!(
+                    "processing serve never subscribed: {}",
+                    serve.last_log_line()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Some(serve)
+    } else {
+        None
+    };
     let mut rt = rig.rt_command()?;
     rt.args([
         "--json",
-        "--max-seconds",
-        &cli.seconds.to_string(),
+        "--exit-when-done",
         "--step",
-        "base:1.0,0,0",
-        "--step",
-        "arm-line:0.5,0.1,0.6",
-        "--step",
-        "base:0,0,0",
-        "--step",
-        "wait:1000",
+        &format!("wait:{}", cli.seconds),
     ]);
     if cli.no_rt {
         rt.arg("--no-rt");
     }
-    let out = Running::spawn("rt-control", &mut rt, rig.dir())?
+    let t0 = Instant::now();
+    let rt = Running::spawn("rt-control", &mut rt, rig.dir())?
         .wait_json(Duration::from_secs_f64(cli.seconds + 120.0));
-    let _ = rig.quit();
-    let v = out?;
-    Ok(json!({
+    let seconds = t0.elapsed().as_secs_f64();
+    let serve = match serve {
+        Some(mut serve) => {
+            // rt-control has exited: every frame it sent is in serve's
+            // queue. Stop serve as an operator would; it drains the queue
+            // before it stops, so sent − dropped = received exactly.
+            std::thread::sleep(Duration::from_millis(500));
+            if serve.try_wait()?.is_none() {
+                serve.signal(libc::SIGTERM);
+            }
+            Some(serve.wait_json(Duration::from_secs(300))?)
+        }
+        None => None,
+    };
+    let sim = rig.quit().unwrap_or(Value::Null);
+    Ok(ChainRun {
+        rt: rt?,
+        serve,
+        sim,
+        seconds,
+    })
+}
+
+fn control_figures(v: &Value) -> Value {
+    json!({
         "cycles": v["timing"]["cycles"],
         "wake_latency": v["timing"]["wake_latency"],
         "overruns": v["timing"]["overruns"],
         "late_cycles": v["metrics"]["late_cycles"],
         "sched_fifo": v["rt"]["sched_fifo"],
-    }))
+        "phase": v["phase"],
+        "faults": v["fault_history"],
+    })
 }
 
 fn p99_us(run: &Value) -> Option<f64> {
     run["wake_latency"]["p99_ns"].as_f64().map(|ns| ns / 1e3)
-}
-
-// ------------------------------------------------------------------- stream
-
-struct StreamResult {
-    sent: u64,
-    dropped: u64,
-    loan_failures: u64,
-    seconds: f64,
-    late_max_us: f64,
-}
-
-/// Publishes frames at `hz` for `seconds` on `frames_name`; never blocks
-/// on the subscriber.
-fn stream(cli: &Cli, frames_name: &str) -> Result<StreamResult> {
-    let node = ipc::node(&format!("bench-pipeline-{}", std::process::id()))?;
-    let svc = ipc::frames_service(&node, frames_name)?;
-    let dropped = Arc::new(AtomicU64::new(0));
-    let counter = Arc::clone(&dropped);
-    let publisher = svc
-        .publisher_builder()
-        .initial_max_slice_len(MAX_POINTS)
-        .max_loaned_samples(service::FRAMES_MAX_LOANED)
-        .backpressure_strategy(BackpressureStrategy::DiscardData)
-        .set_backpressure_handler(move |_info: &iceoryx2::port::BackpressureInfo| {
-            counter.fetch_add(1, Ordering::Relaxed);
-            iceoryx2::port::BackpressureAction::DiscardData
-        })
-        .create()
-        .map_err(|e| anyhow::anyhow!("frames publisher: {e}"))?;
-    let t0 = Instant::now();
-    while svc.dynamic_config().number_of_subscribers() == 0 {
-        if t0.elapsed() > Duration::from_secs(60) {
-            bail!("processing serve never subscribed to {frames_name}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let n = cli.points.clamp(1, MAX_POINTS);
-    let period = Duration::from_secs_f64(1.0 / cli.hz);
-    let frames = (cli.seconds * cli.hz).round() as u64;
-    let start = Instant::now() + Duration::from_millis(50);
-    let start_mono = mono_ns() + 50_000_000;
-    let (mut sent, mut loan_failures) = (0u64, 0u64);
-    let mut late_max = Duration::ZERO;
-    for k in 0..frames {
-        let deadline = start + period * k as u32;
-        sleep_until(deadline);
-        late_max = late_max.max(Instant::now().saturating_duration_since(deadline));
-        let exposure = start_mono + (period.as_nanos() as u64) * k;
-        let Ok(mut sample) = publisher.loan_slice_uninit(n) else {
-            // Every sample still held by the subscriber: a drop at the source.
-            loan_failures += 1;
-            continue;
-        };
-        *sample.user_header_mut() = header(k, n, exposure, cli.hz);
-        let mut sample = sample.write_from_fn(|i| profile_point(k, i, n));
-        sample.user_header_mut().published_ns = mono_ns();
-        if sample.send().is_ok() {
-            sent += 1;
-        } else {
-            loan_failures += 1;
-        }
-    }
-    Ok(StreamResult {
-        sent,
-        dropped: dropped.load(Ordering::Relaxed) + loan_failures,
-        loan_failures,
-        seconds: start.elapsed().as_secs_f64(),
-        late_max_us: late_max.as_secs_f64() * 1e6,
-    })
 }
 
 fn wait_child(child: &mut Child, limit: Duration) -> Result<()> {
@@ -268,36 +276,6 @@ fn wait_child(child: &mut Child, limit: Duration) -> Result<()> {
         std::thread::sleep(Duration::from_millis(20));
     }
     Ok(())
-}
-
-fn pipeline_run(cli: &Cli, prefix: &str, out_dir: &Path) -> Result<(StreamResult, Value)> {
-    let mut serve = Command::new(sibling("processing")?)
-        .args(["serve", "--config"])
-        .arg(&cli.config)
-        .arg("--out")
-        .arg(out_dir)
-        .args(["--no-sor", "--json", "--service-prefix", prefix])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .context("cannot start processing serve")?;
-    let frames_name = format!("{prefix}/{}", service::FRAMES);
-    let result = stream(cli, &frames_name);
-    // Let serve drain its queues, then stop it as an operator would.
-    std::thread::sleep(Duration::from_millis(500));
-    // SAFETY: plain syscall on our child's pid.
-    unsafe { libc::kill(serve.id() as libc::pid_t, libc::SIGTERM) };
-    wait_child(&mut serve, Duration::from_secs(300))?;
-    let out = serve.wait_with_output()?;
-    let result = result?;
-    if !out.status.success() {
-        bail!(
-            "processing serve failed: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
-    }
-    let summary: Value = serde_json::from_slice(&out.stdout).context("processing serve JSON")?;
-    Ok((result, summary))
 }
 
 // --------------------------------------------------------------- comparison
@@ -340,6 +318,10 @@ fn receiver(kind: &str, endpoint: &str, frames: usize) -> Result<()> {
                 .buffer_size(service::FRAMES_SUBSCRIBER_BUFFER)
                 .create()
                 .map_err(|e| anyhow::anyhow!("subscriber: {e}"))?;
+            let listener = ipc::frames_event_service(&node, endpoint)?
+                .listener_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("listener: {e}"))?;
             println!("ready");
             std::io::stdout().flush()?;
             let t0 = Instant::now();
@@ -359,7 +341,9 @@ fn receiver(kind: &str, endpoint: &str, frames: usize) -> Result<()> {
                         if t0.elapsed() > Duration::from_secs(120) {
                             break;
                         }
-                        std::hint::spin_loop();
+                        // Sleep in the kernel until the sender signals
+                        // (as processing serve does), bounded.
+                        let _ = listener.timed_wait(|_| {}, Duration::from_millis(10));
                     }
                 }
             }
@@ -456,6 +440,10 @@ fn compare_one(cli: &Cli, kind: &str, paced: bool, frames: usize) -> Result<Valu
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
                 .create()
                 .map_err(|e| anyhow::anyhow!("publisher: {e}"))?;
+            let notifier = ipc::frames_event_service(&node, &name)?
+                .notifier_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("notifier: {e}"))?;
             let (child, reader) = spawn_receiver("ipc", &name, frames)?;
             while svc.dynamic_config().number_of_subscribers() == 0 {
                 std::thread::sleep(Duration::from_millis(5));
@@ -478,6 +466,7 @@ fn compare_one(cli: &Cli, kind: &str, paced: bool, frames: usize) -> Result<Valu
                 let mut sample = sample.write_from_slice(&source);
                 sample.user_header_mut().published_ns = mono_ns();
                 sample.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+                let _ = notifier.notify();
             }
             let elapsed = started.elapsed().as_secs_f64();
             let mut r = finish_receiver(child, reader)?;
@@ -570,56 +559,51 @@ fn real_main() -> Result<()> {
         cli.points,
         cli.hz * cli.points as f64 / 1e6
     );
-    let prefix = format!("bench-pipeline-{}", std::process::id());
-    let out_dir = std::env::temp_dir().join(format!("{prefix}-fused"));
-    // Control runs beside the stream on their own thread.
-    let control = if cli.no_control {
-        None
-    } else {
-        let cli_for_control = cli.clone();
-        Some(std::thread::spawn(move || {
-            control_run(&cli_for_control, "stream")
-        }))
-    };
-    let (stream, serve) = pipeline_run(&cli, &prefix, &out_dir)?;
-    let with_stream = match control {
-        Some(h) => Some(
-            h.join()
-                .map_err(|_| anyhow::anyhow!("control thread failed"))??,
-        ),
-        None => None,
-    };
+    let chain = chain_run(&cli, true)?;
     let idle = if cli.no_control {
         None
     } else {
-        Some(control_run(&cli, "idle")?)
+        Some(chain_run(&cli, false)?)
     };
-    let _ = std::fs::remove_dir_all(&out_dir);
     let compare = if cli.compare_frames > 0 {
         Some(comparison(&cli)?)
     } else {
         None
     };
-    let received = serve["frames"]["received"].as_u64().unwrap_or(0);
-    let fused_points = serve["points"]["fused"].as_u64().unwrap_or(0);
-    let points_in = serve["points"]["in_valid_frames"].as_u64().unwrap_or(0);
-    let seconds = stream.seconds.max(1e-9);
-    let jitter_stream = with_stream.as_ref().and_then(p99_us);
-    let jitter_idle = idle.as_ref().and_then(p99_us);
+    let serve = chain.serve.clone().unwrap_or(Value::Null);
+    let s = &chain.rt["sensors"];
+    let count = |v: &Value| v.as_u64().unwrap_or(0);
+    let sent = count(&s["frames_published"]);
+    // Counted at the source: refused by a full subscriber queue, or not
+    // loaned at all (every sample still held by processing).
+    let dropped = count(&s["frames_dropped_at_source"]) + count(&s["frames_loan_failed"]);
+    let received = count(&serve["frames"]["received"]);
+    let seconds = chain.seconds.max(1e-9);
+    let with_stream = control_figures(&chain.rt);
+    let without = idle.as_ref().map(|r| control_figures(&r.rt));
+    let jitter_stream = p99_us(&with_stream);
+    let jitter_idle = without.as_ref().and_then(p99_us);
     let result = json!({
         "seconds": cli.seconds,
+        "run_seconds": chain.seconds,
         "hz": cli.hz,
         "points_per_frame": cli.points,
         "cores": cores,
-        "source": "bench publisher (rt-control's scanner thread role) -> iceoryx2 -> processing serve",
-        "frames_sent": stream.sent,
+        "source": "sim --sensors (ray-cast profiles) -> rt-control run --sensors (stamp, zero-copy publish) -> iceoryx2 -> processing serve",
+        "frames_sent": sent,
         "frames_received": received,
-        "frames_dropped": stream.dropped,
-        "frames_lost_in_between": stream.sent.saturating_sub(received),
-        "loan_failures": stream.loan_failures,
-        "publisher_late_max_us": stream.late_max_us,
-        "points_per_second": points_in as f64 / seconds,
-        "fused_points_per_second": fused_points as f64 / seconds,
+        "frames_dropped": dropped,
+        "frames_lost_in_between": sent.saturating_sub(dropped).saturating_sub(received),
+        "frames_without_subscriber": s["frames_without_subscriber"],
+        "frames_unfusable": s["frames_unfusable"],
+        "scanner_packets": s["scanner_packets"],
+        "sim_profiles_sent": chain.sim["sensors"]["profiles_sent"],
+        "sim_points_per_second": count(&chain.sim["sensors"]["points_sent"]) as f64 / seconds,
+        "sim_cast_us_max": chain.sim["sensors"]["max_cast_us"],
+        "sim_cast_seconds_total": count(&chain.sim["sensors"]["cast_us_total"]) as f64 / 1e6,
+        "points_per_second": count(&serve["points"]["received"]) as f64 / seconds,
+        "points_published_per_second": count(&s["points"]) as f64 / seconds,
+        "fused_points_per_second": count(&serve["points"]["fused"]) as f64 / seconds,
         "latency_ms_p50": serve["latency_ms"]["p50"],
         "latency_ms_p99": serve["latency_ms"]["p99"],
         "latency_ms_max": serve["latency_ms"]["max"],
@@ -630,7 +614,9 @@ fn real_main() -> Result<()> {
             _ => Value::Null,
         },
         "control_with_stream": with_stream,
-        "control_without_stream": idle,
+        "control_without_stream": without,
+        "rt_sensors": s,
+        "sim": chain.sim,
         "serve": serve,
         "handoff_comparison": compare,
     });

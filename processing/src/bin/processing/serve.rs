@@ -237,8 +237,9 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
             let _ = notifier.status(&status_line(&pipeline, missions, live.feed().skipped()));
         }
         if !busy {
-            // Nothing waiting: poll again shortly (a frame every ~3.3 ms at 300 Hz).
-            std::thread::sleep(Duration::from_micros(200));
+            // Nothing waiting: sleep until rt-control signals a frame; the
+            // bound keeps events and the stop flag checked every 10 ms.
+            receiver.wait_for_frames(Duration::from_millis(10))?;
         }
     }
 }
