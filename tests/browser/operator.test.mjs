@@ -1,8 +1,9 @@
 // The operator page against a running simulated mission (sim + rt-control
-// --operator + processing operator --commands, started by run.sh): progress
-// advances, Pause stops the robot (rt-control reports held), Resume finishes
-// the mission, the inspection report shows with its histogram, region table
-// and a clickable colour map, and a screenshot is kept.
+// --operator --sensors + processing serve --operator, started by run.sh):
+// progress advances, the pipeline's counters and cloud arrive live, Pause
+// stops the robot (rt-control reports held), Resume finishes the mission,
+// the inspection report shows with its histogram, region table and a
+// clickable colour map, and a screenshot is kept.
 import { launch, check, summary, assert } from './browser.mjs';
 import { writeFileSync, statSync } from 'node:fs';
 
@@ -32,6 +33,16 @@ await check('progress advances', async () => {
   await page.waitForFunction((f) => Number(document.querySelector('#steps').dataset.done) > f, first, { timeout: 120000 });
   // Wait until the base drives to the second goal (step 3 of 5).
   await page.waitForFunction(() => Number(document.querySelector('#steps').dataset.done) >= 2, null, { timeout: 120000 });
+});
+
+await check('the live pipeline feeds the page: frames counted, the cloud grows', async () => {
+  // processing serve publishes its counters and the decimated cloud as
+  // the frames arrive (not a finished report).
+  await page.waitForFunction(() => Number(document.querySelector('#frames').textContent) > 0, null, { timeout: 60000 });
+  const first = Number(await text('#frames'));
+  await page.waitForFunction((f) => Number(document.querySelector('#frames').textContent) > f, first, { timeout: 60000 });
+  await page.waitForFunction(() => Number(document.body.dataset.cloudPoints) > 0, null, { timeout: 60000 });
+  assert(Number(await text('#frames')) > first, 'frames did not advance');
 });
 
 await check('pause stops the robot and rt-control reports it held', async () => {

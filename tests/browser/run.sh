@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Browser tests of the operator page (issue 9): headless Chromium (Debian's
 # /usr/bin/chromium) driven by playwright-core against a running simulated
-# mission (sim + rt-control --operator + processing operator --commands),
+# mission (sim + rt-control --operator + processing serve --operator, the
+# page fed live by the pipeline),
 # then the token check on a non-loopback bind. Needs the release binaries
 # (cargo build --release --workspace --bins) and the test data (a CAD model
 # for the finished inspection report). Artifacts (screenshot, logs):
@@ -52,7 +53,7 @@ echo "== a finished inspection report to show"
 "$bin/make-scan" --part "$part" --points 150000 --isolated-rate 0 --dust-rate 0 --out "$work/scan.ply"
 "$bin/processing" inspect "$work/scan.ply" "$part" --tolerance 12 --units m --report "$work/report" >/dev/null
 
-echo "== simulated mission: sim, rt-control --operator, processing operator --commands"
+echo "== simulated mission: sim --sensors, rt-control --operator --sensors, processing serve --operator"
 # One attempt: the page against a fresh mission. Returns 0 when every check
 # passed, 2 when the simulated mission itself latched a fault (this shared
 # 2-core machine starves the free-running simulator now and then: the arm
@@ -61,12 +62,20 @@ attempt() {
   local n="$1" dir="$work/attempt-$1"
   mkdir -p "$dir/sim"
   export MOBISCAN_IPC_PREFIX="browser-$$-$n"
-  local lidar http rt result=0
+  local lidar tracker scanner http rt result=0
   lidar="$(free_port)"
+  tracker="$(free_port)"
+  scanner="$(free_port)"
   http="$(free_port)"
-  "$bin/processing" operator --commands --report "$work/report" --part "$part" --cloud "$work/scan.ply" \
-    --bind "127.0.0.1:$http" --mission "browser test" \
-    --station "first goal:2" --station "second goal:2" --station "return:1" >"$art/operator.log" 2>&1 &
+  # The page is served by the live pipeline (processing serve --operator):
+  # counters, cloud and pose come from the running mission. The scanner
+  # runs at a sixth of its rate (50 Hz x 1000 points): the page needs frames
+  # flowing, and the full stream on top of Chromium starves the simulated
+  # mission on this 2-core machine (arm link and drive timeouts).
+  "$bin/processing" serve --config "$root/config/robot.yaml" --out "$dir/out" --report "$work/report" \
+    --operator "127.0.0.1:$http" --part "$part" --mission-name "browser test" \
+    --station "first goal:2" --station "second goal:2" --station "return:1" --max-seconds 900 \
+    >"$art/serve.json" 2>"$art/serve.log" &
   local op=$!
   pids+=($op)
   wait_for "the operator page" 60 port_open "$http" || return 1
@@ -77,11 +86,14 @@ attempt() {
   (
     wait_for "the browser" 300 test -e "$dir/browser-ready"
     "$bin/sim" run --config "$root/config/robot.yaml" --dir "$dir/sim" --lidar-port "$lidar" \
+      --sensors --tracker-addr "127.0.0.1:$tracker" --scanner-addr "127.0.0.1:$scanner" \
+      --scanner-hz 50 --points 1000 \
       >"$art/sim.json" 2>"$art/sim.log" &
     echo $! >"$dir/sim.pid"
     wait_for "the simulator" 60 test -e "$dir/sim/sim-ready"
     exec "$bin/rt-control" run --config "$root/config/robot.yaml" --sim-dir "$dir/sim" --lidar-bind "127.0.0.1:$lidar" \
       --no-rt --operator --json --max-seconds 600 \
+      --sensors --tracker-bind "127.0.0.1:$tracker" --scanner-bind "127.0.0.1:$scanner" \
       --goal 1.0,0,0 --step wait:1 --goal 2.0,0.5,0.5 --step wait:1 --goal 0.5,0,0 \
       >"$art/rt-control.json" 2>"$art/rt-control.log"
   ) &
@@ -117,7 +129,8 @@ echo "== bound to 0.0.0.0 (reached over loopback): the token is required"
 token="browser-$RANDOM$RANDOM-0123456789abcdef"
 printf '%s\n' "$token" >"$work/token"
 port="$(free_port)"
-"$bin/processing" operator --report "$work/report" --bind "0.0.0.0:$port" --token-file "$work/token" \
+MOBISCAN_IPC_PREFIX="browser-$$-token" "$bin/processing" serve --config "$root/config/robot.yaml" --out "$work/out-token" \
+  --report "$work/report" --operator "0.0.0.0:$port" --operator-token-file "$work/token" --max-seconds 600 \
   >"$art/operator-token.log" 2>&1 &
 pids+=($!)
 wait_for "the operator page (token)" 60 port_open "$port"
