@@ -1239,9 +1239,12 @@ impl Controller {
         }
         tx.clear();
         let _ = out.can.push(sync());
-        // Arm.
+        // Arm. Once enabled it gets a setpoint every cycle, holding still
+        // while the drives are still enabling: an arm controller disables
+        // itself when its setpoints stop (the simulator's after 60 ms), and
+        // bringing up four drives can take longer than that.
         let stream = self.arm_enabled
-            && matches!(self.phase, Phase::Running | Phase::Done)
+            && matches!(self.phase, Phase::Enabling | Phase::Running | Phase::Done)
             && !self.report.any_fault();
         let target = if stream {
             self.arm_setpoint(cycle);
