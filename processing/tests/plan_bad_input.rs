@@ -81,7 +81,7 @@ fn unknown_and_bad_keys_are_refused_naming_the_key() {
     let cases = [
         ("standoff: 0.30", "stand_off: 0.30", "scanner"),
         (
-            "max_incidence_deg: 65",
+            "max_incidence_deg: 60",
             "max_incidence_deg: 95",
             "scanner.max_incidence_deg",
         ),
@@ -181,8 +181,8 @@ fn cli_refuses_with_one_line_and_writes_nothing() {
     let text = default_text()
         .replacen("standoff: 0.30", "standoff: 0.30\n  colour: red", 1)
         .replacen(
-            "../robot.yaml",
-            &missions_dir().join("../robot.yaml").display().to_string(),
+            "../robot-omni.yaml",
+            &missions_dir().join("../robot-omni.yaml").display().to_string(),
             1,
         );
     std::fs::write(&bad, text).unwrap();
