@@ -182,7 +182,10 @@ fn cli_refuses_with_one_line_and_writes_nothing() {
         .replacen("standoff: 0.30", "standoff: 0.30\n  colour: red", 1)
         .replacen(
             "../robot-omni.yaml",
-            &missions_dir().join("../robot-omni.yaml").display().to_string(),
+            &missions_dir()
+                .join("../robot-omni.yaml")
+                .display()
+                .to_string(),
             1,
         );
     std::fs::write(&bad, text).unwrap();
