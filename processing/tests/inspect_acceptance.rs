@@ -277,11 +277,15 @@ fn check_readings(
         m.visible_share
     );
     eprintln!(
-        "{file}: rotation error {:.1e} rad, translation {:.1e} m, bump {bump:.4} mm, RMS {rms:.5} mm, coverage {:.3} (visible {:.3})",
+        "{file}: rotation error {:.1e} rad, translation {:.1e} m, bump {bump:.4} mm, RMS {rms:.5} mm, {:.2} % within 4 σ, coverage {:.3} (visible {:.3}); fit {:.2} s, {} iterations, ambiguous {}",
         error.rotation.angle(),
         error.translation.vector.norm(),
+        100.0 * away.len() as f64 / all_away as f64,
         r.coverage_fraction,
-        m.visible_share
+        m.visible_share,
+        r.seconds.get("fit").copied().unwrap_or(f64::NAN),
+        r.fit.iterations,
+        r.fit.ambiguous,
     );
     result
 }
@@ -307,13 +311,16 @@ fn measured_acceptance_on_every_stl_part() {
 /// find the truth or flag the pose ambiguous and land on a symmetry, where
 /// every deviation still reads right.
 ///
-/// Known limitation (measured): the fit lands on a quarter turn, flags it
-/// ambiguous and maps the design onto itself, but the symmetry-breaking
-/// features then misread 6 % of the points (94.1 % within 4 σ): the
-/// near-true hypothesis stalls 0.04 rad off because point-to-plane steps are
-/// singular in the plate's plane.
+/// Its in-plane turn and shifts are fixed only by the hole rims and the
+/// plate's edges (a flat face gives point-to-plane steps nothing there); the
+/// fit solves those weak directions from the exact distance of the rim and
+/// edge points. Measured: this seed lands on the half turn that turns the
+/// plate over (about the in-plane axis its holes are mirrored across, 95 %
+/// of its vertices map exactly), flagged ambiguous, 99.99 % of the points
+/// within 4 σ; seeds 1-16 all pass, half on the truth (within 2.4e-5 rad,
+/// 1e-5 m), half on that half turn. Before, this seed landed on the same
+/// half turn but stalled in-plane, with 94.1 % within 4 σ.
 #[test]
-#[ignore = "known limitation: near-symmetric plate, 94 % of points read right (needs an in-plane fit from hole rims)"]
 fn measured_acceptance_on_the_perforated_plate() {
     let data = DataDir::locate();
     let Some(path) = data.require("cad_models/trimesh_1002_tray_bottom.stl") else {

@@ -9,6 +9,15 @@
 //! vertices), with residuals beyond three robust standard deviations left
 //! out, iterated until the transform stops changing.
 //!
+//! Degeneracy-aware steps (after Zhang, Kaess & Singh 2016, "On degeneracy
+//! of optimization-based state estimation problems"): where the
+//! point-to-plane normal matrix has weak directions (a flat plate's turn and
+//! shifts in its own plane, which only its hole rims and edges fix), those
+//! are solved separately, by Gauss-Newton on the exact point-to-mesh
+//! distance of the points whose distance gradient lies in them (overhangs
+//! past a rim or an edge, points on the walls), gated by those points' own
+//! robust spread; the other directions keep the point-to-plane solution.
+//!
 //! ```no_run
 //! use mobiscan_processing::inspect::distance::SignedDistance;
 //! use mobiscan_processing::inspect::fit::{best_fit, FitConfig};
@@ -199,9 +208,15 @@ pub fn best_fit(
         .collect();
     rescore_truncated(&mut finalists, &middle, sdf, config.trim_sigmas);
     finalists.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let ambiguous = finalists.len() > 1
-        && finalists[1].0 <= finalists[0].0 * (1.0 + AMBIGUITY)
-        && (finalists[0].1.inverse() * finalists[1].1).rotation.angle() > DISTINCT_ANGLE;
+    // Hypotheses distinct at the start can meet at one pose once refined (a
+    // plate's in-plane turn now converges), so the runner-up is the best
+    // finalist clearly apart from the winner, not simply the second.
+    let ambiguous = finalists.first().is_some_and(|best| {
+        finalists
+            .iter()
+            .find(|f| (best.1.inverse() * f.1).rotation.angle() > DISTINCT_ANGLE)
+            .is_some_and(|runner_up| runner_up.0 <= best.0 * (1.0 + AMBIGUITY))
+    });
     let mut pose = finalists.first().map_or_else(Isometry::identity, |f| f.1);
     let mut result = FitResult {
         cad_from_cloud: pose,
@@ -286,6 +301,8 @@ struct Residual {
     moved: [f64; 3],
     normal: [f64; 3],
     value: f64,
+    /// The moved point minus its closest point on the mesh.
+    offset: [f64; 3],
 }
 
 struct Step {
@@ -317,6 +334,11 @@ fn icp_step(
                 moved,
                 normal: n,
                 value: r,
+                offset: [
+                    moved[0] - s.closest[0],
+                    moved[1] - s.closest[1],
+                    moved[2] - s.closest[2],
+                ],
             }
         })
         .collect();
@@ -330,10 +352,13 @@ fn icp_step(
     let mut atb = Vector6::<f64>::zeros();
     let mut kept = 0usize;
     let mut sum_sq = 0.0;
+    let mut centre = Vector3::zeros();
+    let mut spread = 0.0;
     for Residual {
         moved,
         normal,
         value: r,
+        ..
     } in &samples
     {
         if r.abs() > cut {
@@ -347,33 +372,32 @@ fn icp_step(
         atb -= row * *r;
         kept += 1;
         sum_sq += r * r;
+        centre += p;
+        spread += p.norm_squared();
     }
     if kept < 6 {
         return None;
     }
+    #[allow(clippy::cast_precision_loss)]
+    let count = kept as f64;
+    centre /= count;
+    let length = (spread / count - centre.norm_squared()).max(0.0).sqrt();
     let eigen = ata.symmetric_eigenvalues();
     let (min_e, max_e) = eigen.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| {
         (lo.min(e), hi.max(e))
     });
-    // Solve in the directions the surface constrains: a plate seen from one
-    // side fixes neither its in-plane shift nor its turn, and those stay
-    // where the point-to-point steps (or the hypothesis) put them instead of
-    // failing the step.
-    let x = ata.cholesky().map_or_else(
-        || {
-            let eig = ata.symmetric_eigen();
-            let floor = max_e * 1e-9;
-            let mut x = Vector6::zeros();
-            for (k, &e) in eig.eigenvalues.iter().enumerate() {
-                if e > floor {
-                    let v = eig.eigenvectors.column(k);
-                    x += v * (v.dot(&atb) / e);
-                }
-            }
-            x
-        },
-        |ch| ch.solve(&atb),
-    );
+    // A plate seen from one side leaves its turn and shifts in its own plane
+    // to the few points on its rims and edges, which the plane trim drops as
+    // soon as the fit is off in-plane by more than the noise: those weak
+    // directions are solved from the exact distance of the points that carry
+    // them. Where no direction is weak (every other acceptance part at its
+    // fitted pose) the step is the plain point-to-plane one, unchanged.
+    let weak = WeakFrame::new(centre, length)
+        .and_then(|frame| frame.degenerate_solve(&ata, &atb, &samples, cut, trim_sigmas));
+    let x = match weak {
+        Some(x) => x,
+        None => plain_solve(&ata, &atb, max_e),
+    };
     if max_e.is_nan() || max_e <= 0.0 {
         return None;
     }
@@ -386,6 +410,163 @@ fn icp_step(
         inlier_fraction: kept as f64 / samples.len() as f64,
         conditioning: if max_e > 0.0 { min_e / max_e } else { 0.0 },
     })
+}
+
+/// The point-to-plane normal equations solved; where the matrix is singular,
+/// only in the directions the surface constrains (the rest stay where the
+/// point-to-point steps or the hypothesis put them instead of failing the
+/// step).
+fn plain_solve(ata: &Matrix6<f64>, atb: &Vector6<f64>, max_e: f64) -> Vector6<f64> {
+    ata.cholesky().map_or_else(
+        || {
+            let eig = ata.symmetric_eigen();
+            let floor = max_e * 1e-9;
+            let mut x = Vector6::zeros();
+            for (k, &e) in eig.eigenvalues.iter().enumerate() {
+                if e > floor {
+                    let v = eig.eigenvectors.column(k);
+                    x += v * (v.dot(atb) / e);
+                }
+            }
+            x
+        },
+        |ch| ch.solve(atb),
+    )
+}
+
+/// A direction of the point-to-plane normal matrix (in [`WeakFrame`]
+/// coordinates) is weak below this share of the largest eigenvalue.
+/// Measured on the acceptance parts: the perforated plate off its in-plane
+/// pose has its turn and two shifts in its plane at 0 to 1e-3 (no wall point
+/// survives the trim), at its fitted pose the weakest of them at 3.1e-3 (the
+/// others 8.7e-3 and 1.1e-2, held by the wall points); the five other parts,
+/// fitted, have their weakest direction at 0.15 to 0.25, thirty times above.
+const WEAK_RATIO: f64 = 0.005;
+/// A point informs the weak directions when more than this share of its
+/// distance gradient lies in them (an overhang past a rim or an edge, a
+/// point on a hole's wall).
+const WEAK_SHARE: f64 = 0.5;
+/// Fewest informative points worth solving the weak directions from.
+const MIN_WEAK_POINTS: usize = 12;
+
+/// Twist coordinates for judging and solving weak directions: rotations
+/// about the inliers' centre, scaled by their spread, so that a turn and a
+/// shift that move the points alike weigh alike (about the mesh's origin a
+/// part far from it would see its turns mixed with its shifts).
+struct WeakFrame {
+    centre: Vector3<f64>,
+    length: f64,
+    /// Maps twists in these coordinates to twists about the origin.
+    to_origin: Matrix6<f64>,
+}
+
+impl WeakFrame {
+    fn new(centre: Vector3<f64>, length: f64) -> Option<Self> {
+        if !(length.is_finite() && length > 0.0 && centre.iter().all(|c| c.is_finite())) {
+            return None;
+        }
+        // p + ω×(p − o) + t' = p + ω×p + (t' + o×ω), with ω = ω'/L.
+        let mut to_origin = Matrix6::identity();
+        to_origin
+            .fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(Matrix3::identity() / length));
+        to_origin
+            .fixed_view_mut::<3, 3>(3, 0)
+            .copy_from(&(centre.cross_matrix() / length));
+        Some(Self {
+            centre,
+            length,
+            to_origin,
+        })
+    }
+
+    /// The step when the normal matrix `ata` is degenerate: its strong
+    /// directions solved as point-to-plane, its weak ones (a plate's turn and
+    /// shifts in its own plane) by Gauss-Newton on the exact distance of the
+    /// points that carry them, gated by their own robust spread rather than
+    /// the plane residuals' (a plate 0.04 rad off its turn overhangs its
+    /// rims by centimetres, which the plane trim leaves out entirely).
+    /// `None` when no direction is weak or too few points inform the weak
+    /// ones: the plain step is then taken.
+    fn degenerate_solve(
+        &self,
+        ata: &Matrix6<f64>,
+        atb: &Vector6<f64>,
+        samples: &[Residual],
+        cut: f64,
+        trim_sigmas: f64,
+    ) -> Option<Vector6<f64>> {
+        let a = self.to_origin.transpose() * ata * self.to_origin;
+        let b = self.to_origin.transpose() * atb;
+        let eig = a.symmetric_eigen();
+        let max_e = eig.eigenvalues.max();
+        if max_e.is_nan() || max_e <= 0.0 {
+            return None;
+        }
+        let mut strong = Vector6::zeros();
+        let mut weak = Matrix6::zeros();
+        for (k, &e) in eig.eigenvalues.iter().enumerate() {
+            let v = eig.eigenvectors.column(k);
+            if e < WEAK_RATIO * max_e {
+                weak += v * v.transpose();
+            } else {
+                strong += v * (v.dot(&b) / e);
+            }
+        }
+        if weak.trace() < 0.5 {
+            return None;
+        }
+        // Distance gradients: the unit offset from the closest point, which
+        // on a rim or an edge is the direction the point has to move, not the
+        // pseudo-normal there.
+        let gradients: Vec<(Vector6<f64>, f64, bool)> = samples
+            .iter()
+            .filter_map(|s| {
+                let offset = Vector3::from(s.offset);
+                let d = offset.norm();
+                if d.is_nan() || d <= 0.0 {
+                    return None;
+                }
+                let u = offset / d;
+                let c = (Vector3::from(s.moved) - self.centre).cross(&u) / self.length;
+                let g = Vector6::new(c.x, c.y, c.z, u.x, u.y, u.z);
+                let share = (weak * g).norm() / g.norm();
+                Some((g, d, share > WEAK_SHARE))
+            })
+            .collect();
+        let mut informative: Vec<f64> = gradients.iter().filter(|g| g.2).map(|g| g.1).collect();
+        if informative.len() < MIN_WEAK_POINTS {
+            return None;
+        }
+        let mid = informative.len() / 2;
+        let (_, median, _) = informative.select_nth_unstable_by(mid, f64::total_cmp);
+        let gate = cut.max(trim_sigmas * *median / 0.6745);
+        let mut btb = Matrix6::zeros();
+        let mut btr = Vector6::zeros();
+        let mut used = 0usize;
+        for (g, d, informs) in &gradients {
+            if *d > gate {
+                continue;
+            }
+            let gw = weak * g;
+            btb += gw * gw.transpose();
+            btr -= gw * (d + g.dot(&strong));
+            used += usize::from(*informs);
+        }
+        if used < MIN_WEAK_POINTS {
+            return None;
+        }
+        let eig = btb.symmetric_eigen();
+        let floor = eig.eigenvalues.max() * 1e-9;
+        let mut step = strong;
+        for (k, &e) in eig.eigenvalues.iter().enumerate() {
+            if e > floor {
+                let v = eig.eigenvectors.column(k);
+                step += v * (v.dot(&btr) / e);
+            }
+        }
+        Some(self.to_origin * step)
+    }
 }
 
 /// One point-to-point ICP step (Kabsch on the closest points), residuals
