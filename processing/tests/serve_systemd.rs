@@ -8,11 +8,11 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use mobiscan_shared::systemd::NotifyListener;
 use std::io::{Read, Write};
-use std::os::unix::net::UnixDatagram;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn config() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/robot.yaml")
@@ -21,11 +21,7 @@ fn config() -> PathBuf {
 #[test]
 fn ready_once_listening_status_with_counters_watchdog_and_stopping() {
     let dir = tempfile::tempdir().unwrap();
-    let socket_path = dir.path().join("notify.sock");
-    let socket = UnixDatagram::bind(&socket_path).unwrap();
-    socket
-        .set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
+    let listener = NotifyListener::bind(&dir.path().join("notify.sock")).unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_processing"))
         .args(["serve", "--config"])
         .arg(config())
@@ -37,7 +33,7 @@ fn ready_once_listening_status_with_counters_watchdog_and_stopping() {
             "MOBISCAN_IPC_PREFIX",
             format!("serve-notify-{}", std::process::id()),
         )
-        .env("NOTIFY_SOCKET", &socket_path)
+        .env("NOTIFY_SOCKET", listener.path())
         .env("WATCHDOG_USEC", "400000")
         .env_remove("WATCHDOG_PID")
         .stdout(Stdio::null())
@@ -45,39 +41,30 @@ fn ready_once_listening_status_with_counters_watchdog_and_stopping() {
         .spawn()
         .unwrap();
 
-    let mut messages: Vec<String> = Vec::new();
     let mut page_answered = None;
-    let deadline = Instant::now() + Duration::from_secs(120);
-    let mut buf = [0u8; 4096];
-    while Instant::now() < deadline {
-        let Ok(n) = socket.recv(&mut buf) else {
-            if child.try_wait().unwrap().is_some() {
-                break;
-            }
-            continue;
-        };
-        let text = String::from_utf8_lossy(&buf[..n]).into_owned();
-        if text.lines().any(|l| l == "READY=1") {
-            // Ready means listening: the page answers at once.
-            let addr = text
-                .split("page http://")
-                .nth(1)
-                .and_then(|r| r.split('/').next())
-                .unwrap_or_else(|| panic!("no page address in {text:?}"))
-                .to_string();
-            let mut tcp = std::net::TcpStream::connect(&addr).unwrap();
-            tcp.write_all(b"GET /api/state HTTP/1.1\r\nHost: t\r\n\r\n")
-                .unwrap();
-            let mut answer = String::new();
-            tcp.read_to_string(&mut answer).unwrap();
-            page_answered = Some(answer.starts_with("HTTP/1.1 200"));
-        }
-        let stopping = text.lines().any(|l| l == "STOPPING=1");
-        messages.push(text);
-        if stopping {
-            break;
-        }
-    }
+    let messages = listener
+        .collect_until_stopping(
+            Duration::from_secs(120),
+            || child.try_wait().unwrap().is_some(),
+            |text| {
+                if text.lines().any(|l| l == "READY=1") {
+                    // Ready means listening: the page answers at once.
+                    let addr = text
+                        .split("page http://")
+                        .nth(1)
+                        .and_then(|r| r.split('/').next())
+                        .unwrap_or_else(|| panic!("no page address in {text:?}"))
+                        .to_string();
+                    let mut tcp = std::net::TcpStream::connect(&addr).unwrap();
+                    tcp.write_all(b"GET /api/state HTTP/1.1\r\nHost: t\r\n\r\n")
+                        .unwrap();
+                    let mut answer = String::new();
+                    tcp.read_to_string(&mut answer).unwrap();
+                    page_answered = Some(answer.starts_with("HTTP/1.1 200"));
+                }
+            },
+        )
+        .unwrap();
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "serve failed: {stderr}");

@@ -28,7 +28,7 @@ use crate::report::{BadInput, Event, Fault, Report};
 use crate::safety::{FieldCheck, Fields};
 use heapless::Vec as HVec;
 use mobiscan_shared::arm_protocol::{ArmMode, JointTarget, Message, rad_to_urad, urad_to_rad};
-use mobiscan_shared::canopen::{CanFrame, od402, sync};
+use mobiscan_shared::canopen::{CanFrame, can_err, od402, sync};
 use mobiscan_shared::config::{RobotConfig, VelocityMode};
 use mobiscan_shared::kinematics::{Arm, CartesianLine, DOF, JointMove, Joints};
 use mobiscan_shared::lidar::{LidarScan, MAX_DATAGRAM};
@@ -54,6 +54,9 @@ pub enum RxCan {
     Frame(CanFrame),
     /// Bytes that were not a valid frame.
     Malformed,
+    /// An error frame from the CAN controller, with its class bits
+    /// ([`mobiscan_shared::canopen::can_err`]).
+    ErrorFrame(u32),
     /// The backend reported a receive error.
     RecvError,
 }
@@ -627,6 +630,17 @@ impl Controller {
         for rx in inp.can {
             match rx {
                 RxCan::Malformed => self.report.bad_input(BadInput::MalformedCanFrame, 0),
+                RxCan::ErrorFrame(class) => {
+                    let class = *class;
+                    self.report.bad_input(BadInput::CanErrorFrame, class);
+                    // Bus off: nothing this process sends reaches the drives
+                    // until the controller restarts. Stop now, not when the
+                    // heartbeats time out (the drives' own RPDO watchdogs
+                    // stop them meanwhile); the latch outlives the restart.
+                    if class & can_err::BUSOFF != 0 {
+                        self.report.latch(Fault::CanBusOff, cycle, class);
+                    }
+                }
                 RxCan::RecvError => self.report.bad_input(BadInput::CanRecvError, 0),
                 RxCan::Frame(f) => {
                     if let Routed::Tpdo { pdo, node } =

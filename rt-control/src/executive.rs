@@ -36,6 +36,7 @@ use crate::report::Event;
 use crate::stats::{Histogram, Summary};
 use crate::trace::TraceWriter;
 use heapless::Vec as HVec;
+use mobiscan_shared::canopen::FrameError;
 use std::net::UdpSocket;
 use std::os::unix::net::UnixDatagram;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -269,6 +270,9 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                             let _ = can_rx.push(RxCan::Frame(f));
                         }
                         Ok(None) => break,
+                        Err(RecvError::Malformed(FrameError::ErrorFrame(class))) => {
+                            let _ = can_rx.push(RxCan::ErrorFrame(class));
+                        }
                         Err(RecvError::Malformed(_)) => {
                             let _ = can_rx.push(RxCan::Malformed);
                         }

@@ -264,17 +264,37 @@ fn main() {
     init_logging();
     let cli = Cli::parse();
     let result = match cli.cmd {
-        Cmd::CheckConfig { file } => check_config(&file),
+        Cmd::CheckConfig { file } => check_config(&file).map(|()| RunEnd::Complete),
         Cmd::Run(args) => run(&args),
-        Cmd::Replay { trace, json } => replay(&trace, json),
-        Cmd::Listen(args) => listen(&args),
-        Cmd::LogStats { log, json } => log_stats(&log, json),
-        Cmd::Ctl { socket, command } => ctl(&socket, &command),
+        Cmd::Replay { trace, json } => replay(&trace, json).map(|()| RunEnd::Complete),
+        Cmd::Listen(args) => listen(&args).map(|()| RunEnd::Complete),
+        Cmd::LogStats { log, json } => log_stats(&log, json).map(|()| RunEnd::Complete),
+        Cmd::Ctl { socket, command } => ctl(&socket, &command).map(|()| RunEnd::Complete),
     };
-    if let Err(e) = result {
-        eprintln!("rt-control: {e:#}");
-        std::process::exit(1);
+    match result {
+        Ok(RunEnd::Complete) => {}
+        Ok(RunEnd::RecordingFailed) => std::process::exit(EXIT_RECORDING_FAILED),
+        Err(e) => {
+            eprintln!("rt-control: {e:#}");
+            std::process::exit(1);
+        }
     }
+}
+
+/// Exit status of a run whose recording stopped part-way (disk full, I/O
+/// error): the mission itself ran to its end and its summary was printed,
+/// but the log lacks its tail, which an unattended caller must notice. The
+/// systemd unit does not restart on it (`RestartPreventExitStatus=3`).
+const EXIT_RECORDING_FAILED: i32 = 3;
+
+/// How a command that did not fail ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum RunEnd {
+    /// Everything asked for was done (the mission's own outcome, done or
+    /// faulted, is in its summary).
+    Complete,
+    /// The run ended, but `--record` could not write the whole log.
+    RecordingFailed,
 }
 
 fn check_config(file: &Path) -> Result<()> {
@@ -640,7 +660,7 @@ fn operator_link(
     Ok((Some(link), Some(server)))
 }
 
-fn run(args: &RunArgs) -> Result<()> {
+fn run(args: &RunArgs) -> Result<RunEnd> {
     let cfg_text = std::fs::read_to_string(&args.config)
         .with_context(|| format!("cannot read {}", args.config.display()))?;
     let mut cfg = RobotConfig::from_yaml_str(&cfg_text, &args.config.display().to_string())?;
@@ -763,8 +783,14 @@ fn run(args: &RunArgs) -> Result<()> {
     // status line now and then; the watchdog pings only while cycles complete.
     let notifier = Notifier::from_env();
     let progress = Arc::new(AtomicU64::new(0));
-    let _watchdog = Watchdog::spawn(notifier, progress.clone())?;
-    let _service_status = ServiceStatus::spawn(notifier, progress.clone(), period_ns)?;
+    let hz = 1e9 / period_ns.max(1) as f64;
+    let _watchdog = Watchdog::builder(notifier, progress.clone())
+        .ready_on_first_progress(format!("control cycle running at {hz:.0} Hz"))
+        .status_every(std::time::Duration::from_secs(5), |cycles| {
+            format!("{cycles} cycles")
+        })
+        .create()
+        .context("cannot start the systemd watchdog thread")?;
     let (summary, json_value, trace) = if args.lockstep {
         let dir = args
             .sim_dir
@@ -861,58 +887,18 @@ fn run(args: &RunArgs) -> Result<()> {
             summary.cycle_allocations
         );
     }
-    Ok(())
-}
-
-/// Tells systemd the service is ready once the control cycle has completed
-/// its first cycle, then reports the cycle count every few seconds. Runs
-/// beside the cycle and reads only its progress counter.
-struct ServiceStatus {
-    stop: Arc<std::sync::atomic::AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl ServiceStatus {
-    fn spawn(notifier: Notifier, progress: Arc<AtomicU64>, period_ns: u64) -> Result<Self> {
-        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let thread_stop = stop.clone();
-        let thread = std::thread::Builder::new()
-            .name("systemd-status".into())
-            .spawn(move || {
-                const STATUS_EVERY: std::time::Duration = std::time::Duration::from_secs(5);
-                let poll = std::time::Duration::from_millis(10);
-                let mut ready = false;
-                let mut since_status = std::time::Duration::ZERO;
-                while !thread_stop.load(Ordering::Relaxed) {
-                    std::thread::sleep(poll);
-                    let cycles = progress.load(Ordering::Relaxed);
-                    if !ready && cycles > 0 {
-                        ready = true;
-                        let hz = 1e9 / period_ns.max(1) as f64;
-                        let _ = notifier.ready(&format!("control cycle running at {hz:.0} Hz"));
-                    }
-                    since_status += poll;
-                    if ready && since_status >= STATUS_EVERY {
-                        since_status = std::time::Duration::ZERO;
-                        let _ = notifier.status(&format!("{cycles} cycles"));
-                    }
-                }
-            })
-            .context("cannot start the systemd status thread")?;
-        Ok(Self {
-            stop,
-            thread: Some(thread),
-        })
+    let recording = &json_value["recording"];
+    if recording["stats"]["failed"] == true {
+        // The cause was logged once when it happened ("recording stopped").
+        eprintln!(
+            "rt-control: recording {} is incomplete: {} of {} frames durable (exit status {EXIT_RECORDING_FAILED})",
+            recording["path"].as_str().unwrap_or("?"),
+            recording["stats"]["frames_durable"],
+            recording["stats"]["frames"],
+        );
+        return Ok(RunEnd::RecordingFailed);
     }
-}
-
-impl Drop for ServiceStatus {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
+    Ok(RunEnd::Complete)
 }
 
 /// The receiver, telemetry and recorder threads of one run.

@@ -63,10 +63,12 @@ pub enum Fault {
     BadCommand,
     /// The stop did not complete within its cycle bound.
     StopOverrun,
+    /// The CAN controller went bus off (error frame).
+    CanBusOff,
 }
 
 /// Number of fault kinds.
-pub const FAULT_KINDS: usize = 20;
+pub const FAULT_KINDS: usize = 21;
 
 impl Fault {
     /// All kinds, in index order.
@@ -91,6 +93,7 @@ impl Fault {
         Fault::BadDevice,
         Fault::BadCommand,
         Fault::StopOverrun,
+        Fault::CanBusOff,
     ];
 
     /// Index into [`Fault::ALL`].
@@ -133,10 +136,12 @@ pub enum BadInput {
     InputOverflow,
     /// A control-socket command that does not parse.
     BadCommand,
+    /// An error frame from the CAN controller (detail: class bits).
+    CanErrorFrame,
 }
 
 /// Number of bad-input kinds.
-pub const BAD_KINDS: usize = 15;
+pub const BAD_KINDS: usize = 16;
 
 impl BadInput {
     /// All kinds, in index order.
@@ -156,6 +161,7 @@ impl BadInput {
         BadInput::CanRecvError,
         BadInput::InputOverflow,
         BadInput::BadCommand,
+        BadInput::CanErrorFrame,
     ];
 }
 

@@ -125,6 +125,10 @@ impl TraceWriter {
                 }
                 RxCan::Malformed => b.push(1),
                 RxCan::RecvError => b.push(2),
+                RxCan::ErrorFrame(class) => {
+                    b.push(3);
+                    b.extend_from_slice(&class.to_le_bytes());
+                }
             }
         }
         b.extend_from_slice(&(inp.arm.len() as u16).to_le_bytes());
@@ -346,6 +350,7 @@ impl TraceReader {
                 0 => RxCan::Frame(CanFrame::from_linux_bytes(c.take(16)?).ok()?),
                 1 => RxCan::Malformed,
                 2 => RxCan::RecvError,
+                3 => RxCan::ErrorFrame(c.u32()?),
                 _ => return None,
             });
         }
@@ -400,6 +405,7 @@ mod tests {
         let can = [
             RxCan::Frame(CanFrame::new(0x181, [1, 2, 3, 4, 5, 6, 0, 0], 6)),
             RxCan::Malformed,
+            RxCan::ErrorFrame(0x40),
         ];
         let mut l = LidarBuf::new();
         l.extend_from_slice(&[9, 9, 9]).unwrap();

@@ -6,10 +6,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::os::unix::net::UnixDatagram;
+use mobiscan_shared::systemd::NotifyListener;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn config() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/robot.yaml")
@@ -18,11 +18,7 @@ fn config() -> PathBuf {
 #[test]
 fn reports_ready_feeds_the_watchdog_and_says_stopping() {
     let dir = tempfile::tempdir().unwrap();
-    let socket_path = dir.path().join("notify.sock");
-    let socket = UnixDatagram::bind(&socket_path).unwrap();
-    socket
-        .set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
+    let listener = NotifyListener::bind(&dir.path().join("notify.sock")).unwrap();
     let sim_dir = dir.path().join("sim");
     std::fs::create_dir(&sim_dir).unwrap();
     // No simulator answers on the bus: the drives never come up and the
@@ -41,7 +37,7 @@ fn reports_ready_feeds_the_watchdog_and_says_stopping() {
             "--max-seconds",
             "3",
         ])
-        .env("NOTIFY_SOCKET", &socket_path)
+        .env("NOTIFY_SOCKET", listener.path())
         .env("WATCHDOG_USEC", "400000")
         .env_remove("WATCHDOG_PID")
         .stdout(Stdio::null())
@@ -49,32 +45,13 @@ fn reports_ready_feeds_the_watchdog_and_says_stopping() {
         .spawn()
         .unwrap();
 
-    let mut messages: Vec<String> = Vec::new();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let mut buf = [0u8; 4096];
-    while Instant::now() < deadline {
-        match socket.recv(&mut buf) {
-            Ok(n) => {
-                let text = String::from_utf8_lossy(&buf[..n]).into_owned();
-                let stopping = text.lines().any(|l| l == "STOPPING=1");
-                messages.push(text);
-                if stopping {
-                    break;
-                }
-            }
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                if child.try_wait().unwrap().is_some() {
-                    break;
-                }
-            }
-            Err(e) => panic!("notify socket: {e}"),
-        }
-    }
+    let messages = listener
+        .collect_until_stopping(
+            Duration::from_secs(60),
+            || child.try_wait().unwrap().is_some(),
+            |_| {},
+        )
+        .unwrap();
     let output = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "rt-control failed: {stderr}");

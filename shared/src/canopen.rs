@@ -25,6 +25,32 @@ pub const CAN_ERR_FLAG: u32 = 0x2000_0000;
 /// Size of a Linux `struct can_frame`.
 pub const LINUX_FRAME_LEN: usize = 16;
 
+/// Error classes of a Linux CAN error frame (`linux/can/error.h`): the bits
+/// beside [`CAN_ERR_FLAG`] in its `can_id`, as carried by
+/// [`FrameError::ErrorFrame`].
+pub mod can_err {
+    /// Mask of the class bits in the `can_id` (`CAN_ERR_MASK`).
+    pub const MASK: u32 = 0x1FFF_FFFF;
+    /// Transmission timed out (`CAN_ERR_TX_TIMEOUT`).
+    pub const TX_TIMEOUT: u32 = 0x0001;
+    /// Arbitration lost (`CAN_ERR_LOSTARB`).
+    pub const LOSTARB: u32 = 0x0002;
+    /// Controller problems, e.g. error passive (`CAN_ERR_CRTL`).
+    pub const CRTL: u32 = 0x0004;
+    /// Protocol violations (`CAN_ERR_PROT`).
+    pub const PROT: u32 = 0x0008;
+    /// Transceiver status (`CAN_ERR_TRX`).
+    pub const TRX: u32 = 0x0010;
+    /// No acknowledgement on transmission (`CAN_ERR_ACK`).
+    pub const ACK: u32 = 0x0020;
+    /// Bus off: the controller has left the bus (`CAN_ERR_BUSOFF`).
+    pub const BUSOFF: u32 = 0x0040;
+    /// Bus error (`CAN_ERR_BUSERROR`).
+    pub const BUSERROR: u32 = 0x0080;
+    /// The controller restarted after bus-off (`CAN_ERR_RESTARTED`).
+    pub const RESTARTED: u32 = 0x0100;
+}
+
 /// A classic CAN frame (up to 8 data bytes).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct CanFrame {
@@ -52,9 +78,9 @@ pub enum FrameError {
     /// An identifier that does not fit its format.
     #[error("CAN identifier 0x{0:x} out of range")]
     BadId(u32),
-    /// An error frame (not data).
-    #[error("CAN error frame")]
-    ErrorFrame,
+    /// An error frame (not data), with its error class bits ([`can_err`]).
+    #[error("CAN error frame (class 0x{0:x})")]
+    ErrorFrame(u32),
     /// A candump line that does not parse.
     #[error("malformed candump line")]
     BadCandump,
@@ -129,7 +155,7 @@ impl CanFrame {
         }
         let raw = u32::from_le_bytes([b[0], b[1], b[2], b[3]]);
         if raw & CAN_ERR_FLAG != 0 {
-            return Err(FrameError::ErrorFrame);
+            return Err(FrameError::ErrorFrame(raw & can_err::MASK));
         }
         let extended = raw & CAN_EFF_FLAG != 0;
         let rtr = raw & CAN_RTR_FLAG != 0;
@@ -1282,7 +1308,13 @@ mod tests {
         err[3] = 0x20;
         assert_eq!(
             CanFrame::from_linux_bytes(&err),
-            Err(FrameError::ErrorFrame)
+            Err(FrameError::ErrorFrame(0x123))
+        );
+        err[0] = 0x40;
+        err[1] = 0;
+        assert_eq!(
+            CanFrame::from_linux_bytes(&err),
+            Err(FrameError::ErrorFrame(can_err::BUSOFF))
         );
         assert!(CanFrame::try_new(0x800, &[]).is_err());
         assert!(CanFrame::try_new(0x1, &[0; 9]).is_err());

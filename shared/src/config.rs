@@ -1069,6 +1069,55 @@ impl RobotConfig {
     }
 }
 
+/// The configuration text with the listed keys raised to at least their
+/// floor, layout and comments kept (a raised value says what it was).
+///
+/// For running the real robot configuration against the simulator on a
+/// shared machine, whose scheduler stalls processes by tens or hundreds of
+/// milliseconds where a robot's dedicated hardware does not: communication
+/// watchdogs (`timeout_ms`, `heartbeat_timeout_ms`, ...) are widened so a
+/// stall is not mistaken for a dead device. Keys match at any depth by
+/// name; values that are not numbers are left alone.
+///
+/// ```
+/// use mobiscan_shared::config::raise_to_floors;
+/// let yaml = "arm:\n  timeout_ms: 50 # serial\ncan:\n  heartbeat_timeout_ms: 800\n";
+/// let widened = raise_to_floors(yaml, &[("timeout_ms", 250.0), ("heartbeat_timeout_ms", 500.0)]);
+/// assert_eq!(widened, "arm:\n  timeout_ms: 250  # raised from 50 for the simulator; serial\ncan:\n  heartbeat_timeout_ms: 800\n");
+/// ```
+pub fn raise_to_floors(yaml: &str, floors: &[(&str, f64)]) -> String {
+    let mut out = String::with_capacity(yaml.len() + 64);
+    for line in yaml.lines() {
+        let trimmed = line.trim_start();
+        let indent = &line[..line.len() - trimmed.len()];
+        let mut kept = true;
+        for (key, floor) in floors {
+            let Some(rest) = trimmed.strip_prefix(key).and_then(|r| r.strip_prefix(':')) else {
+                continue;
+            };
+            let (value, comment) = rest.split_once('#').unwrap_or((rest, ""));
+            let value = value.trim();
+            if let Ok(v) = value.parse::<f64>()
+                && v < *floor
+            {
+                let comment = comment.trim();
+                let sep = if comment.is_empty() { "" } else { "; " };
+                // `{floor}` prints 2000.0 as "2000": integer keys stay integers.
+                out.push_str(&format!(
+                    "{indent}{key}: {floor}  # raised from {value} for the simulator{sep}{comment}"
+                ));
+                kept = false;
+                break;
+            }
+        }
+        if kept {
+            out.push_str(line);
+        }
+        out.push('\n');
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -26,42 +26,13 @@ use std::time::Duration;
 /// Generous limit for a short mission of real processes on a loaded VM.
 pub const MISSION_LIMIT: Duration = Duration::from_secs(180);
 
-/// The robot configuration with the watchdogs widened for a simulator
-/// sharing a loaded 2-core VM (as `rt_sim.rs`'s free-running test does:
-/// serial and LiDAR timeouts at least 1 s, drive heartbeat 2 s, SDO 0.5 s,
-/// feedback extrapolation 500 cycles, the late-cycle stop at 2 s), written
-/// into `dir`. Free-running fault tests use it so that a scheduler stall of
-/// a few hundred milliseconds is not mistaken for the fault under test;
-/// the faults that are timeouts run in lockstep with the real settings.
+/// The robot configuration with the watchdogs widened
+/// ([`mobiscan_tests::harness::widened_config`]), written into `dir`.
+/// Free-running fault tests use it so that a scheduler stall of a few
+/// hundred milliseconds is not mistaken for the fault under test; the
+/// faults that are timeouts run in lockstep with the real settings.
 pub fn widened_config(dir: &Path) -> PathBuf {
-    let text = std::fs::read_to_string(mobiscan_tests::harness::config_path()).unwrap();
-    let floors = [
-        ("timeout_ms:", 1000.0),
-        ("heartbeat_timeout_ms:", 2000.0),
-        ("sdo_timeout_ms:", 500.0),
-        ("max_extrapolation_cycles:", 500.0),
-        ("late_cycle_stop_ms:", 2000.0),
-    ];
-    let mut out = String::with_capacity(text.len());
-    for line in text.lines() {
-        let trimmed = line.trim_start();
-        let indent = &line[..line.len() - trimmed.len()];
-        let mut l = line.to_string();
-        for (key, floor) in floors {
-            if let Some(rest) = trimmed.strip_prefix(key) {
-                let value = rest.split_once('#').map_or(rest, |(v, _)| v);
-                if value.trim().parse::<f64>().is_ok_and(|v| v < floor) {
-                    // Integer keys stay integers ("2000", never "2000.0").
-                    l = format!("{indent}{key} {floor}");
-                }
-            }
-        }
-        out.push_str(&l);
-        out.push('\n');
-    }
-    let path = dir.join("robot-widened.yaml");
-    std::fs::write(&path, out).unwrap();
-    path
+    mobiscan_tests::harness::widened_config(&mobiscan_tests::harness::config_path(), dir).unwrap()
 }
 
 /// `rt-control log-stats LOG --json`: what a (possibly cut-off) log holds.

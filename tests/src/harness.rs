@@ -316,6 +316,23 @@ impl Proc {
         Ok(out)
     }
 
+    /// [`Proc::output`] with stdout parsed as JSON whatever the exit
+    /// status, which is returned beside it (for commands that print their
+    /// summary and then report a partial failure in the status).
+    ///
+    /// # Errors
+    /// [`HarnessError::Json`] and those of [`Proc::output`].
+    pub fn json_and_status(self, limit: Duration) -> Result<(Value, ExitStatus), HarnessError> {
+        let name = self.name.clone();
+        let out = self.output(limit)?;
+        let value = serde_json::from_slice(&out.stdout).map_err(|source| HarnessError::Json {
+            name,
+            source,
+            stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        })?;
+        Ok((value, out.status))
+    }
+
     /// [`Proc::output`], checked for success, stdout parsed as JSON.
     ///
     /// # Errors
@@ -359,6 +376,31 @@ pub fn json_of(name: &str, out: &Output) -> Result<Value, HarnessError> {
     })
 }
 
+/// `config` with the communication watchdogs widened for a simulator
+/// sharing a loaded 2-core VM (serial and LiDAR timeouts at least 1 s,
+/// drive heartbeat 2 s, SDO 0.5 s, feedback extrapolation 500 cycles, the
+/// late-cycle stop at 2 s), written into `dir` as `robot-widened.yaml`.
+///
+/// # Errors
+/// [`HarnessError::Io`] reading or writing.
+pub fn widened_config(config: &Path, dir: &Path) -> Result<PathBuf, HarnessError> {
+    let text =
+        std::fs::read_to_string(config).map_err(io_err(format!("read {}", config.display())))?;
+    let widened = mobiscan_shared::config::raise_to_floors(
+        &text,
+        &[
+            ("timeout_ms", 1000.0),
+            ("heartbeat_timeout_ms", 2000.0),
+            ("sdo_timeout_ms", 500.0),
+            ("max_extrapolation_cycles", 500.0),
+            ("late_cycle_stop_ms", 2000.0),
+        ],
+    );
+    let path = dir.join("robot-widened.yaml");
+    std::fs::write(&path, widened).map_err(io_err(format!("write {}", path.display())))?;
+    Ok(path)
+}
+
 /// How to start the simulator.
 #[derive(Debug, Clone)]
 pub struct SimOptions {
@@ -371,6 +413,11 @@ pub struct SimOptions {
     pub sensors: bool,
     /// Further `sim run` arguments.
     pub args: Vec<String>,
+    /// Run both sides on [`widened_config`] of `config`: free-running tests
+    /// whose subject is not a communication timeout use it, so that a
+    /// scheduler stall of a loaded 2-core VM is not mistaken for a dead
+    /// device (the timeouts themselves are tested in lockstep).
+    pub widen_watchdogs: bool,
 }
 
 impl Default for SimOptions {
@@ -380,6 +427,7 @@ impl Default for SimOptions {
             lockstep: false,
             sensors: false,
             args: Vec::new(),
+            widen_watchdogs: false,
         }
     }
 }
@@ -391,6 +439,13 @@ impl SimOptions {
             sensors: true,
             ..Self::default()
         }
+    }
+
+    /// With [`SimOptions::widen_watchdogs`] set.
+    #[must_use]
+    pub fn widened(mut self) -> Self {
+        self.widen_watchdogs = true;
+        self
     }
 
     /// Adds `sim run` arguments.
@@ -435,6 +490,10 @@ impl Rig {
         let lidar = local(free_udp_port()?);
         let tracker = local(free_udp_port()?);
         let scanner = local(free_udp_port()?);
+        let mut opts = opts.clone();
+        if opts.widen_watchdogs {
+            opts.config = widened_config(&opts.config, dir.path())?;
+        }
         let mut cmd = Command::new(bin("sim")?);
         cmd.args(["run", "--config"])
             .arg(&opts.config)
@@ -456,7 +515,7 @@ impl Rig {
         let mut rig = Self {
             sim: Some(sim),
             dir,
-            opts: opts.clone(),
+            opts,
             prefix: unique_prefix(tag),
             lidar,
             tracker,

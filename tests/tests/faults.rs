@@ -130,7 +130,7 @@ fn can_error_frames_are_counted_and_the_mission_completes() {
     assert!(fault_names(&rt).is_empty(), "{:?}", fault_names(&rt));
     assert_eq!(rt["phase"], "done");
     assert_eq!(
-        n(&rt["bad_input"], "malformed-can-frame"),
+        n(&rt["bad_input"], "can-error-frame"),
         80,
         "{}",
         rt["bad_input"]
@@ -143,8 +143,9 @@ fn can_error_frames_are_counted_and_the_mission_completes() {
 
 #[test]
 fn can_bus_off_ends_in_a_controlled_stop() {
-    // Bus-off at full speed for 0.6 s: rt-control hears nothing (heartbeat
-    // lost), the drives hear nothing (their RPDO watchdogs quick-stop).
+    // Bus-off at full speed for 0.6 s: the controller's error frame latches
+    // can-bus-off at once; the drives hear nothing (their RPDO watchdogs
+    // quick-stop), rt-control hears nothing either (heartbeats lost).
     let mut rig = lockstep_rig("bus-off", &["--fault-at", "1.5:can-bus-off 600"]);
     let (rt, sim, log) = run_lockstep(&mut rig, &["--goal", "6.0,0,0", "--max-seconds", "20"]);
     let t = &sim["truth"];
@@ -152,7 +153,14 @@ fn can_bus_off_ends_in_a_controlled_stop() {
     // The bus-off frame (the run may end before the restart's).
     assert!(n(t, "can_error_frames") >= 1, "{t}");
     assert!(f(&t["base_max_speed"]) > 0.3, "the base was moving: {t}");
-    assert_safe_stop(&rt, &sim, "heartbeat-lost", 0.45);
+    assert_safe_stop(&rt, &sim, "can-bus-off", 0.45);
+    // Latched on the error frame, before any heartbeat timed out.
+    let fl = fault_names(&rt);
+    assert_eq!(
+        fl.first().map(String::as_str),
+        Some("can-bus-off"),
+        "{fl:?}"
+    );
     assert!(
         sim["drives"]
             .as_array()
@@ -163,7 +171,7 @@ fn can_bus_off_ends_in_a_controlled_stop() {
         sim["drives"]
     );
     assert!(
-        n(&rt["bad_input"], "malformed-can-frame") >= 1,
+        n(&rt["bad_input"], "can-error-frame") >= 1,
         "{}",
         rt["bad_input"]
     );
@@ -330,8 +338,6 @@ fn drive_fault_mid_move_while_scanning_loses_no_recorded_frame() {
 }
 
 #[test]
-#[ignore = "open defect under investigation: on a loaded 2-core machine a frame flagged only \
-            'interpolated' was 1.3-2.5 mm from the simulator's truth (limit 1 mm); run with --ignored"]
 fn tracker_occlusion_and_dropouts_are_flagged_never_fused_wrong() {
     let _one = one_at_a_time();
     let s = scan_rig(
@@ -375,8 +381,6 @@ fn tracker_occlusion_and_dropouts_are_flagged_never_fused_wrong() {
 }
 
 #[test]
-#[ignore = "open defect under investigation: under load a frame usable for fusion was 1.3-2.5 mm \
-            from the simulator's truth (limit 1 mm); run with --ignored"]
 fn scanner_loss_reordering_and_duplication_are_counted_and_fused_once() {
     let _one = one_at_a_time();
     let s = scan_rig(
@@ -423,8 +427,6 @@ fn scanner_loss_reordering_and_duplication_are_counted_and_fused_once() {
 }
 
 #[test]
-#[ignore = "open defect under investigation: under load a frame usable for fusion was 1.3-2.5 mm \
-            from the simulator's truth (limit 1 mm); run with --ignored"]
 fn device_clock_jumps_are_flagged_never_fused_wrong() {
     let _one = one_at_a_time();
     let s = scan_rig(
@@ -513,7 +515,7 @@ fn full_disk_while_recording_keeps_the_mission_and_the_recorded_frames() {
     let serve = s.serve("fused");
     // ~10 MB/s of frames: the 32 MB limit (above the ~26 MB shared-memory
     // segment it also caps) is reached mid-mission.
-    let rt = s
+    let (rt, status) = s
         .rt(
             &SWEEP,
             Limits {
@@ -521,8 +523,11 @@ fn full_disk_while_recording_keeps_the_mission_and_the_recorded_frames() {
                 ..Limits::default()
             },
         )
-        .json(MISSION_LIMIT)
+        .json_and_status(MISSION_LIMIT)
         .unwrap();
+    // The summary is printed, and the status tells an unattended caller
+    // that the log is incomplete.
+    assert_eq!(status.code(), Some(3), "{rt}");
     let mut rig = s.rig;
     let _ = rig.stop_sim().unwrap();
     let fused = finish_serve(serve);
@@ -544,4 +549,5 @@ fn full_disk_while_recording_keeps_the_mission_and_the_recorded_frames() {
         1,
         "reported once: {err}"
     );
+    assert!(err.contains("is incomplete"), "{err}");
 }

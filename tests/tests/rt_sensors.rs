@@ -25,8 +25,11 @@ use std::time::Duration;
 /// Generous: free-running processes on a shared 2-core VM.
 const LIMIT: Duration = Duration::from_secs(300);
 
+/// The watchdogs widened: these tests are about frames, poses and
+/// subscribers, and a VM stall that trips the arm's 40 ms serial timeout
+/// ended one run after 84 frames.
 fn rig(name: &str, sim_args: &[&str]) -> Rig {
-    Rig::start(name, &SimOptions::sensors().args(sim_args)).unwrap()
+    Rig::start(name, &SimOptions::sensors().widened().args(sim_args)).unwrap()
 }
 
 /// A `rt-control listen` subscriber; returns once it is subscribed.

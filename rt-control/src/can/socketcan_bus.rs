@@ -64,8 +64,8 @@ fn to_socketcan(f: &CanFrame) -> Option<ScFrame> {
 }
 
 fn from_socketcan(f: &ScFrame) -> Result<CanFrame, FrameError> {
-    if matches!(f, ScFrame::Error(_)) {
-        return Err(FrameError::ErrorFrame);
+    if let ScFrame::Error(e) = f {
+        return Err(FrameError::ErrorFrame(e.error_bits()));
     }
     let (id, extended) = match f.id() {
         Id::Standard(s) => (u32::from(s.as_raw()), false),

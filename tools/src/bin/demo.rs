@@ -324,29 +324,14 @@ fn main() -> Result<()> {
 fn write_simulation_config(source: &Path, target: &Path) -> Result<()> {
     let text =
         fs::read_to_string(source).with_context(|| format!("cannot read {}", source.display()))?;
-    let floors = [
-        ("timeout_ms:", 250u64),
-        ("heartbeat_timeout_ms:", 500),
-        ("max_extrapolation_cycles:", 100),
-    ];
-    let mut widened = String::with_capacity(text.len());
-    for line in text.lines() {
-        let trimmed = line.trim_start();
-        let indent = &line[..line.len() - trimmed.len()];
-        let mut out = line.to_string();
-        for (key, floor) in floors {
-            if let Some(rest) = trimmed.strip_prefix(key) {
-                let (value, comment) = rest.split_once('#').unwrap_or((rest, ""));
-                if let Ok(v) = value.trim().parse::<u64>()
-                    && v < floor
-                {
-                    out = format!("{indent}{key} {floor}  # demo: was {v}; {comment}");
-                }
-            }
-        }
-        widened.push_str(&out);
-        widened.push('\n');
-    }
+    let widened = mobiscan_shared::config::raise_to_floors(
+        &text,
+        &[
+            ("timeout_ms", 250.0),
+            ("heartbeat_timeout_ms", 500.0),
+            ("max_extrapolation_cycles", 100.0),
+        ],
+    );
     fs::write(target, widened).with_context(|| format!("cannot write {}", target.display()))
 }
 

@@ -152,20 +152,8 @@ impl FaultCommand {
     }
 }
 
-/// Error classes of a Linux CAN error frame (`linux/can/error.h`), carried
-/// in the `can_id` beside `CAN_ERR_FLAG`.
-pub mod err_class {
-    /// Controller problems (`CAN_ERR_CRTL`).
-    pub const CRTL: u32 = 0x0004;
-    /// Protocol violations (`CAN_ERR_PROT`).
-    pub const PROT: u32 = 0x0008;
-    /// No acknowledgement on transmission (`CAN_ERR_ACK`).
-    pub const ACK: u32 = 0x0020;
-    /// Bus off (`CAN_ERR_BUSOFF`).
-    pub const BUSOFF: u32 = 0x0040;
-    /// The controller restarted (`CAN_ERR_RESTARTED`).
-    pub const RESTARTED: u32 = 0x0100;
-}
+/// Error classes of a Linux CAN error frame (shared with rt-control).
+pub use mobiscan_shared::canopen::can_err as err_class;
 
 /// A Linux error frame of `class` (`CAN_ERR_DLC` = 8 data bytes; byte 1
 /// says "error passive" for controller problems, byte 2 "bit stuffing"
@@ -176,7 +164,7 @@ pub mod err_class {
 /// use mobiscan_shared::canopen::{CanFrame, FrameError, CAN_ERR_FLAG};
 /// let f = error_frame(err_class::BUSOFF);
 /// assert_eq!(u32::from_le_bytes([f[0], f[1], f[2], f[3]]), CAN_ERR_FLAG | 0x40);
-/// assert_eq!(CanFrame::from_linux_bytes(&f), Err(FrameError::ErrorFrame));
+/// assert_eq!(CanFrame::from_linux_bytes(&f), Err(FrameError::ErrorFrame(err_class::BUSOFF)));
 /// ```
 pub fn error_frame(class: u32) -> [u8; LINUX_FRAME_LEN] {
     let mut b = [0u8; LINUX_FRAME_LEN];
@@ -408,6 +396,8 @@ pub struct Sim {
     quit: bool,
     sensor_rig: Option<(sensors::Rig, Arc<sensors::Part>)>,
     sensor_truth: Arc<Mutex<sensors::TruthState>>,
+    /// Host time (`CLOCK_MONOTONIC`) of simulated time zero in free-running mode.
+    host_epoch_ns: u64,
     sensor_faults: Arc<Mutex<sensors::SensorFaults>>,
     sensor_stats: Arc<Mutex<sensors::SensorStats>>,
 }
@@ -499,6 +489,7 @@ impl Sim {
                 let s0 = sensors::TruthState {
                     base: [opts.start.x, opts.start.y, opts.start.theta],
                     q: opts.arm_start,
+                    ..sensors::TruthState::default()
                 };
                 let part = match opts.sensors.as_ref().and_then(|so| so.part.as_ref()) {
                     Some((path, pose)) => sensors::Part::from_stl(path, &iso(*pose))?,
@@ -511,6 +502,7 @@ impl Sim {
         Ok(Self {
             sensor_rig,
             sensor_truth: Arc::new(Mutex::new(sensors::TruthState::default())),
+            host_epoch_ns: 0,
             sensor_faults: Arc::new(Mutex::new(sensors::SensorFaults::default())),
             sensor_stats: Arc::new(Mutex::new(sensors::SensorStats::default())),
             kin: cfg.base_kinematics(),
@@ -830,10 +822,7 @@ impl Sim {
                 *m = m.min(c);
             }
         }
-        if let Ok(mut t) = self.sensor_truth.lock() {
-            t.base = [self.pose.x, self.pose.y, self.pose.theta];
-            t.q = self.arm.q;
-        }
+        self.publish_sensor_truth();
         let mut out = Vec::new();
         let now = self.now_ns;
         for n in &mut self.nodes {
@@ -846,6 +835,22 @@ impl Sim {
         {
             self.last_lidar_ns = Some(now);
             self.send_scan();
+        }
+    }
+
+    /// The state the sensor threads sample, with its host time and rates
+    /// (they carry it to their exposure instants, see
+    /// [`sensors::TruthState`]).
+    fn publish_sensor_truth(&self) {
+        let tw = self.kin.twist(&self.wheel_speeds());
+        if let Ok(mut t) = self.sensor_truth.lock() {
+            *t = sensors::TruthState {
+                host_ns: self.host_epoch_ns + self.now_ns,
+                base: [self.pose.x, self.pose.y, self.pose.theta],
+                base_twist: [tw.vx, tw.vy, tw.wz],
+                q: self.arm.q,
+                qd: self.arm.qd,
+            };
         }
     }
 
@@ -930,10 +935,8 @@ impl Sim {
             if self.opts.lockstep {
                 eprintln!("sim: sensors run only in free-running mode; ignored in lockstep");
             } else {
-                if let Ok(mut t) = self.sensor_truth.lock() {
-                    t.base = [self.pose.x, self.pose.y, self.pose.theta];
-                    t.q = self.arm.q;
-                }
+                self.host_epoch_ns = sensors::mono_ns();
+                self.publish_sensor_truth();
                 sensor_thread = Some(sensors::spawn(
                     rig.clone(),
                     part.clone(),
@@ -1000,12 +1003,16 @@ impl Sim {
 
     fn run_realtime(&mut self) {
         let _ = self.lockstep.set_nonblocking(true);
-        let start = Instant::now();
+        // Simulated time runs on the sensor threads' clock, so the state
+        // they sample carries its exact host time.
+        if self.host_epoch_ns == 0 {
+            self.host_epoch_ns = sensors::mono_ns();
+        }
         let mut last_activity = Instant::now();
         let mut buf = [0u8; 64];
         while !self.quit {
             std::thread::sleep(Duration::from_micros(500));
-            let t = start.elapsed().as_nanos() as u64;
+            let t = sensors::mono_ns().saturating_sub(self.host_epoch_ns);
             self.tick(t, 0);
             if let Ok(n) = self.lockstep.recv(&mut buf)
                 && LockstepMsg::decode(&buf[..n]) == Some(LockstepMsg::Quit)

@@ -494,13 +494,69 @@ impl ScannerModel {
     }
 }
 
-/// The robot's true state, written by the physics loop.
+/// The robot's true state, written by the physics loop with the host time
+/// it holds for and the rates it is moving at.
+///
+/// The physics loop runs every 0.5 ms, but on a loaded machine it wakes
+/// late: between two of its updates the stored state is a step function of
+/// time, while a real robot moves on. Sensors therefore read the state
+/// through [`TruthState::at`], which carries it forward (or back) at its
+/// rates to the instant of their exposure, so the truth they sample is
+/// continuous. (Without it, a tracker sample taken just before a late
+/// physics update and one just after bracket a scanner exposure that saw
+/// either the old or the new pose, and their interpolation is off by the
+/// distance travelled during the stall: 1-3 mm at sweep speed, far more
+/// than the stamping error being tested.)
+///
+/// ```
+/// use mobiscan_tools::sim::sensors::TruthState;
+/// let s = TruthState { host_ns: 1_000_000_000, base_twist: [0.5, 0.0, 0.0], ..TruthState::default() };
+/// let later = s.at(1_010_000_000);
+/// assert!((later.base[0] - 0.005).abs() < 1e-12);
+/// assert_eq!(later.host_ns, 1_010_000_000);
+/// ```
 #[derive(Debug, Clone, Copy, Default)]
 pub struct TruthState {
+    /// Host time (`CLOCK_MONOTONIC`, ns) the state holds for.
+    pub host_ns: u64,
     /// `world_from_base`: x, y, theta.
     pub base: [f64; 3],
+    /// Base twist in the base frame: forward, left (m/s), counter-clockwise (rad/s).
+    pub base_twist: [f64; 3],
     /// Arm joints, rad.
     pub q: [f64; 6],
+    /// Arm joint rates, rad/s.
+    pub qd: [f64; 6],
+}
+
+impl TruthState {
+    /// Longest stretch the state is carried forward or back, s: beyond it
+    /// the physics loop is not late but stopped, and the robot with it.
+    pub const MAX_CARRY_S: f64 = 0.1;
+
+    /// The state at host time `host_ns`, carried at constant rates from
+    /// the stored one (at most [`Self::MAX_CARRY_S`]).
+    pub fn at(&self, host_ns: u64) -> Self {
+        let dt = ((i128::from(host_ns) - i128::from(self.host_ns)) as f64 * 1e-9)
+            .clamp(-Self::MAX_CARRY_S, Self::MAX_CARRY_S);
+        let mut base = mobiscan_shared::mobile::Pose2 {
+            x: self.base[0],
+            y: self.base[1],
+            theta: self.base[2],
+        };
+        let [vx, vy, wz] = self.base_twist;
+        base.integrate(&mobiscan_shared::mobile::Twist2 { vx, vy, wz }, dt);
+        let mut q = self.q;
+        for (q, qd) in q.iter_mut().zip(self.qd) {
+            *q += qd * dt;
+        }
+        Self {
+            host_ns,
+            base: [base.x, base.y, base.theta],
+            q,
+            ..*self
+        }
+    }
 }
 
 /// A device clock: `device = (host − t0)·(1 + drift) + offset + jumps`.
@@ -753,7 +809,7 @@ pub fn spawn(
                             {
                                 occluded_until = t + (20e6 + 130e6 * rng.uniform()) as u64;
                             }
-                            let s = sh.truth.lock().map(|s| *s).unwrap_or_default();
+                            let s = sh.truth.lock().map(|s| s.at(t)).unwrap_or_default();
                             let true_pose = rig.tracker_from_marker(&s);
                             let visible = t >= occluded_until;
                             let noisy = Isometry3::from_parts(
@@ -842,7 +898,7 @@ pub fn spawn(
                         if now >= next {
                             let t = now;
                             next = (next + period).max(now);
-                            let s = sh.truth.lock().map(|s| *s).unwrap_or_default();
+                            let s = sh.truth.lock().map(|s| s.at(t)).unwrap_or_default();
                             let w = rig.world_from_scanner(&s);
                             let c0 = mono_ns();
                             model.measure(&part, &w, &mut rng, &mut pts, &mut dust);
