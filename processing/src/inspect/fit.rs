@@ -782,6 +782,89 @@ mod tests {
         );
     }
 
+    /// A closed slab `x` by `y` by `z` (outward normals).
+    fn slab(x: f64, y: f64, z: f64) -> TriangleMesh {
+        let v = (0..8)
+            .map(|i| {
+                [
+                    if i & 1 == 1 { x } else { 0.0 },
+                    if i & 2 == 2 { y } else { 0.0 },
+                    if i & 4 == 4 { z } else { 0.0 },
+                ]
+            })
+            .collect();
+        let t = vec![
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
+        ];
+        TriangleMesh::try_new(v, t).unwrap()
+    }
+
+    #[test]
+    fn a_flat_slab_turned_and_shifted_in_its_plane_comes_back_from_its_edges() {
+        // A flat face fixes only the slab's normal shift and tilt; its turn
+        // and shifts in its plane come from the few points on its edge walls,
+        // which plain point-to-plane ICP trims away once the slab is off by
+        // more than the noise, so it would stay where it started.
+        let plate = slab(1.0, 0.6, 0.01);
+        let scan = scan_mesh(
+            &plate,
+            &ScanConfig {
+                target_points: 30_000,
+                views: 8,
+                noise_sigma: Some(30e-6),
+                isolated_rate: 0.0,
+                dust_rate: 0.0,
+                ..ScanConfig::default()
+            },
+            5,
+        )
+        .unwrap();
+        let truth = Isometry::from_parts(
+            Translation3::new(0.02, -0.015, 0.001),
+            UnitQuaternion::from_euler_angles(0.002, -0.001, 0.05),
+        );
+        let points: Vec<[f64; 3]> = scan
+            .points
+            .iter()
+            .map(|p| {
+                let q = truth.inverse()
+                    * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+                [q.x, q.y, q.z]
+            })
+            .collect();
+        let sdf = SignedDistance::new(&plate).unwrap();
+        let config = FitConfig {
+            global: false,
+            ..FitConfig::default()
+        };
+        let fit = best_fit(&points, &plate, &sdf, &config).unwrap();
+        let error = fit.cad_from_cloud * truth.inverse();
+        // Measured: 3.8e-6 rad and 1.9e-6 off (the plain steps: 1.8e-3 rad and
+        // 1.2e-2 after 100 iterations, not converged).
+        assert!(
+            error.rotation.angle() < 2e-5,
+            "rotation off by {}",
+            error.rotation.angle()
+        );
+        assert!(
+            error.translation.vector.norm() < 1e-5,
+            "translation off by {}",
+            error.translation.vector.norm()
+        );
+        assert!(fit.converged);
+    }
+
     #[test]
     fn too_few_or_bad_points_are_refused() {
         let blade = turbine_blade(&BladeSpec::default());
