@@ -484,8 +484,9 @@ impl WeakFrame {
     /// directions solved as point-to-plane, its weak ones (a plate's turn and
     /// shifts in its own plane) by Gauss-Newton on the exact distance of the
     /// points that carry them, gated by their own robust spread rather than
-    /// the plane residuals' (a plate 0.04 rad off its turn overhangs its
-    /// rims by centimetres, which the plane trim leaves out entirely).
+    /// the plane residuals' (the acceptance plate, 0.7 across, 0.04 rad off
+    /// its turn overhangs its rims by up to 14 mm, which a trim at three
+    /// noise σ of 0.03 mm leaves out entirely).
     /// `None` when no direction is weak or too few points inform the weak
     /// ones: the plain step is then taken.
     fn degenerate_solve(
@@ -513,6 +514,7 @@ impl WeakFrame {
                 strong += v * (v.dot(&b) / e);
             }
         }
+        // The trace of the projection counts the weak directions.
         if weak.trace() < 0.5 {
             return None;
         }
