@@ -56,6 +56,7 @@ arm:
   ack_timeout_ms: 10          # reliable command resent after this
   max_retries: 3
   max_tracking_error: 0.1     # rad, commanded vs measured
+  setpoint_watchdog_ms: 60    # the arm controller stops without a setpoint this long (set in the controller)
   dh:                         # standard DH: Rz(q+offset) Tz(d) Tx(a) Rx(alpha)
     - { a: 0.025, alpha: -1.5707963267948966, d: 0.400 }
     - { a: 0.455, alpha: 0.0, d: 0.0, offset: -1.5707963267948966 }

@@ -590,6 +590,13 @@ pub struct ArmConfig {
     /// before a tracking fault.
     #[serde(default = "default_tracking")]
     pub max_tracking_error: f64,
+    /// The arm controller's own setpoint watchdog (ms): it stops the arm
+    /// when no setpoint arrived for this long. Set in the controller, not
+    /// by rt-control, which streams one setpoint per cycle; stated here so
+    /// that the configuration is checked against the cycle period and the
+    /// simulator's arm behaves like the real one.
+    #[serde(default = "default_setpoint_watchdog")]
+    pub setpoint_watchdog_ms: u32,
 }
 
 /// LiDAR settings.
@@ -670,6 +677,9 @@ fn default_mode() -> VelocityMode {
 }
 fn default_tracking() -> f64 {
     0.1
+}
+fn default_setpoint_watchdog() -> u32 {
+    60
 }
 fn default_min_range() -> f64 {
     0.05
@@ -880,6 +890,16 @@ impl RobotConfig {
             return Err(bad(
                 "arm.ack_timeout_ms",
                 "must be > 0 and below arm.timeout_ms".into(),
+            ));
+        }
+        // A few late cycles must not stop the arm.
+        if f64::from(a.setpoint_watchdog_ms) < 5.0 * self.cycle.period_ms {
+            return Err(bad(
+                "arm.setpoint_watchdog_ms",
+                format!(
+                    "{} ms is less than five control cycles ({} ms each)",
+                    a.setpoint_watchdog_ms, self.cycle.period_ms
+                ),
             ));
         }
         if a.dh.len() != 6 {

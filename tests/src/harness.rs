@@ -379,7 +379,8 @@ pub fn json_of(name: &str, out: &Output) -> Result<Value, HarnessError> {
 /// `config` with the communication watchdogs widened for a simulator
 /// sharing a loaded 2-core VM (serial and LiDAR timeouts at least 1 s,
 /// drive heartbeat 2 s, SDO 0.5 s, feedback extrapolation 500 cycles, the
-/// late-cycle stop at 2 s), written into `dir` as `robot-widened.yaml`.
+/// late-cycle stop at 2 s, the simulated arm's setpoint watchdog 1 s),
+/// written into `dir` as `robot-widened.yaml`.
 ///
 /// # Errors
 /// [`HarnessError::Io`] reading or writing.
@@ -394,6 +395,7 @@ pub fn widened_config(config: &Path, dir: &Path) -> Result<PathBuf, HarnessError
             ("sdo_timeout_ms", 500.0),
             ("max_extrapolation_cycles", 500.0),
             ("late_cycle_stop_ms", 2000.0),
+            ("setpoint_watchdog_ms", 1000.0),
         ],
     );
     let path = dir.join("robot-widened.yaml");

@@ -122,8 +122,6 @@ fn mission(rig: &Rig, i: usize, log: &Path) -> (Value, f64, f64, f64) {
 }
 
 #[test]
-#[ignore = "free-running missions fuse fewer voxels when the machine is loaded (13163 then 10424 \
-            in one CI-like run): the result comparison must be normalised first; run with --ignored"]
 fn repeated_missions_do_not_grow_and_repeat_their_result() {
     let _one = one_at_a_time();
     let minutes: Option<f64> = std::env::var("MOBISCAN_SOAK_MINUTES")

@@ -450,6 +450,7 @@ impl Sim {
                 max: lim.max,
                 vmax: lim.max_velocity,
                 amax: lim.max_acceleration,
+                watchdog_ns: u64::from(cfg.arm.setpoint_watchdog_ms) * 1_000_000,
                 ..ArmParams::default()
             },
             opts.arm_start,
