@@ -31,6 +31,7 @@ use mobiscan_rt_control::recorder::{Recorder, RecorderTx};
 use mobiscan_rt_control::report::Event;
 use mobiscan_rt_control::rt::{self, RtReport, RtRequest};
 use mobiscan_rt_control::sensors::history::PoseHistory;
+use mobiscan_rt_control::sensors::janitor::Janitor;
 use mobiscan_rt_control::sensors::scanner::ScannerReceiver;
 use mobiscan_rt_control::sensors::tracker::TrackerReceiver;
 use mobiscan_rt_control::sensors::{SensorCounters, SensorSetup};
@@ -990,8 +991,15 @@ fn start_streams(cfg: &RobotConfig, args: &RunArgs) -> Result<Streams> {
     );
     s.threads
         .push(tracker.spawn(tsock, stop.clone(), mono_now)?);
-    let scanner = ScannerReceiver::new(setup, history, counters, s.recorder_tx.clone());
-    s.threads.push(scanner.spawn(ssock, stop, mono_now)?);
+    let publishing = setup.publish;
+    let scanner = ScannerReceiver::new(setup, history, counters.clone(), s.recorder_tx.clone());
+    s.threads
+        .push(scanner.spawn(ssock, stop.clone(), mono_now)?);
+    if publishing {
+        // A kill -9ed subscriber's port is removed within a second.
+        s.threads
+            .push(Janitor::new(std::time::Duration::from_secs(1)).spawn(counters, stop)?);
+    }
     Ok(s)
 }
 

@@ -257,6 +257,11 @@ impl EventSink {
                     c.step.store(tag, Ordering::Relaxed);
                 }
                 Event::StepDone(_) => c.step.store(NO_STEP, Ordering::Relaxed),
+                // Before the event is published: no frame accepted from
+                // now on belongs to the mission that is complete.
+                Event::Milestone("mission complete", _) => {
+                    c.mission_over.store(true, Ordering::Release);
+                }
                 _ => {}
             }
         }

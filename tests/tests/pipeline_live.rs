@@ -89,7 +89,8 @@ fn rig(tag: &str) -> (Rig, TriangleMesh) {
     ));
     write_stl(&stl, &part).unwrap();
     let arm_start = ARM_START.map(|q| q.to_string()).join(",");
-    let opts = SimOptions::sensors().args(&[
+    // Watchdogs widened: these tests are about frames, not comms timeouts.
+    let opts = SimOptions::sensors().widened().args(&[
         "--points",
         "2000",
         "--start",
@@ -135,7 +136,6 @@ const DRIVE: [&str; 10] = [
 ];
 
 #[test]
-#[ignore = "not yet green: first run did not finish within the session (issue 5 notes); run with --ignored"]
 fn live_frames_fuse_onto_the_part_and_replay_matches() {
     let _one = one_at_a_time();
     let (mut rig, part) = rig("live");
@@ -160,13 +160,15 @@ fn live_frames_fuse_onto_the_part_and_replay_matches() {
         0,
         "serve subscribed first: {s}"
     );
-    // Every frame sent reached serve, unless refused and counted.
+    // Every frame sent reached serve, unless refused and counted, or sent
+    // after the mission-complete event at which serve stopped taking
+    // frames (accepted before it, they waited for their tracker sample).
     let dropped = n(s, "frames_dropped_at_source") + n(s, "frames_loan_failed");
+    let late = n(s, "frames_published_after_mission");
     let received = n(&served["frames"], "received");
-    assert_eq!(
-        received,
-        sent - dropped,
-        "sent {sent}, dropped {dropped}: {served}"
+    assert!(
+        received <= sent - dropped && received >= sent - dropped - late,
+        "sent {sent}, dropped {dropped}, {late} after the mission: {served}"
     );
     assert_eq!(served["mission_complete"], true, "{served}");
     let fused_frames = n(&served["frames"], "fused");
@@ -217,7 +219,6 @@ fn live_frames_fuse_onto_the_part_and_replay_matches() {
 }
 
 #[test]
-#[ignore = "not yet green: fails on its first run (issue 5 notes); run with --ignored"]
 fn serve_killed_mid_run_leaves_the_cycle_running_and_a_restart_receives() {
     let _one = one_at_a_time();
     let (mut rig, _part) = rig("kill");
@@ -229,7 +230,7 @@ fn serve_killed_mid_run_leaves_the_cycle_running_and_a_restart_receives() {
     std::thread::sleep(Duration::from_secs(5));
     first.kill9();
     std::thread::sleep(Duration::from_secs(2));
-    // The dead subscriber is gone by now (rt-control's scanner thread
+    // The dead subscriber is gone by now (rt-control's janitor thread
     // cleans every second), so the restarted one makes it one again.
     let second = serve(&rig, "serve-2", &rig.path("second"), 1);
     let rt = rt.json(LIMIT).unwrap();
@@ -248,7 +249,7 @@ fn serve_killed_mid_run_leaves_the_cycle_running_and_a_restart_receives() {
     assert!(received > 300, "the restarted serve receives: {served}");
     assert!(received < sent, "{s}");
     // The dead serve's node was removed exactly once, by rt-control's
-    // scanner thread (every second) or by the restarted serve on start;
+    // janitor thread (every second) or by the restarted serve on start;
     // other dead nodes on the machine may add to the count.
     let cleaned = n(s, "stale_nodes_cleaned") + n(&served, "stale_nodes_cleaned");
     assert!(cleaned >= 1, "dead serve never cleaned: {s} {served}");

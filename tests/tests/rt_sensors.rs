@@ -129,6 +129,14 @@ fn frames_match_truth_and_faults_are_flagged() {
     assert!(n(s, "frames") > 300, "{s}");
     assert_eq!(n(s, "frames_published"), n(s, "frames"), "{s}");
     assert_eq!(n(s, "frames_dropped_at_source"), 0, "{s}");
+    // After start-up the receiver threads allocate one small block per
+    // frame, inside iceoryx2 0.10's loan (the sample's shared state), and
+    // nothing else: dead-node cleanup, which lists directories, runs on
+    // the janitor thread.
+    assert!(
+        n(s, "receiver_allocations") <= n(s, "frames"),
+        "receiver threads allocate beyond the loans: {s}"
+    );
     // Every injected fault is seen and counted. (Clock jumps are covered by
     // the unit tests of the clock map and the scanner receiver: the free
     // run here may end before a late fault.)

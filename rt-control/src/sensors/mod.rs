@@ -12,6 +12,7 @@
 //! - [`history`]: the lock-free fixed-capacity tracker sample ring.
 //! - [`stamp`]: interpolation / extrapolation / loss decisions (pure).
 //! - [`tracker`], [`scanner`]: the receiver threads.
+//! - [`janitor`]: removes dead iceoryx2 peers' ports, off the scanner thread.
 //!
 //! Counters are atomics in [`SensorCounters`], read for the JSON summary.
 //!
@@ -26,6 +27,7 @@
 //! ```
 
 pub mod history;
+pub mod janitor;
 pub mod scanner;
 pub mod stamp;
 pub mod tracker;
@@ -34,7 +36,7 @@ use mobiscan_shared::config::RobotConfig;
 use mobiscan_shared::frame::NO_STEP;
 use mobiscan_shared::pose::Pose3;
 use mobiscan_shared::timesync::ClockMapConfig;
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 
 /// Everything the receivers need from the configuration.
 #[derive(Debug, Clone)]
@@ -93,6 +95,10 @@ macro_rules! counters {
             $($(#[$m])* pub $name: AtomicU64,)*
             /// Mission step frames are tagged with ([`NO_STEP`] outside steps).
             pub step: AtomicU32,
+            /// Set when the mission completed (before its event goes out):
+            /// later profiles are not part of it and are not published, so
+            /// a serve that starts the next mission never gets this one's tail.
+            pub mission_over: AtomicBool,
             /// With a plan: each step's frame tag (station id, or
             /// [`NO_STEP`] while the scanner is off). Set once at start-up.
             pub plan_tags: std::sync::OnceLock<Box<[u32]>>,
@@ -178,8 +184,14 @@ counters! {
     record_dropped,
     /// Profiles received while a plan had the scanner off (not published).
     frames_scanner_off,
+    /// Profiles received after the mission completed (not published).
+    frames_after_mission,
+    /// Frames accepted before the mission completed but published after it
+    /// (they waited for their tracker sample): a subscriber that stopped at
+    /// the mission-complete event may not have taken them.
+    frames_published_after_mission,
     /// Dead iceoryx2 nodes (e.g. a `kill -9`ed subscriber) whose stale
-    /// resources the scanner thread removed.
+    /// resources the janitor thread removed.
     stale_nodes_cleaned,
 }
 

@@ -103,8 +103,8 @@ type Publishing<'a> = Option<&'a FramesOut>;
 struct FramesOut {
     publisher: FramePublisher,
     notifier: Notifier<Ipc>,
-    // Last: ports must drop before their node.
-    node: iceoryx2::node::Node<Ipc>,
+    // Held, never read, and last: the ports must drop before their node.
+    _node: iceoryx2::node::Node<Ipc>,
 }
 
 struct Held {
@@ -187,6 +187,10 @@ impl ScannerReceiver {
         // a plan's sweeps; the frames themselves are not published.
         if c.plan_tags.get().is_some() && c.step.load(Ordering::Relaxed) == NO_STEP {
             SensorCounters::inc(&c.frames_scanner_off);
+            return None;
+        }
+        if c.mission_over.load(Ordering::Acquire) {
+            SensorCounters::inc(&c.frames_after_mission);
             return None;
         }
         let count = usize::from(view.header.count);
@@ -311,7 +315,7 @@ impl ScannerReceiver {
         Ok(Some(FramesOut {
             publisher,
             notifier,
-            node,
+            _node: node,
         }))
     }
 
@@ -327,7 +331,6 @@ impl ScannerReceiver {
             heapless::Deque::new();
         let mut timeout_short = false;
         let _ = sock.set_read_timeout(Some(Duration::from_millis(50)));
-        let mut last_cleanup = now();
         // Allocations are counted once the first frame is out: the first
         // loan and send connect the publisher to its subscribers.
         let mut scope = None;
@@ -366,17 +369,6 @@ impl ScannerReceiver {
                     }
                     self.send(h, now, publishing);
                 }
-            }
-            // A peer killed with -9 keeps its queue in the service until
-            // someone removes it; do it here (off the cycle thread).
-            if let Some(out) = publishing
-                && t.saturating_sub(last_cleanup) > 1_000_000_000
-            {
-                last_cleanup = t;
-                let cleaned = out.node.try_cleanup_dead_nodes().cleanups;
-                self.counters
-                    .stale_nodes_cleaned
-                    .fetch_add(cleaned, Ordering::Relaxed);
             }
         }
         drop(scope);
@@ -437,6 +429,9 @@ impl ScannerReceiver {
                 }
                 Ok(_) => {
                     SensorCounters::inc(&self.counters.frames_published);
+                    if self.counters.mission_over.load(Ordering::Acquire) {
+                        SensorCounters::inc(&self.counters.frames_published_after_mission);
+                    }
                     // Wake waiting subscribers. Non-blocking (a datagram
                     // per listener, `try_send`): a listener whose socket
                     // is full already has a wake-up pending.
