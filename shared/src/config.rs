@@ -1089,6 +1089,20 @@ impl RobotConfig {
     }
 }
 
+/// The floors [`raise_to_floors`] applies for free-running tests of the
+/// real processes against the simulator on a loaded 2-core machine: serial,
+/// LiDAR and the arm's setpoint watchdog at least 1 s, drive heartbeat 2 s,
+/// SDO 0.5 s, feedback extrapolation 500 cycles, the late-cycle stop 2 s.
+/// (The timeouts themselves are tested in lockstep with the real values.)
+pub const SHARED_MACHINE_FLOORS: &[(&str, f64)] = &[
+    ("timeout_ms", 1000.0),
+    ("heartbeat_timeout_ms", 2000.0),
+    ("sdo_timeout_ms", 500.0),
+    ("max_extrapolation_cycles", 500.0),
+    ("late_cycle_stop_ms", 2000.0),
+    ("setpoint_watchdog_ms", 1000.0),
+];
+
 /// The configuration text with the listed keys raised to at least their
 /// floor, layout and comments kept (a raised value says what it was).
 ///

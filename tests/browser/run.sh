@@ -49,6 +49,13 @@ wait_for() { # what seconds command...
 }
 port_open() { (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
 
+# The robot configuration with its communication watchdogs widened: the
+# page test is about the page, and Chromium beside the free-running mission
+# on a 2-core machine stalls the simulator past the real 40 ms serial and
+# 200 ms heartbeat timeouts (the timeouts themselves are tested in lockstep).
+robot="$work/robot-widened.yaml"
+"$bin/sim" widen-config "$root/config/robot.yaml" "$robot"
+
 echo "== a finished inspection report to show"
 "$bin/make-scan" --part "$part" --points 150000 --isolated-rate 0 --dust-rate 0 --out "$work/scan.ply"
 "$bin/processing" inspect "$work/scan.ply" "$part" --tolerance 12 --units m --report "$work/report" >/dev/null
@@ -72,7 +79,7 @@ attempt() {
   # runs at a sixth of its rate (50 Hz x 1000 points): the page needs frames
   # flowing, and the full stream on top of Chromium starves the simulated
   # mission on this 2-core machine (arm link and drive timeouts).
-  "$bin/processing" serve --config "$root/config/robot.yaml" --out "$dir/out" --report "$work/report" \
+  "$bin/processing" serve --config "$robot" --out "$dir/out" --report "$work/report" \
     --operator "127.0.0.1:$http" --part "$part" --mission-name "browser test" \
     --station "first goal:2" --station "second goal:2" --station "return:1" --max-seconds 900 \
     >"$art/serve.json" 2>"$art/serve.log" &
@@ -85,13 +92,13 @@ attempt() {
   # the first control cycles.
   (
     wait_for "the browser" 300 test -e "$dir/browser-ready"
-    "$bin/sim" run --config "$root/config/robot.yaml" --dir "$dir/sim" --lidar-port "$lidar" \
+    "$bin/sim" run --config "$robot" --dir "$dir/sim" --lidar-port "$lidar" \
       --sensors --tracker-addr "127.0.0.1:$tracker" --scanner-addr "127.0.0.1:$scanner" \
       --scanner-hz 50 --points 1000 \
       >"$art/sim.json" 2>"$art/sim.log" &
     echo $! >"$dir/sim.pid"
     wait_for "the simulator" 60 test -e "$dir/sim/sim-ready"
-    exec "$bin/rt-control" run --config "$root/config/robot.yaml" --sim-dir "$dir/sim" --lidar-bind "127.0.0.1:$lidar" \
+    exec "$bin/rt-control" run --config "$robot" --sim-dir "$dir/sim" --lidar-bind "127.0.0.1:$lidar" \
       --no-rt --operator --json --max-seconds 600 \
       --sensors --tracker-bind "127.0.0.1:$tracker" --scanner-bind "127.0.0.1:$scanner" \
       --goal 1.0,0,0 --step wait:1 --goal 2.0,0.5,0.5 --step wait:1 --goal 0.5,0,0 \

@@ -389,14 +389,7 @@ pub fn widened_config(config: &Path, dir: &Path) -> Result<PathBuf, HarnessError
         std::fs::read_to_string(config).map_err(io_err(format!("read {}", config.display())))?;
     let widened = mobiscan_shared::config::raise_to_floors(
         &text,
-        &[
-            ("timeout_ms", 1000.0),
-            ("heartbeat_timeout_ms", 2000.0),
-            ("sdo_timeout_ms", 500.0),
-            ("max_extrapolation_cycles", 500.0),
-            ("late_cycle_stop_ms", 2000.0),
-            ("setpoint_watchdog_ms", 1000.0),
-        ],
+        mobiscan_shared::config::SHARED_MACHINE_FLOORS,
     );
     let path = dir.join("robot-widened.yaml");
     std::fs::write(&path, widened).map_err(io_err(format!("write {}", path.display())))?;

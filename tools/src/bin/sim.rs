@@ -106,6 +106,15 @@ enum Cmd {
         #[arg(long, allow_hyphen_values = true, default_value = "0,0,0,0,0,0")]
         part_pose: String,
     },
+    /// Write the robot configuration with its communication watchdogs
+    /// widened for a simulator on a shared, loaded machine
+    /// (`mobiscan_shared::config::SHARED_MACHINE_FLOORS`).
+    WidenConfig {
+        /// The robot configuration.
+        input: PathBuf,
+        /// Where to write the widened one.
+        output: PathBuf,
+    },
     /// Send a command to a running simulator.
     Ctl {
         /// Its run directory.
@@ -137,6 +146,18 @@ fn main() {
 
 fn real_main() -> Result<()> {
     match Cli::parse().cmd {
+        Cmd::WidenConfig { input, output } => {
+            let text = std::fs::read_to_string(&input)
+                .with_context(|| format!("cannot read {}", input.display()))?;
+            let widened = mobiscan_shared::config::raise_to_floors(
+                &text,
+                mobiscan_shared::config::SHARED_MACHINE_FLOORS,
+            );
+            // Checked as rt-control will read it.
+            RobotConfig::from_yaml_str(&widened, &output.display().to_string())?;
+            std::fs::write(&output, widened)
+                .with_context(|| format!("cannot write {}", output.display()))
+        }
         Cmd::Ctl { dir, command } => {
             let text = command.join(" ");
             FaultCommand::parse(&text)?;
