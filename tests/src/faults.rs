@@ -1,5 +1,5 @@
 //! Support for the fault-injection, soak, ceiling and permission tests
-//! (`tests/tests/{faults,soak,permissions}.rs`), on top of [`harness`]:
+//! (`tests/tests/{faults,soak,permissions,rt_sim}.rs`), on top of [`harness`]:
 //! what a recorded log holds against what rt-control reports, fusable
 //! frames against the simulator's truth, resource limits set in the child
 //! before `exec` (file size, address space, open files), and what a process
@@ -26,13 +26,19 @@ use std::time::Duration;
 /// Generous limit for a short mission of real processes on a loaded VM.
 pub const MISSION_LIMIT: Duration = Duration::from_secs(180);
 
-/// The robot configuration with the watchdogs widened
-/// ([`mobiscan_tests::harness::widened_config`]), written into `dir`.
-/// Free-running fault tests use it so that a scheduler stall of a few
-/// hundred milliseconds is not mistaken for the fault under test; the
-/// faults that are timeouts run in lockstep with the real settings.
-pub fn widened_config(dir: &Path) -> PathBuf {
-    mobiscan_tests::harness::widened_config(&mobiscan_tests::harness::config_path(), dir).unwrap()
+/// The faults rt-control latched, in order (`fault_history` of its summary).
+pub fn fault_names(rt: &Value) -> Vec<String> {
+    rt["fault_history"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no fault_history in {rt}"))
+        .iter()
+        .map(|f| f["fault"].as_str().unwrap().to_string())
+        .collect()
+}
+
+/// `v` as f64 (panics showing the value when it is not a number).
+pub fn number(v: &Value) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
 }
 
 /// `rt-control log-stats LOG --json`: what a (possibly cut-off) log holds.

@@ -396,6 +396,28 @@ pub fn widened_config(config: &Path, dir: &Path) -> Result<PathBuf, HarnessError
     Ok(path)
 }
 
+/// The arm's two sweep targets of the free-running scanning tests (they
+/// carry the scanner across the default part), as `rt-control run --step`
+/// arguments, followed by the `then` steps (`wait:4`, a return to a start
+/// pose, ...).
+///
+/// ```
+/// let args = mobiscan_tests::harness::arm_sweep_steps(&["wait:4"]);
+/// assert_eq!(args.len(), 6);
+/// assert_eq!(args[4..], ["--step", "wait:4"]);
+/// ```
+pub fn arm_sweep_steps(then: &[&str]) -> Vec<String> {
+    const SWEEP: [&str; 2] = [
+        "arm-joints:0.3,-0.3,0.5,0.0,0.6,0.0",
+        "arm-joints:-0.2,-0.2,0.6,0.1,0.5,0.0",
+    ];
+    SWEEP
+        .iter()
+        .chain(then)
+        .flat_map(|step| ["--step".to_string(), (*step).to_string()])
+        .collect()
+}
+
 /// How to start the simulator.
 #[derive(Debug, Clone)]
 pub struct SimOptions {

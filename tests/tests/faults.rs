@@ -23,7 +23,7 @@
 //! rt-control creates (`ftruncate`), so it is set above that (~26 MB).
 //!
 //! Free-running tests use the demo's widened communication timeouts (see
-//! `faults::widened_config`) so that a VM stall is not a fault; they run
+//! `harness::SimOptions::widened`) so that a VM stall is not a fault; they run
 //! one at a time. Needs `cargo build --release --workspace --bins`.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
@@ -33,26 +33,13 @@ mod faults;
 
 use faults::{
     Limits, MISSION_LIMIT, assert_frames_unique_and_in_order, assert_fusable_frames_match_truth,
-    assert_recorded, frame_headers, limit, log_events, n, truth, widened_config,
+    assert_recorded, fault_names, frame_headers, limit, log_events, n, number, truth,
 };
 use mobiscan_shared::frame::event_kind;
-use mobiscan_tests::harness::{Proc, Rig, SimOptions, one_at_a_time, wait_until};
+use mobiscan_tests::harness::{Proc, Rig, SimOptions, arm_sweep_steps, one_at_a_time, wait_until};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-
-fn fault_names(rt: &Value) -> Vec<String> {
-    rt["fault_history"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|f| f["fault"].as_str().unwrap().to_string())
-        .collect()
-}
-
-fn f(v: &Value) -> f64 {
-    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
-}
 
 /// A latched fault, a controlled stop within its bound, the base standing
 /// still soon after the fault and no drive left enabled (the simulator's
@@ -63,11 +50,11 @@ fn assert_safe_stop(rt: &Value, sim: &Value, expect: &str, max_travel_m: f64) {
     assert_eq!(rt["phase"], "stopped", "{fl:?}");
     assert!(!fl.iter().any(|k| k == "stop-overrun"), "{fl:?}");
     let t = &sim["truth"];
-    assert!(f(&t["base_final_speed"]) < 1e-3, "still moving: {t}");
-    let still = f(&t["standstill_after_fault_s"]);
+    assert!(number(&t["base_final_speed"]) < 1e-3, "still moving: {t}");
+    let still = number(&t["standstill_after_fault_s"]);
     assert!(still < 1.5, "standstill {still} s after the fault: {t}");
     assert!(
-        f(&t["moved_after_fault_m"]) < max_travel_m,
+        number(&t["moved_after_fault_m"]) < max_travel_m,
         "moved after the fault: {t}"
     );
     for d in sim["drives"].as_array().unwrap() {
@@ -136,7 +123,10 @@ fn can_error_frames_are_counted_and_the_mission_completes() {
         rt["bad_input"]
     );
     let p = &sim["truth"]["base_pose"];
-    assert!((f(&p[0]) - 2.0).hypot(f(&p[1]) - 0.5) < 0.02, "{p}");
+    assert!(
+        (number(&p[0]) - 2.0).hypot(number(&p[1]) - 0.5) < 0.02,
+        "{p}"
+    );
     let l = assert_recorded(&rt, &log);
     assert!(n(&l, "robot_states") > 10, "{l}");
 }
@@ -152,7 +142,10 @@ fn can_bus_off_ends_in_a_controlled_stop() {
     assert!(n(t, "can_frames_lost_bus_off") > 50, "{t}");
     // The bus-off frame (the run may end before the restart's).
     assert!(n(t, "can_error_frames") >= 1, "{t}");
-    assert!(f(&t["base_max_speed"]) > 0.3, "the base was moving: {t}");
+    assert!(
+        number(&t["base_max_speed"]) > 0.3,
+        "the base was moving: {t}"
+    );
     assert_safe_stop(&rt, &sim, "can-bus-off", 0.45);
     // Latched on the error frame, before any heartbeat timed out.
     let fl = fault_names(&rt);
@@ -239,22 +232,15 @@ fn serial_garbage_then_unplug_mid_arm_move_is_recorded() {
 
 struct Scan {
     rig: Rig,
-    config: PathBuf,
-    _cfg_dir: tempfile::TempDir,
 }
 
 fn scan_rig(tag: &str, sim_args: &[&str]) -> Scan {
-    let cfg_dir = tempfile::tempdir().unwrap();
-    let config = widened_config(cfg_dir.path());
-    let mut opts = SimOptions {
-        config: config.clone(),
-        ..SimOptions::sensors()
-    };
-    opts = opts.args(&["--points", "2000"]).args(sim_args);
+    let opts = SimOptions::sensors()
+        .widened()
+        .args(&["--points", "2000"])
+        .args(sim_args);
     Scan {
         rig: Rig::start(tag, &opts).unwrap(),
-        config,
-        _cfg_dir: cfg_dir,
     }
 }
 
@@ -263,7 +249,7 @@ impl Scan {
     fn serve(&self, name: &str) -> Proc {
         let mut cmd = self.rig.command("processing").unwrap();
         cmd.args(["serve", "--config"])
-            .arg(&self.config)
+            .arg(self.rig.config())
             .arg("--out")
             .arg(self.rig.path(name))
             .args(["--exit-on-complete", "--json"]);
@@ -278,7 +264,7 @@ impl Scan {
         p
     }
 
-    fn rt(&self, args: &[&str], limits: Limits) -> Proc {
+    fn rt<S: AsRef<std::ffi::OsStr>>(&self, args: &[S], limits: Limits) -> Proc {
         let mut cmd = self.rig.rt_command().unwrap();
         cmd.args(["--exit-when-done", "--json", "--record"])
             .arg(self.rig.path("log.mcap"))
@@ -299,14 +285,9 @@ fn finish_serve(serve: Proc) -> Value {
 }
 
 /// The arm sweeps the scanner over the part, then it rests.
-const SWEEP: [&str; 6] = [
-    "--step",
-    "arm-joints:0.3,-0.3,0.5,0.0,0.6,0.0",
-    "--step",
-    "arm-joints:-0.2,-0.2,0.6,0.1,0.5,0.0",
-    "--step",
-    "wait:4",
-];
+fn sweep() -> Vec<String> {
+    arm_sweep_steps(&["wait:4"])
+}
 
 #[test]
 fn drive_fault_mid_move_while_scanning_loses_no_recorded_frame() {
@@ -325,7 +306,7 @@ fn drive_fault_mid_move_while_scanning_loses_no_recorded_frame() {
     let sim = s.rig.stop_sim().unwrap();
     let fused = finish_serve(serve);
     assert!(
-        f(&sim["truth"]["base_max_speed"]) > 0.2,
+        number(&sim["truth"]["base_max_speed"]) > 0.2,
         "moving: {}",
         sim["truth"]
     );
@@ -352,7 +333,10 @@ fn tracker_occlusion_and_dropouts_are_flagged_never_fused_wrong() {
         ],
     );
     let serve = s.serve("fused");
-    let rt = s.rt(&SWEEP, Limits::default()).json(MISSION_LIMIT).unwrap();
+    let rt = s
+        .rt(&sweep(), Limits::default())
+        .json(MISSION_LIMIT)
+        .unwrap();
     let mut rig = s.rig;
     let sim = rig.stop_sim().unwrap();
     let fused = finish_serve(serve);
@@ -397,7 +381,10 @@ fn scanner_loss_reordering_and_duplication_are_counted_and_fused_once() {
         ],
     );
     let serve = s.serve("fused");
-    let rt = s.rt(&SWEEP, Limits::default()).json(MISSION_LIMIT).unwrap();
+    let rt = s
+        .rt(&sweep(), Limits::default())
+        .json(MISSION_LIMIT)
+        .unwrap();
     let mut rig = s.rig;
     let sim = rig.stop_sim().unwrap();
     let fused = finish_serve(serve);
@@ -438,7 +425,10 @@ fn device_clock_jumps_are_flagged_never_fused_wrong() {
             "3.5:tracker-clock-jump 40",
         ],
     );
-    let rt = s.rt(&SWEEP, Limits::default()).json(MISSION_LIMIT).unwrap();
+    let rt = s
+        .rt(&sweep(), Limits::default())
+        .json(MISSION_LIMIT)
+        .unwrap();
     let mut rig = s.rig;
     let _ = rig.stop_sim().unwrap();
     let sn = &rt["sensors"];
@@ -456,7 +446,7 @@ fn processing_killed_and_restarted_does_not_disturb_the_mission() {
     let _one = one_at_a_time();
     let s = scan_rig("restart", &[]);
     let mut first = s.serve("fused-1");
-    let rt = s.rt(&SWEEP, Limits::default());
+    let rt = s.rt(&sweep(), Limits::default());
     std::thread::sleep(Duration::from_secs(3));
     first.kill9();
     let second = s.serve("fused-2");
@@ -483,7 +473,7 @@ fn stuck_processing_never_blocks_rt_control() {
     let _one = one_at_a_time();
     let s = scan_rig("stuck", &[]);
     let serve = s.serve("fused");
-    let rt = s.rt(&SWEEP, Limits::default());
+    let rt = s.rt(&sweep(), Limits::default());
     std::thread::sleep(Duration::from_secs(2));
     // Stopped, not dead: its queue fills and stays full.
     serve.signal(libc::SIGSTOP);
@@ -517,7 +507,7 @@ fn full_disk_while_recording_keeps_the_mission_and_the_recorded_frames() {
     // segment it also caps) is reached mid-mission.
     let (rt, status) = s
         .rt(
-            &SWEEP,
+            &sweep(),
             Limits {
                 file_size: Some(32_000_000),
                 ..Limits::default()

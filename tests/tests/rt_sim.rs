@@ -7,6 +7,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+#[path = "../src/faults.rs"]
+mod faults;
+
+use faults::{fault_names, number};
 use mobiscan_tests::harness::{
     PREFIX_ENV, Rig, SimOptions, config_path, free_udp_port, unique_prefix,
 };
@@ -67,19 +71,6 @@ fn run_pair_with(config: &Path, sim_args: &[&str], rt_args: &[&str], lockstep: b
     }
 }
 
-fn faults(rt: &Value) -> Vec<String> {
-    rt["fault_history"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|f| f["fault"].as_str().unwrap().to_string())
-        .collect()
-}
-
-fn f(v: &Value) -> f64 {
-    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
-}
-
 /// Every run: no allocation in the cycle, nothing dropped.
 fn common_checks(r: &Run) {
     assert_eq!(
@@ -106,7 +97,7 @@ fn rt_drives_come_up_and_base_reaches_goal() {
     );
     common_checks(&r);
     assert_eq!(r.rt["phase"], "done", "{}", r.rt_stderr);
-    assert!(faults(&r.rt).is_empty(), "{:?}", faults(&r.rt));
+    assert!(fault_names(&r.rt).is_empty(), "{:?}", fault_names(&r.rt));
     // NMT and CiA 402 bring-up, as seen by the simulated drives.
     for d in r.sim["drives"].as_array().unwrap() {
         let nmt = d["nmt_visited"].as_array().unwrap();
@@ -130,7 +121,7 @@ fn rt_drives_come_up_and_base_reaches_goal() {
             );
             assert_eq!(d["mode"], 9, "CSV mode set over SDO");
             assert!(
-                f(&d["stats"]["sdo_requests"]) >= 20.0,
+                number(&d["stats"]["sdo_requests"]) >= 20.0,
                 "PDO mapping over SDO: {d}"
             );
             assert_eq!(d["stats"]["sdo_aborts"], 0);
@@ -146,12 +137,12 @@ fn rt_drives_come_up_and_base_reaches_goal() {
     );
     // Ground truth: the base is at the goal, at rest.
     let p = &r.sim["truth"]["base_pose"];
-    let (x, y, th) = (f(&p[0]), f(&p[1]), f(&p[2]));
+    let (x, y, th) = (number(&p[0]), number(&p[1]), number(&p[2]));
     assert!((x - 2.0).hypot(y - 0.5) < 0.02, "base at ({x}, {y})");
     assert!((th - 0.5).abs() < 0.02, "heading {th}");
-    assert!(f(&r.sim["truth"]["base_final_speed"]) < 1e-3);
+    assert!(number(&r.sim["truth"]["base_final_speed"]) < 1e-3);
     assert!(
-        f(&r.sim["truth"]["base_max_speed"]) <= 0.8 + 1e-3,
+        number(&r.sim["truth"]["base_max_speed"]) <= 0.8 + 1e-3,
         "speed limit"
     );
     // The bus log is valid candump -L.
@@ -193,7 +184,7 @@ fn rt_mecanum_base_in_profile_velocity_mode_reaches_goal() {
     );
     common_checks(&r);
     assert_eq!(r.rt["phase"], "done", "{}", r.rt_stderr);
-    assert!(faults(&r.rt).is_empty(), "{:?}", faults(&r.rt));
+    assert!(fault_names(&r.rt).is_empty(), "{:?}", fault_names(&r.rt));
     assert_eq!(r.sim["drives_ever_enabled"], 4);
     let drives = r.sim["drives"].as_array().unwrap();
     assert!(
@@ -204,7 +195,7 @@ fn rt_mecanum_base_in_profile_velocity_mode_reaches_goal() {
         "profile velocity mode"
     );
     let p = &r.sim["truth"]["base_pose"];
-    let (x, y, th) = (f(&p[0]), f(&p[1]), f(&p[2]));
+    let (x, y, th) = (number(&p[0]), number(&p[1]), number(&p[2]));
     assert!((x - 1.0).hypot(y + 0.6) < 0.02, "base at ({x}, {y})");
     assert!((th - 0.4).abs() < 0.02, "heading {th}");
 }
@@ -227,27 +218,27 @@ fn rt_arm_follows_cartesian_lines() {
     );
     common_checks(&r);
     assert_eq!(r.rt["phase"], "done", "{}", r.rt_stderr);
-    assert!(faults(&r.rt).is_empty(), "{:?}", faults(&r.rt));
+    assert!(fault_names(&r.rt).is_empty(), "{:?}", fault_names(&r.rt));
     let m = &r.rt["metrics"];
     assert_eq!(m["arm_lines_done"], 2);
     assert!(
-        f(&m["arm_line_max_deviation_m"]) < 1e-3,
+        number(&m["arm_line_max_deviation_m"]) < 1e-3,
         "deviation {}",
         m["arm_line_max_deviation_m"]
     );
     assert!(
-        f(&m["arm_line_final_error_m"]) < 5e-4,
+        number(&m["arm_line_final_error_m"]) < 5e-4,
         "final error {}",
         m["arm_line_final_error_m"]
     );
     // Independent check: the simulator's FK of its own joints.
     let fl = &r.sim["arm"]["flange"];
-    let (x, y, z) = (f(&fl[0]), f(&fl[1]), f(&fl[2]));
+    let (x, y, z) = (number(&fl[0]), number(&fl[1]), number(&fl[2]));
     assert!(
         ((x - 0.42).powi(2) + (y + 0.12).powi(2) + (z - 0.66).powi(2)).sqrt() < 1e-3,
         "flange at ({x}, {y}, {z})"
     );
-    assert!(f(&r.sim["arm"]["stats"]["targets"]) > 100.0);
+    assert!(number(&r.sim["arm"]["stats"]["targets"]) > 100.0);
     assert_eq!(r.rt["steps_done"], 3);
     assert_eq!(r.sim["arm"]["stats"]["naks"], 0);
 }
@@ -262,7 +253,7 @@ fn fault_case(fault: &str, expect: &str) -> Run {
         true,
     );
     common_checks(&r);
-    let fl = faults(&r.rt);
+    let fl = fault_names(&r.rt);
     assert!(
         fl.iter().any(|k| k == expect),
         "{fault}: expected {expect}, got {fl:?}\n{}",
@@ -277,12 +268,12 @@ fn fault_case(fault: &str, expect: &str) -> Run {
     assert!(!fl.iter().any(|k| k == "stop-overrun"), "{fault}: {fl:?}");
     let t = &r.sim["truth"];
     assert!(
-        f(&t["base_final_speed"]) < 1e-3,
+        number(&t["base_final_speed"]) < 1e-3,
         "{fault}: still moving: {t}"
     );
-    let still = f(&t["standstill_after_fault_s"]);
+    let still = number(&t["standstill_after_fault_s"]);
     assert!(still < 1.0, "{fault}: standstill {still} s after the fault");
-    assert!(f(&t["moved_after_fault_m"]) < 0.45, "{fault}: {t}");
+    assert!(number(&t["moved_after_fault_m"]) < 0.45, "{fault}: {t}");
     for d in r.sim["drives"].as_array().unwrap() {
         assert_ne!(
             d["state"], "OperationEnabled",
@@ -306,7 +297,7 @@ fn rt_drive_fault_stops_safely() {
 fn rt_heartbeat_loss_stops_safely() {
     let r = fault_case("heartbeat-loss 1", "heartbeat-lost");
     // Feedback stops first: bounded extrapolation, then the stop.
-    assert!(faults(&r.rt).iter().any(|k| k == "stale-feedback"));
+    assert!(fault_names(&r.rt).iter().any(|k| k == "stale-feedback"));
 }
 
 #[test]
@@ -331,7 +322,7 @@ fn rt_rebooted_node_is_reconfigured_after_reset() {
         true,
     );
     common_checks(&r);
-    let fl = faults(&r.rt);
+    let fl = fault_names(&r.rt);
     assert!(fl.iter().any(|k| k == "heartbeat-lost"), "{fl:?}");
     assert!(
         r.rt_stderr.contains("reset: bus bring-up restarts"),
@@ -341,10 +332,10 @@ fn rt_rebooted_node_is_reconfigured_after_reset() {
     assert_eq!(r.rt["phase"], "done", "{}", r.rt_stderr);
     assert!(r.rt["faults_latched"].as_array().unwrap().is_empty());
     let p = &r.sim["truth"]["base_pose"];
-    assert!((f(&p[0]) - 3.0).abs() < 0.02, "{p}");
+    assert!((number(&p[0]) - 3.0).abs() < 0.02, "{p}");
     let node1 = &r.sim["drives"][0];
     assert!(
-        f(&node1["stats"]["sdo_requests"]) >= 54.0,
+        number(&node1["stats"]["sdo_requests"]) >= 54.0,
         "configured twice: {node1}"
     );
 }
@@ -388,9 +379,9 @@ fn rt_estop_stops_safely_and_needs_a_reset() {
     );
     assert!(r.rt_stderr.contains("faults cleared by reset"));
     assert_eq!(r.rt["phase"], "done");
-    assert_eq!(faults(&r.rt), vec!["e-stop".to_string()]);
+    assert_eq!(fault_names(&r.rt), vec!["e-stop".to_string()]);
     let p = &r.sim["truth"]["base_pose"];
-    assert!((f(&p[0]) - 2.0).abs() < 0.02);
+    assert!((number(&p[0]) - 2.0).abs() < 0.02);
 }
 
 #[test]
@@ -401,18 +392,18 @@ fn rt_obstacle_stops_the_base() {
         true,
     );
     common_checks(&r);
-    let fl = faults(&r.rt);
+    let fl = fault_names(&r.rt);
     assert!(fl.iter().any(|k| k == "protective-field"), "{fl:?}");
     assert_eq!(r.rt["phase"], "stopped");
     let t = &r.sim["truth"];
-    let clearance = f(&t["min_obstacle_clearance_m"]);
+    let clearance = number(&t["min_obstacle_clearance_m"]);
     assert!(
         clearance > 0.05,
         "came within {clearance} m of the obstacle"
     );
-    assert!(f(&t["base_final_speed"]) < 1e-3);
+    assert!(number(&t["base_final_speed"]) < 1e-3);
     // The warning field slowed the base before the protective field stopped it.
-    let x = f(&t["base_pose"][0]);
+    let x = number(&t["base_pose"][0]);
     assert!(
         x < 3.3 - 0.5,
         "front edge past the obstacle surface: x = {x}"
@@ -439,11 +430,11 @@ fn rt_serial_garbage_is_survived() {
         true,
     );
     common_checks(&r);
-    assert!(faults(&r.rt).is_empty(), "{:?}", faults(&r.rt));
+    assert!(fault_names(&r.rt).is_empty(), "{:?}", fault_names(&r.rt));
     assert_eq!(r.rt["phase"], "done");
     let link = &r.rt["arm_link"];
     assert!(
-        f(&link["crc_errors"]) + f(&link["framing_errors"]) >= 2.0,
+        number(&link["crc_errors"]) + number(&link["framing_errors"]) >= 2.0,
         "{link}"
     );
     assert!(
@@ -455,7 +446,7 @@ fn rt_serial_garbage_is_survived() {
         "{}",
         r.rt["bad_input"]
     );
-    assert!(f(&r.rt["metrics"]["arm_line_max_deviation_m"]) < 1e-3);
+    assert!(number(&r.rt["metrics"]["arm_line_max_deviation_m"]) < 1e-3);
 }
 
 #[test]
@@ -583,7 +574,11 @@ fn rt_sigterm_stops_the_robot_before_exiting() {
     );
     assert!(v["faults_latched"].as_array().unwrap().is_empty() || v["phase"] == "stopped");
     let s = rig.stop_sim().unwrap();
-    assert!(f(&s["truth"]["base_final_speed"]) < 1e-3, "{}", s["truth"]);
+    assert!(
+        number(&s["truth"]["base_final_speed"]) < 1e-3,
+        "{}",
+        s["truth"]
+    );
     for d in s["drives"].as_array().unwrap() {
         assert_ne!(d["state"], "OperationEnabled", "drive left enabled: {d}");
     }
@@ -661,16 +656,16 @@ fn rt_free_running_against_realtime_sim() {
     assert_eq!(r.rt["timing"]["cycle_allocations"], 0);
     assert_eq!(r.sim["drives_ever_enabled"], 2, "{}", r.sim);
     let timing = &r.rt["timing"]["wake_latency"];
-    assert!(f(&timing["count"]) > 100.0, "{timing}");
+    assert!(number(&timing["count"]) > 100.0, "{timing}");
     if r.rt["phase"] == "done" {
-        assert!((f(&r.sim["truth"]["base_pose"][0]) - 0.5).abs() < 0.03);
+        assert!((number(&r.sim["truth"]["base_pose"][0]) - 0.5).abs() < 0.03);
     } else {
         // A badly overloaded machine may trip the late-cycle stop; that is
         // the designed safe behaviour, not a test failure.
         eprintln!(
             "free-running run ended {}: {:?}",
             r.rt["phase"],
-            faults(&r.rt)
+            fault_names(&r.rt)
         );
         assert_eq!(r.rt["phase"], "stopped");
     }

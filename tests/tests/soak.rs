@@ -25,10 +25,8 @@
 #[path = "../src/faults.rs"]
 mod faults;
 
-use faults::{
-    Limits, MISSION_LIMIT, assert_recorded, limit, n, shm_held, thirds, usage, widened_config,
-};
-use mobiscan_tests::harness::{Proc, Rig, SimOptions, one_at_a_time, wait_until};
+use faults::{Limits, MISSION_LIMIT, assert_recorded, limit, n, shm_held, thirds, usage};
+use mobiscan_tests::harness::{Proc, Rig, SimOptions, arm_sweep_steps, one_at_a_time, wait_until};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -36,21 +34,14 @@ use std::time::{Duration, Instant, SystemTime};
 
 /// The arm leaves its start pose, sweeps, and comes back to it, so every
 /// mission scans the same and ends where the next begins.
-const MISSION: [&str; 8] = [
-    "--step",
-    "arm-joints:0.3,-0.3,0.5,0.0,0.6,0.0",
-    "--step",
-    "arm-joints:-0.2,-0.2,0.6,0.1,0.5,0.0",
-    "--step",
-    "arm-joints:0.0,-0.3,0.5,0.0,0.6,0.0",
-    "--step",
-    "wait:2",
-];
+fn mission_steps() -> Vec<String> {
+    arm_sweep_steps(&["arm-joints:0.0,-0.3,0.5,0.0,0.6,0.0", "wait:2"])
+}
 
-fn serve_command(rig: &Rig, config: &Path, out: &Path, limits: Limits, once: bool) -> Command {
+fn serve_command(rig: &Rig, out: &Path, limits: Limits, once: bool) -> Command {
     let mut cmd = rig.command("processing").unwrap();
     cmd.args(["serve", "--config"])
-        .arg(config)
+        .arg(rig.config())
         .arg("--out")
         .arg(out)
         .args(["--log-interval", "5"]);
@@ -105,7 +96,7 @@ fn mission(rig: &Rig, i: usize, log: &Path) -> (Value, f64, f64, f64) {
     let mut cmd = rig.rt_command().unwrap();
     cmd.args(["--exit-when-done", "--json", "--record"])
         .arg(log)
-        .args(MISSION);
+        .args(mission_steps());
     let mut rt = rig.spawn(&format!("rt-{i}"), &mut cmd).unwrap();
     let (mut hwm, mut fds, mut shm) = (0u64, 0u64, 0usize);
     let t0 = Instant::now();
@@ -127,20 +118,14 @@ fn repeated_missions_do_not_grow_and_repeat_their_result() {
     let minutes: Option<f64> = std::env::var("MOBISCAN_SOAK_MINUTES")
         .ok()
         .and_then(|m| m.parse().ok());
-    let cfg_dir = tempfile::tempdir().unwrap();
-    let config = widened_config(cfg_dir.path());
     let mut rig = Rig::start(
         "soak",
-        &SimOptions {
-            config: config.clone(),
-            ..SimOptions::sensors()
-        }
-        .args(&["--points", "2000"]),
+        &SimOptions::sensors().widened().args(&["--points", "2000"]),
     )
     .unwrap();
     let out = rig.path("fused");
     let serve_log = rig.path("serve.stderr");
-    let mut cmd = serve_command(&rig, &config, &out, Limits::default(), false);
+    let mut cmd = serve_command(&rig, &out, Limits::default(), false);
     let mut serve = start_serve(&rig, "serve", &mut cmd, Stdio::null());
     let sim_pid = rig.sim().unwrap().id();
     let started = Instant::now();
@@ -261,21 +246,14 @@ const SERVE_NOFILE: u64 = 256;
 #[test]
 fn a_mission_runs_within_the_documented_ceilings() {
     let _one = one_at_a_time();
-    let cfg_dir = tempfile::tempdir().unwrap();
-    let config = widened_config(cfg_dir.path());
     let mut rig = Rig::start(
         "ceilings",
-        &SimOptions {
-            config: config.clone(),
-            ..SimOptions::sensors()
-        }
-        .args(&["--points", "2000"]),
+        &SimOptions::sensors().widened().args(&["--points", "2000"]),
     )
     .unwrap();
     let out: PathBuf = rig.path("fused");
     let mut cmd = serve_command(
         &rig,
-        &config,
         &out,
         Limits {
             address_space: Some(SERVE_AS),
@@ -289,7 +267,7 @@ fn a_mission_runs_within_the_documented_ceilings() {
     let mut cmd = rig.rt_command().unwrap();
     cmd.args(["--exit-when-done", "--json", "--record"])
         .arg(&log)
-        .args(MISSION);
+        .args(mission_steps());
     limit(
         &mut cmd,
         Limits {

@@ -752,16 +752,7 @@ mod tests {
             Translation3::new(0.7, -1.3, 2.1),
             UnitQuaternion::from_euler_angles(2.0, -0.7, 1.1),
         );
-        // Measured points in a displaced frame: cloud = truth⁻¹ · cad.
-        let points: Vec<[f64; 3]> = scan
-            .points
-            .iter()
-            .map(|p| {
-                let q = truth.inverse()
-                    * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-                [q.x, q.y, q.z]
-            })
-            .collect();
+        let points = in_displaced_frame(&scan.points, &truth);
         let sdf = SignedDistance::new(&blade).unwrap();
         let fit = best_fit(&points, &blade, &sdf, &FitConfig::default()).unwrap();
         let error = fit.cad_from_cloud * truth.inverse();
@@ -782,6 +773,20 @@ mod tests {
             fit.rms,
             scan.noise_sigma
         );
+    }
+
+    /// Scanned points (CAD frame) seen from a displaced frame:
+    /// `point_in_cloud = truth⁻¹ · point_in_cad`.
+    fn in_displaced_frame(points_in_cad: &[[f32; 3]], truth: &Isometry) -> Vec<[f64; 3]> {
+        let cloud_from_cad = truth.inverse();
+        points_in_cad
+            .iter()
+            .map(|p| {
+                let q = cloud_from_cad
+                    * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+                [q.x, q.y, q.z]
+            })
+            .collect()
     }
 
     /// A closed slab `x` by `y` by `z` (outward normals).
@@ -836,15 +841,7 @@ mod tests {
             Translation3::new(0.02, -0.015, 0.001),
             UnitQuaternion::from_euler_angles(0.002, -0.001, 0.05),
         );
-        let points: Vec<[f64; 3]> = scan
-            .points
-            .iter()
-            .map(|p| {
-                let q = truth.inverse()
-                    * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-                [q.x, q.y, q.z]
-            })
-            .collect();
+        let points = in_displaced_frame(&scan.points, &truth);
         let sdf = SignedDistance::new(&plate).unwrap();
         let config = FitConfig {
             global: false,
