@@ -201,3 +201,201 @@ fn a_slow_or_vanished_client_does_not_block_others() {
     slow.read_to_string(&mut answer).unwrap();
     assert!(answer.starts_with("HTTP/1.1 408"), "{answer}");
 }
+
+/// GET returning (status, body bytes).
+fn get_bytes(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
+    let mut tcp = TcpStream::connect(addr).unwrap();
+    tcp.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    tcp.write_all(format!("GET {path} HTTP/1.1\r\nHost: t\r\n\r\n").as_bytes())
+        .unwrap();
+    let mut answer = Vec::new();
+    tcp.read_to_end(&mut answer).unwrap();
+    let head_end = answer
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("no end of head");
+    let head = String::from_utf8_lossy(&answer[..head_end]).into_owned();
+    let status = head.split(' ').nth(1).unwrap().parse().unwrap();
+    (status, answer[head_end + 4..].to_vec())
+}
+
+/// A 1 m × 1 m plate at z = 0.3 m (world), 20 × 20 cells of two triangles.
+fn plate() -> mobiscan_processing::mesh::TriangleMesh {
+    let n = 20usize;
+    let mut v = Vec::new();
+    for j in 0..=n {
+        for i in 0..=n {
+            v.push([i as f64 / n as f64, j as f64 / n as f64, 0.3]);
+        }
+    }
+    let id = |i: usize, j: usize| (j * (n + 1) + i) as u32;
+    let mut t = Vec::new();
+    for j in 0..n {
+        for i in 0..n {
+            t.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+            t.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+        }
+    }
+    mobiscan_processing::mesh::TriangleMesh::try_new(v, t).unwrap()
+}
+
+/// Points on the plate for x in `[x0, x1)`, 10 mm apart, at the centres of
+/// the live view's 5 mm preview cells (so the preview keeps each as is).
+fn plate_points(x0: f64, x1: f64) -> Vec<[f32; 3]> {
+    let mut pts = Vec::new();
+    let mut x = x0 + 0.0025;
+    while x < x1 {
+        let mut y = 0.0025;
+        while y < 1.0 {
+            pts.push([x as f32, y as f32, 0.3025]);
+            y += 0.01;
+        }
+        x += 0.01;
+    }
+    pts
+}
+
+/// Offers `points` (world = scanner: identity pose) as frames of 500.
+fn offer(feed: &mobiscan_processing::operator::live::LiveFeed, points: &[[f32; 3]], id0: u64) {
+    use mobiscan_shared::frame::{FrameHeader, ScanPoint, flags};
+    for (k, chunk) in points.chunks(500).enumerate() {
+        let scan: Vec<ScanPoint> = chunk
+            .iter()
+            .map(|p| ScanPoint {
+                point_in_scanner: *p,
+                ..ScanPoint::default()
+            })
+            .collect();
+        let header = FrameHeader {
+            frame_id: id0 + k as u64,
+            flags: flags::INTERPOLATED,
+            point_count: scan.len() as u32,
+            world_from_scanner: mobiscan_shared::pose::Pose3::from_xyz_rpy([0.0; 6]),
+            ..FrameHeader::default()
+        };
+        // The live thread may be behind: offer again until taken.
+        let t0 = std::time::Instant::now();
+        while !feed.offer(&header, &scan) {
+            assert!(t0.elapsed() < Duration::from_secs(60), "live thread stuck");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+/// What the served coverage must be for `points`: the report's definition
+/// (`inspect::analysis::coverage`) with the live view's radius and samples.
+fn expected_coverage(
+    part: &mobiscan_processing::mesh::TriangleMesh,
+    regions: &mobiscan_processing::operator::coverage::CoverageRegions,
+    points: &[[f32; 3]],
+) -> (f64, Vec<u8>) {
+    use mobiscan_processing::operator::live::LiveOptions;
+    let o = LiveOptions::default();
+    let pts: Vec<[f64; 3]> = points.iter().map(|p| p.map(f64::from)).collect();
+    let c = mobiscan_processing::inspect::analysis::coverage(
+        part,
+        &pts,
+        o.coverage_radius_m,
+        o.coverage_radius_m,
+        o.coverage_samples,
+    );
+    (
+        c.fraction,
+        regions.encode_coverage(&regions.shares(&c), c.fraction),
+    )
+}
+
+#[test]
+fn coverage_on_the_design_surface_agrees_with_the_report_and_grows() {
+    use mobiscan_processing::operator::coverage::{
+        CoverageRegions, MAX_REGIONS, decode_coverage, decode_regions,
+    };
+    use mobiscan_processing::operator::live::{LiveFeed, LiveOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let server = loopback_server(dir.path());
+    let addr = server.local_addr();
+    let part = std::sync::Arc::new(plate());
+    let feed = LiveFeed::spawn(
+        server.state().clone(),
+        LiveOptions {
+            part: Some(part.clone()),
+            cloud_every: Duration::from_millis(10),
+            coverage_every: Duration::from_millis(10),
+            subscribe_robot: false,
+            ..LiveOptions::default()
+        },
+        Vec::new(),
+    )
+    .unwrap();
+    let regions = CoverageRegions::new(&part, MAX_REGIONS);
+    // The region map: one per triangle for this small part.
+    let t0 = std::time::Instant::now();
+    let map = loop {
+        let (status, body) = get_bytes(addr, "/api/coverage/regions");
+        if status == 200 {
+            break body;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no region map: {status}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let (region_of, areas) = decode_regions(&map).unwrap();
+    assert_eq!(region_of.len(), part.triangles().len());
+    assert_eq!(areas.len(), 800);
+
+    let wait_for = |want: &[u8], what: &str| {
+        let t0 = std::time::Instant::now();
+        loop {
+            let (status, body) = get_bytes(addr, "/api/coverage");
+            assert_eq!(status, 200);
+            if body == want {
+                return;
+            }
+            if t0.elapsed() > Duration::from_secs(60) {
+                let got = decode_coverage(&body).unwrap();
+                let want = decode_coverage(want).unwrap();
+                panic!(
+                    "{what}: served fraction {} per-region {:?}… vs coverage() {} {:?}…",
+                    got.0,
+                    &got.1[..20],
+                    want.0,
+                    &want.1[..20]
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    // The left 40 % of the plate measured.
+    let mut points = plate_points(0.0, 0.4);
+    offer(&feed, &points, 0);
+    let (fraction, want) = expected_coverage(&part, &regions, &points);
+    assert!((0.35..0.45).contains(&fraction), "{fraction}");
+    wait_for(&want, "left part");
+    let (served, per_region) = decode_coverage(&want).unwrap();
+    assert!((f64::from(served) - fraction).abs() < 1e-6);
+    // What the page computes from the bytes is the report's figure.
+    assert!((regions.fraction_of(&per_region) - fraction).abs() < 1.0 / 255.0);
+    let covered = per_region.iter().filter(|&&b| b >= 128).count();
+    let state = server.state().snapshot();
+    assert_eq!(state.covered_regions, covered);
+    assert_eq!(state.coverage_fraction, Some(fraction));
+    // Regions left of x = 0.4 m are covered, right of it not.
+    let centroids = regions.centroids();
+    for (r, &b) in per_region.iter().enumerate() {
+        let x = centroids[r][0];
+        if x < 0.35 {
+            assert_eq!(b, 255, "region {r} at x {x}");
+        } else if x > 0.45 {
+            assert_eq!(b, 0, "region {r} at x {x}");
+        }
+    }
+    // More frames: the coverage follows.
+    points.extend(plate_points(0.4, 1.0));
+    offer(&feed, &plate_points(0.4, 1.0), 1000);
+    let (fraction, want) = expected_coverage(&part, &regions, &points);
+    assert!(fraction > 0.99, "{fraction}");
+    wait_for(&want, "whole plate");
+    assert_eq!(server.state().snapshot().covered_regions, 800);
+}

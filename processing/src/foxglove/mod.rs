@@ -5,16 +5,26 @@
 //!
 //! | topic | schema | what |
 //! |---|---|---|
-//! | `/tf` | `foxglove.FrameTransforms` | `world` → `base` (odometry) → `scanner` |
+//! | `/tf` | `foxglove.FrameTransforms` | `world` → `base` (odometry) → `scanner`, `base` → `lidar` |
 //! | `/scanner/line` | `foxglove.PointCloud` | the current scan line (world) |
 //! | `/cloud/fused` | `foxglove.PointCloud` | the decimated fused cloud (world) |
-//! | `/lidar/scan` | `foxglove.LaserScan` | the LiDAR scan (`base`) |
+//! | `/lidar/scan` | `foxglove.LaserScan` | the LiDAR scan (`lidar`) |
+//! | `/lidar/map` | `foxglove.PointCloud` | the accumulated LiDAR map (world, one point per 5 cm cell) |
+//! | `/coverage` | `foxglove.PointCloud` | coverage on the design surface: a point per region, red (not yet) → green (covered) |
 //! | `/plan` | `foxglove.SceneUpdate` | planned base path and stations |
 //! | `/part` | `foxglove.SceneUpdate` | the design model (world) |
 //! | `/inspection/deviation` | `foxglove.PointCloud` | the deviation-coloured cloud, once the report has one |
 //!
-//! Static content (plan, part, deviation) is sent again whenever a client
-//! subscribes to it, so a late viewer sees it too. Off by default
+//! Every message is stamped with the host time of what it shows (the
+//! frame's exposure, the robot state, the LiDAR scan: rt-control's
+//! `CLOCK_MONOTONIC` stamps, mapped to the wall clock once at start-up),
+//! so the app finds the transforms of a message at its own time. Each
+//! LiDAR scan goes with a `/tf` message of the same stamp carrying
+//! `world` → `base` at the scan's time (interpolated between robot
+//! states) and `base` → `lidar` (the mounting).
+//!
+//! Static content (plan, part, deviation) and the latest coverage are sent
+//! again whenever a client subscribes to them, so a late viewer sees them. Off by default
 //! (`processing serve --foxglove ADDR`); the server has no authentication,
 //! so anything but loopback must be asked for explicitly.
 //!
@@ -52,6 +62,10 @@ pub mod topic {
     pub const CLOUD: &str = "/cloud/fused";
     /// `foxglove.LaserScan`.
     pub const LIDAR: &str = "/lidar/scan";
+    /// `foxglove.PointCloud`: the accumulated LiDAR map.
+    pub const LIDAR_MAP: &str = "/lidar/map";
+    /// `foxglove.PointCloud`: coverage on the design surface.
+    pub const COVERAGE: &str = "/coverage";
     /// `foxglove.SceneUpdate`: planned path and stations.
     pub const PLAN: &str = "/plan";
     /// `foxglove.SceneUpdate`: the design model.
@@ -68,6 +82,8 @@ pub mod frame {
     pub const BASE: &str = "base";
     /// The line scanner.
     pub const SCANNER: &str = "scanner";
+    /// The 2D LiDAR.
+    pub const LIDAR: &str = "lidar";
 }
 
 /// Scan lines (and their transforms) sent at most this often.
@@ -107,6 +123,8 @@ struct Channels {
     scan_line: Channel<PointCloud>,
     cloud: Channel<PointCloud>,
     lidar: Channel<LaserScan>,
+    lidar_map: Channel<PointCloud>,
+    coverage: Channel<PointCloud>,
     plan: Channel<SceneUpdate>,
     part: Channel<SceneUpdate>,
     deviation: Channel<PointCloud>,
@@ -118,6 +136,7 @@ struct Resend {
     plan: AtomicBool,
     part: AtomicBool,
     deviation: AtomicBool,
+    coverage: AtomicBool,
 }
 
 struct Listener(Arc<Resend>);
@@ -128,6 +147,7 @@ impl ServerListener for Listener {
             topic::PLAN => &self.0.plan,
             topic::PART => &self.0.part,
             topic::DEVIATION => &self.0.deviation,
+            topic::COVERAGE => &self.0.coverage,
             _ => return,
         };
         flag.store(true, Ordering::Relaxed);
@@ -178,6 +198,8 @@ impl FoxgloveStream {
             scan_line: build(topic::SCAN_LINE).build(),
             cloud: build(topic::CLOUD).build(),
             lidar: build(topic::LIDAR).build(),
+            lidar_map: build(topic::LIDAR_MAP).build(),
+            coverage: build(topic::COVERAGE).build(),
             plan: build(topic::PLAN).build(),
             part: build(topic::PART).build(),
             deviation: build(topic::DEVIATION).build(),
@@ -217,10 +239,12 @@ impl FoxgloveStream {
             resend: self.resend.clone(),
             scene: self.scene.clone(),
             world_from_base: Isometry3::identity(),
+            clock: HostClock::now(),
             last_line: None,
             last_report_poll: None,
             deviation: None,
             deviation_key: None,
+            coverage: None,
         })
     }
 }
@@ -242,10 +266,40 @@ struct FoxgloveSink {
     resend: Arc<Resend>,
     scene: Scene,
     world_from_base: Isometry3<f64>,
+    clock: HostClock,
     last_line: Option<Instant>,
     last_report_poll: Option<Instant>,
     deviation: Option<PointCloud>,
     deviation_key: Option<(SystemTime, u64)>,
+    coverage: Option<PointCloud>,
+}
+
+/// Maps rt-control's host stamps (`CLOCK_MONOTONIC`, ns) to wall-clock
+/// [`Timestamp`]s: the offset between the clocks, taken once.
+#[derive(Debug, Clone, Copy)]
+pub struct HostClock {
+    epoch_minus_mono_ns: i128,
+}
+
+impl HostClock {
+    /// The offset now.
+    pub fn now() -> Self {
+        let epoch = SystemTime::now()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        Self {
+            epoch_minus_mono_ns: i128::try_from(epoch).unwrap_or(0)
+                - i128::from(crate::pipeline::mono_ns()),
+        }
+    }
+
+    /// The wall-clock time of host stamp `host_ns`.
+    pub fn stamp(&self, host_ns: u64) -> Timestamp {
+        let ns = (i128::from(host_ns) + self.epoch_minus_mono_ns).max(0);
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let (sec, nsec) = ((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32);
+        Timestamp::new(sec, nsec)
+    }
 }
 
 fn vec3(v: &NaVector3<f64>) -> Vector3 {
@@ -265,9 +319,14 @@ fn quat(q: &UnitQuaternion<f64>) -> Quaternion {
     }
 }
 
-fn transform(parent: &str, child: &str, parent_from_child: &Isometry3<f64>) -> FrameTransform {
+fn transform(
+    stamp: Timestamp,
+    parent: &str,
+    child: &str,
+    parent_from_child: &Isometry3<f64>,
+) -> FrameTransform {
     FrameTransform {
-        timestamp: Some(Timestamp::now()),
+        timestamp: Some(stamp),
         parent_frame_id: parent.into(),
         child_frame_id: child.into(),
         translation: Some(vec3(&parent_from_child.translation.vector)),
@@ -293,6 +352,101 @@ fn field(
         offset,
         r#type: numeric as i32,
     }
+}
+
+/// `base_from_lidar` from the configuration's `[x, y, yaw]`.
+pub fn base_from_lidar(planar: [f64; 3]) -> Isometry3<f64> {
+    world_from_base(planar)
+}
+
+/// The LiDAR's transforms at its scan's time: `world` → `base` and `base`
+/// → `lidar`, both stamped `stamp`.
+pub fn lidar_transforms(
+    stamp: Timestamp,
+    world_from_base_at_scan: [f64; 3],
+    base_from_lidar_planar: [f64; 3],
+) -> FrameTransforms {
+    FrameTransforms {
+        transforms: vec![
+            transform(
+                stamp,
+                frame::WORLD,
+                frame::BASE,
+                &world_from_base(world_from_base_at_scan),
+            ),
+            transform(
+                stamp,
+                frame::BASE,
+                frame::LIDAR,
+                &base_from_lidar(base_from_lidar_planar),
+            ),
+        ],
+    }
+}
+
+/// A `foxglove.LaserScan` of `scan` in the `lidar` frame, stamped `stamp`
+/// (no return: +∞, as the schema wants).
+pub fn laser_scan(stamp: Timestamp, scan: &LidarScanMsg) -> LaserScan {
+    let n = (scan.count as usize).min(scan.ranges_mm.len());
+    let ranges: Vec<f64> = scan.ranges_mm[..n]
+        .iter()
+        .map(|&mm| {
+            if mm == 0 {
+                f64::INFINITY
+            } else {
+                f64::from(mm) * 1e-3
+            }
+        })
+        .collect();
+    let start = f64::from(scan.angle_min);
+    #[allow(clippy::cast_precision_loss)]
+    let end = start + f64::from(scan.angle_increment) * n.saturating_sub(1) as f64;
+    LaserScan {
+        timestamp: Some(stamp),
+        frame_id: frame::LIDAR.into(),
+        pose: Some(identity_pose()),
+        start_angle: start,
+        end_angle: end,
+        ranges,
+        intensities: Vec::new(),
+    }
+}
+
+/// Coverage on the design surface as a `foxglove.PointCloud` (x, y, z
+/// `f32`, red, green, blue, alpha `u8`): a point at each region's centre,
+/// coloured by its covered share as on the page
+/// ([`crate::operator::coverage::share_rgb`]).
+pub fn coverage_cloud(centroids: &[[f64; 3]], shares: &[f32]) -> PointCloud {
+    let mut data = Vec::with_capacity(centroids.len() * 16);
+    for (c, s) in centroids.iter().zip(shares) {
+        for v in c {
+            #[allow(clippy::cast_possible_truncation)]
+            data.extend_from_slice(&(*v as f32).to_le_bytes());
+        }
+        data.extend_from_slice(&crate::operator::coverage::share_rgb(*s));
+        data.push(255);
+    }
+    PointCloud {
+        timestamp: Some(Timestamp::now()),
+        frame_id: frame::WORLD.into(),
+        pose: Some(identity_pose()),
+        point_stride: 16,
+        fields: rgba_fields(),
+        data: data.into(),
+    }
+}
+
+fn rgba_fields() -> Vec<PackedElementField> {
+    use foxglove::schemas::packed_element_field::NumericType;
+    vec![
+        field("x", 0, NumericType::Float32),
+        field("y", 4, NumericType::Float32),
+        field("z", 8, NumericType::Float32),
+        field("red", 12, NumericType::Uint8),
+        field("green", 13, NumericType::Uint8),
+        field("blue", 14, NumericType::Uint8),
+        field("alpha", 15, NumericType::Uint8),
+    ]
 }
 
 /// A `foxglove.PointCloud` of `points` (x, y, z `f32`) in `frame_id`.
@@ -355,7 +509,6 @@ pub fn deviation_rgb(deviation: f32, range: f32) -> [u8; 3] {
 /// from the operator page's deviation binary (`MSD1`, see
 /// [`crate::operator::files::deviation_binary`]); `None` when malformed.
 pub fn deviation_cloud(msd1: &[u8]) -> Option<PointCloud> {
-    use foxglove::schemas::packed_element_field::NumericType;
     let magic = msd1.get(..4)?;
     if magic != b"MSD1" {
         return None;
@@ -380,15 +533,7 @@ pub fn deviation_cloud(msd1: &[u8]) -> Option<PointCloud> {
         frame_id: frame::WORLD.into(),
         pose: Some(identity_pose()),
         point_stride: 16,
-        fields: vec![
-            field("x", 0, NumericType::Float32),
-            field("y", 4, NumericType::Float32),
-            field("z", 8, NumericType::Float32),
-            field("red", 12, NumericType::Uint8),
-            field("green", 13, NumericType::Uint8),
-            field("blue", 14, NumericType::Uint8),
-            field("alpha", 15, NumericType::Uint8),
-        ],
+        fields: rgba_fields(),
         data: data.into(),
     })
 }
@@ -514,6 +659,11 @@ impl FoxgloveSink {
         {
             self.channels.deviation.log(d);
         }
+        if self.resend.coverage.swap(false, Ordering::Relaxed)
+            && let Some(c) = &self.coverage
+        {
+            self.channels.coverage.log(c);
+        }
     }
 
     fn poll_report(&mut self) {
@@ -565,17 +715,18 @@ impl LiveSink for FoxgloveSink {
             return;
         }
         self.last_line = Some(Instant::now());
+        let stamp = self.clock.stamp(header.host_time_ns);
         let world_from_scanner = header.world_from_scanner.to_isometry();
         let base_from_scanner = self.world_from_base.inverse() * world_from_scanner;
         self.channels.tf.log(&FrameTransforms {
             transforms: vec![
-                transform(frame::WORLD, frame::BASE, &self.world_from_base),
-                transform(frame::BASE, frame::SCANNER, &base_from_scanner),
+                transform(stamp, frame::WORLD, frame::BASE, &self.world_from_base),
+                transform(stamp, frame::BASE, frame::SCANNER, &base_from_scanner),
             ],
         });
-        self.channels
-            .scan_line
-            .log(&point_cloud(frame::WORLD, points_in_world));
+        let mut line = point_cloud(frame::WORLD, points_in_world);
+        line.timestamp = Some(stamp);
+        self.channels.scan_line.log(&line);
     }
 
     fn cloud(&mut self, points_in_world: &[[f32; 3]]) {
@@ -586,35 +737,36 @@ impl LiveSink for FoxgloveSink {
 
     fn robot(&mut self, state: &RobotState) {
         self.world_from_base = world_from_base(state.world_from_base);
+        let stamp = self.clock.stamp(state.host_time_ns);
         self.channels.tf.log(&FrameTransforms {
-            transforms: vec![transform(frame::WORLD, frame::BASE, &self.world_from_base)],
+            transforms: vec![transform(
+                stamp,
+                frame::WORLD,
+                frame::BASE,
+                &self.world_from_base,
+            )],
         });
     }
 
-    fn lidar(&mut self, scan: &LidarScanMsg) {
-        let n = (scan.count as usize).min(scan.ranges_mm.len());
-        let ranges: Vec<f64> = scan.ranges_mm[..n]
-            .iter()
-            .map(|&mm| {
-                if mm == 0 {
-                    f64::INFINITY
-                } else {
-                    f64::from(mm) * 1e-3
-                }
-            })
-            .collect();
-        let start = f64::from(scan.angle_min);
-        #[allow(clippy::cast_precision_loss)]
-        let end = start + f64::from(scan.angle_increment) * n.saturating_sub(1) as f64;
-        self.channels.lidar.log(&LaserScan {
-            timestamp: Some(Timestamp::now()),
-            frame_id: frame::BASE.into(),
-            pose: Some(identity_pose()),
-            start_angle: start,
-            end_angle: end,
-            ranges,
-            intensities: Vec::new(),
-        });
+    fn lidar(&mut self, scan: &LidarScanMsg, world_from_base: [f64; 3], base_from_lidar: [f64; 3]) {
+        let stamp = self.clock.stamp(scan.host_time_ns);
+        // The transforms first: the app resolves the scan's frame at its stamp.
+        self.channels
+            .tf
+            .log(&lidar_transforms(stamp, world_from_base, base_from_lidar));
+        self.channels.lidar.log(&laser_scan(stamp, scan));
+    }
+
+    fn lidar_map(&mut self, points_in_world: &[[f32; 3]]) {
+        self.channels
+            .lidar_map
+            .log(&point_cloud(frame::WORLD, points_in_world));
+    }
+
+    fn coverage(&mut self, centroids: &[[f64; 3]], shares: &[f32]) {
+        let cloud = coverage_cloud(centroids, shares);
+        self.channels.coverage.log(&cloud);
+        self.coverage = Some(cloud);
     }
 
     fn tick(&mut self) {

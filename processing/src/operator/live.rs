@@ -53,6 +53,8 @@
 //! assert_eq!(state.snapshot().cloud_points, 100);
 //! ```
 
+use super::coverage::{CoverageRegions, MAX_REGIONS};
+use super::lidar::{LidarWorld, MAX_GAP_NS, PoseHistory};
 use super::state::{Counters, LiveState, MAX_CLOUD_POINTS, StageCounter};
 use crate::inspect::analysis::coverage;
 use crate::mesh::TriangleMesh;
@@ -90,8 +92,16 @@ pub trait LiveSink: Send {
     fn cloud(&mut self, points_in_world: &[[f32; 3]]);
     /// rt-control's robot state.
     fn robot(&mut self, state: &RobotState);
-    /// A LiDAR scan (base frame).
-    fn lidar(&mut self, scan: &LidarScanMsg);
+    /// A LiDAR scan, with the base pose at the scan's time
+    /// (`world_from_base` `[x, y, θ]`, interpolated between robot states)
+    /// and the LiDAR's mounting (`base_from_lidar` `[x, y, yaw]`).
+    fn lidar(&mut self, scan: &LidarScanMsg, world_from_base: [f64; 3], base_from_lidar: [f64; 3]);
+    /// The accumulated LiDAR map (world, m), at most every
+    /// [`LiveOptions::lidar_every`] when it changed.
+    fn lidar_map(&mut self, _points_in_world: &[[f32; 3]]) {}
+    /// Coverage on the design surface: each region's centre (world, m) and
+    /// covered share, with every coverage update.
+    fn coverage(&mut self, _centroids: &[[f64; 3]], _shares: &[f32]) {}
     /// Called every turn of the live thread (at least every 50 ms), for
     /// work of the sink's own (re-sending static content).
     fn tick(&mut self) {}
@@ -112,8 +122,22 @@ pub struct LiveOptions {
     pub part: Option<Arc<TriangleMesh>>,
     /// A design-surface sample counts as covered with a preview point this close, m.
     pub coverage_radius_m: f64,
+    /// Design-surface samples for the live coverage, at most (the
+    /// report's definition, [`crate::inspect::analysis::coverage`]).
+    pub coverage_samples: usize,
+    /// Most coverage regions sent per update ([`CoverageRegions`]).
+    pub max_coverage_regions: usize,
     /// Subscribe to rt-control's robot state and LiDAR services.
     pub subscribe_robot: bool,
+    /// The LiDAR's mounting on the base, `[x, y, yaw]` (m, rad): the
+    /// robot configuration's `lidar.base_from_lidar`.
+    pub base_from_lidar: [f64; 3],
+    /// LiDAR map cell, m.
+    pub lidar_cell_m: f64,
+    /// Most LiDAR map cells.
+    pub lidar_max_cells: usize,
+    /// The LiDAR scan and map into the snapshot (and the sinks) at most this often.
+    pub lidar_every: Duration,
 }
 
 impl Default for LiveOptions {
@@ -125,7 +149,13 @@ impl Default for LiveOptions {
             coverage_every: Duration::from_secs(5),
             part: None,
             coverage_radius_m: 0.01,
+            coverage_samples: 20_000,
+            max_coverage_regions: MAX_REGIONS,
             subscribe_robot: true,
+            base_from_lidar: [0.0; 3],
+            lidar_cell_m: 0.05,
+            lidar_max_cells: 100_000,
+            lidar_every: Duration::from_millis(500),
         }
     }
 }
@@ -166,8 +196,19 @@ impl LiveFeed {
         let pipeline: Arc<PipelineSlot> = Arc::new(Mutex::new(None));
         let skipped = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
+        let lidar = LidarWorld::new(
+            options.base_from_lidar,
+            options.lidar_cell_m,
+            options.lidar_max_cells,
+        );
         let mut worker = Worker {
             state,
+            regions: None,
+            poses: PoseHistory::new(),
+            pending: Vec::with_capacity(PENDING_SCANS),
+            lidar,
+            lidar_changed: false,
+            lidar_unplaced: 0,
             options,
             sinks,
             pipeline: pipeline.clone(),
@@ -243,8 +284,17 @@ impl Drop for LiveFeed {
 /// One preview cell: sum of the points and their count.
 type Cell = ([f64; 3], u32);
 
+/// LiDAR scans that may wait for the robot state after them.
+const PENDING_SCANS: usize = 8;
+
 struct Worker {
     state: Arc<LiveState>,
+    regions: Option<CoverageRegions>,
+    poses: PoseHistory,
+    pending: Vec<LidarScanMsg>,
+    lidar: LidarWorld,
+    lidar_changed: bool,
+    lidar_unplaced: u64,
     options: LiveOptions,
     sinks: Vec<Box<dyn LiveSink>>,
     pipeline: Arc<PipelineSlot>,
@@ -287,6 +337,9 @@ impl Worker {
     fn run(&mut self, taps: &Receiver<Box<Tap>>, pool: &Sender<Box<Tap>>, stop: &AtomicBool) {
         if let Some(part) = &self.options.part {
             self.state.set_part(part.vertices(), part.triangles());
+            let regions = CoverageRegions::new(part, self.options.max_coverage_regions);
+            self.state.set_coverage_regions(&regions);
+            self.regions = Some(regions);
         }
         let ports = if self.options.subscribe_robot {
             match open_robot_ports() {
@@ -302,6 +355,7 @@ impl Worker {
         let mut last_counters = Instant::now();
         let mut last_cloud = Instant::now();
         let mut last_coverage: Option<Instant> = None;
+        let mut last_lidar = Instant::now();
         while !stop.load(Ordering::Relaxed) {
             match taps.recv_timeout(Duration::from_millis(50)) {
                 Ok(tap) => {
@@ -336,6 +390,10 @@ impl Worker {
             {
                 last_coverage = Some(Instant::now());
                 self.publish_coverage();
+            }
+            if self.lidar_changed && last_lidar.elapsed() >= self.options.lidar_every {
+                last_lidar = Instant::now();
+                self.publish_lidar();
             }
         }
     }
@@ -396,7 +454,9 @@ impl Worker {
     fn poll_robot(&mut self, ports: &RobotPorts) {
         let mut newest: Option<RobotState> = None;
         while let Ok(Some(sample)) = ports.state.receive() {
-            newest = Some(*sample.payload());
+            let r = *sample.payload();
+            self.poses.push(&r);
+            newest = Some(r);
         }
         if let Some(r) = newest {
             for sink in &mut self.sinks {
@@ -413,9 +473,71 @@ impl Worker {
             });
         }
         while let Ok(Some(sample)) = ports.lidar.receive() {
-            for sink in &mut self.sinks {
-                sink.lidar(sample.payload());
+            self.take_lidar(sample.payload());
+        }
+        self.place_pending();
+    }
+
+    /// A scan waits for the robot state after it (the queue is fixed: when
+    /// full, the oldest goes).
+    fn take_lidar(&mut self, scan: &LidarScanMsg) {
+        if self.pending.len() >= PENDING_SCANS {
+            self.pending.remove(0);
+            self.lidar_unplaced += 1;
+        }
+        self.pending.push(*scan);
+    }
+
+    /// Places every waiting scan a robot state after it brackets; drops
+    /// those no state can bracket any more.
+    fn place_pending(&mut self) {
+        let Some(newest) = self.poses.newest() else {
+            return;
+        };
+        let mut i = 0;
+        while i < self.pending.len() {
+            let t = self.pending[i].host_time_ns;
+            if t > newest {
+                if t - newest > MAX_GAP_NS {
+                    // Stamped far ahead of any state: never bracketed.
+                    self.pending.remove(i);
+                    self.lidar_unplaced += 1;
+                } else {
+                    i += 1;
+                }
+                continue;
             }
+            let scan = self.pending.remove(i);
+            match self.poses.at(t) {
+                Some(world_from_base) => self.place(&scan, world_from_base),
+                None => self.lidar_unplaced += 1,
+            }
+        }
+    }
+
+    fn place(&mut self, scan: &LidarScanMsg, world_from_base: [f64; 3]) {
+        self.lidar.place(scan, world_from_base);
+        self.lidar_changed = true;
+        let base_from_lidar = self.lidar.base_from_lidar();
+        for sink in &mut self.sinks {
+            sink.lidar(scan, world_from_base, base_from_lidar);
+        }
+    }
+
+    fn publish_lidar(&mut self) {
+        self.lidar_changed = false;
+        let map = self.lidar.map_points();
+        self.state
+            .set_lidar(self.lidar.scan(), &map, self.lidar.scans());
+        for sink in &mut self.sinks {
+            sink.lidar_map(&map);
+        }
+        if self.lidar_unplaced > 0 || self.lidar.dropped_full() > 0 {
+            tracing::debug!(
+                "operator live view: {} LiDAR scans without a base pose, {} returns not mapped (map full)",
+                self.lidar_unplaced,
+                self.lidar.dropped_full()
+            );
         }
     }
 
@@ -481,15 +603,17 @@ impl Worker {
     }
 
     fn publish_coverage(&mut self) {
-        let Some(part) = self.options.part.clone() else {
-            self.coverage_stale = false;
+        self.coverage_stale = false;
+        let (Some(part), Some(regions)) = (self.options.part.clone(), self.regions.as_ref()) else {
             return;
         };
-        self.coverage_stale = false;
         let points: Vec<[f64; 3]> = self.centroids().iter().map(|p| p.map(f64::from)).collect();
         let r = self.options.coverage_radius_m;
-        let c = coverage(&part, &points, r, r, 20_000);
-        self.state
-            .update(|s| s.coverage_fraction = Some(c.fraction));
+        let c = coverage(&part, &points, r, r, self.options.coverage_samples);
+        let shares = regions.shares(&c);
+        self.state.set_coverage(regions, &shares, c.fraction);
+        for sink in &mut self.sinks {
+            sink.coverage(regions.centroids(), &shares);
+        }
     }
 }

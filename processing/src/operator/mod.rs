@@ -37,8 +37,10 @@
 //! ```
 
 pub mod commands;
+pub mod coverage;
 pub mod files;
 pub mod http;
+pub mod lidar;
 pub mod live;
 pub mod state;
 
@@ -430,6 +432,9 @@ fn route(request: &Request, ctx: &Context, peer: &str) -> Response {
                 }
             }
         }
+        "/api/coverage/regions" => shared_or_404(ctx.state.coverage_regions(), "no part mesh"),
+        "/api/coverage" => shared_or_404(ctx.state.coverage(), "no part mesh"),
+        "/api/lidar" => shared_or_404(ctx.state.lidar(), "no LiDAR scan yet"),
         "/api/report" => report_file(ctx, "report.json"),
         "/api/deviation" => deviation(ctx),
         _ => match path.strip_prefix("/report/") {
@@ -490,6 +495,14 @@ fn deviation(ctx: &Context) -> Response {
             binary(bytes)
         }
         Err(e) => Response::error(500, &e.to_string()),
+    }
+}
+
+fn shared_or_404(bytes: Arc<Vec<u8>>, missing: &str) -> Response {
+    if bytes.is_empty() {
+        Response::error(404, missing)
+    } else {
+        binary(bytes)
     }
 }
 

@@ -1,6 +1,8 @@
 //! The live state the operator page shows: a snapshot the pipeline (or the
 //! command bridge) replaces under a brief lock and the server clones.
 
+use super::coverage::{COVERED_SHARE, CoverageRegions};
+use super::lidar::encode_lidar;
 use serde::Serialize;
 use std::sync::{Arc, Mutex, PoisonError};
 
@@ -133,6 +135,18 @@ pub struct Snapshot {
     pub scanner_in_world: Option<[f64; 3]>,
     /// Fraction of the design surface covered so far.
     pub coverage_fraction: Option<f64>,
+    /// Coverage regions of the part (`/api/coverage/regions`), 0 without a part.
+    pub coverage_regions: usize,
+    /// Regions at least half covered.
+    pub covered_regions: usize,
+    /// Changes whenever `/api/coverage` changes.
+    pub coverage_version: u64,
+    /// LiDAR scans placed in the world so far.
+    pub lidar_scans: u64,
+    /// Points of the accumulated LiDAR map (`/api/lidar`).
+    pub lidar_map_points: usize,
+    /// Changes whenever `/api/lidar` changes.
+    pub lidar_version: u64,
     /// Points in the decimated cloud (`/api/cloud`).
     pub cloud_points: usize,
     /// Changes whenever the cloud changes (the page refetches then).
@@ -182,6 +196,9 @@ pub struct LiveState {
     snapshot: Mutex<Arc<Snapshot>>,
     cloud: Mutex<Arc<Vec<u8>>>,
     part: Mutex<Arc<Vec<u8>>>,
+    coverage_regions: Mutex<Arc<Vec<u8>>>,
+    coverage: Mutex<Arc<Vec<u8>>>,
+    lidar: Mutex<Arc<Vec<u8>>>,
     spans: Mutex<Vec<StationSpan>>,
 }
 
@@ -282,6 +299,55 @@ impl LiveState {
     /// The part as served by `/api/part` (empty when none).
     pub fn part(&self) -> Arc<Vec<u8>> {
         lock(&self.part).clone()
+    }
+
+    /// Sets the part's coverage regions (the `MSR1` map, sent once) and
+    /// an all-uncovered first update.
+    pub fn set_coverage_regions(&self, regions: &CoverageRegions) {
+        *lock(&self.coverage_regions) = Arc::new(regions.encode_regions());
+        let none = vec![0.0; regions.len()];
+        *lock(&self.coverage) = Arc::new(regions.encode_coverage(&none, 0.0));
+        self.update(|s| {
+            s.coverage_regions = regions.len();
+            s.covered_regions = 0;
+            s.coverage_version += 1;
+        });
+    }
+
+    /// Replaces the coverage (per-region shares and the whole fraction).
+    pub fn set_coverage(&self, regions: &CoverageRegions, shares: &[f32], fraction: f64) {
+        *lock(&self.coverage) = Arc::new(regions.encode_coverage(shares, fraction));
+        let covered = shares.iter().filter(|&&s| s >= COVERED_SHARE).count();
+        self.update(|s| {
+            s.coverage_fraction = Some(fraction);
+            s.covered_regions = covered;
+            s.coverage_version += 1;
+        });
+    }
+
+    /// The region map as served by `/api/coverage/regions` (empty when none).
+    pub fn coverage_regions(&self) -> Arc<Vec<u8>> {
+        lock(&self.coverage_regions).clone()
+    }
+
+    /// The coverage as served by `/api/coverage` (empty when no part).
+    pub fn coverage(&self) -> Arc<Vec<u8>> {
+        lock(&self.coverage).clone()
+    }
+
+    /// Replaces the LiDAR view: the last scan and the map (world, m).
+    pub fn set_lidar(&self, scan: &[[f32; 3]], map: &[[f32; 3]], scans: u64) {
+        *lock(&self.lidar) = Arc::new(encode_lidar(scan, map));
+        self.update(|s| {
+            s.lidar_scans = scans;
+            s.lidar_map_points = map.len();
+            s.lidar_version += 1;
+        });
+    }
+
+    /// The LiDAR view as served by `/api/lidar` (empty before the first scan).
+    pub fn lidar(&self) -> Arc<Vec<u8>> {
+        lock(&self.lidar).clone()
     }
 }
 

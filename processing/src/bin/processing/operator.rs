@@ -199,7 +199,8 @@ pub(crate) fn plan_spans(plan: &Plan) -> Vec<StationSpan> {
 impl LiveView {
     /// Starts what `args` ask for (the live thread always: it is cheap and
     /// keeps the counters for the systemd status line).
-    pub(crate) fn start(args: &LiveArgs, out: &Path) -> Result<Self> {
+    /// `base_from_lidar` is the robot configuration's LiDAR mounting.
+    pub(crate) fn start(args: &LiveArgs, out: &Path, base_from_lidar: [f64; 3]) -> Result<Self> {
         let part = match (&args.part, &args.mission) {
             (Some(p), _) => Some(Arc::new(read_part(p)?)),
             (None, Some(m)) => {
@@ -266,6 +267,7 @@ impl LiveView {
                 part,
                 // Nobody looks: no need for the robot's services.
                 subscribe_robot: page.is_some() || foxglove.is_some(),
+                base_from_lidar,
                 ..LiveOptions::default()
             },
             sinks,

@@ -161,7 +161,7 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
             "removed stale iceoryx2 resources of {cleaned} dead node(s) ({cleanup_failed} failed)"
         );
     }
-    let live = LiveView::start(&args.live, &out)?;
+    let live = LiveView::start(&args.live, &out, config.lidar.base_from_lidar)?;
     let notifier = Notifier::from_env();
     // One turn of the receive loop is progress: the loop waits for nothing
     // but a full pipeline, so a stuck stage stops the count.
