@@ -7,6 +7,8 @@ cycle:
   max_extrapolation_cycles: 25  # missing drive feedback bridged before a stop
   rt_priority: 80             # SCHED_FIFO priority; 0 = do not try
   cpu: 1                      # pin the cycle thread (omit for no pinning)
+  helper_cpus: [0]            # every other rt-control thread (receivers, janitor, recorder): off the cycle's CPU
+  receiver_priority: 60       # SCHED_FIFO of the tracker/scanner receivers (< rt_priority; 0 = normal scheduling)
   lock_memory: true           # mlockall(MCL_CURRENT | MCL_FUTURE)
 
 can:

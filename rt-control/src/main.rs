@@ -749,19 +749,20 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
     if args.sim_clock && max_cycles.is_none() && !args.exit_when_done {
         bail!("--sim-clock runs as fast as it can: give --max-seconds or --exit-when-done");
     }
-    let rt_report = if args.no_rt || args.lockstep || args.sim_clock {
-        RtReport::default()
-    } else {
-        rt::apply(&RtRequest {
-            priority: cfg.cycle.rt_priority,
-            cpu: cfg.cycle.cpu,
+    let realtime = !(args.no_rt || args.lockstep || args.sim_clock);
+    // Placement, step 1 (rt.rs): every thread started from here on (the
+    // receivers, janitor, recorder, telemetry, logger, operator server)
+    // inherits normal scheduling and the helper CPUs; the cycle's own
+    // priority and CPU are applied last, just before the first cycle.
+    let mut rt_report = if realtime {
+        rt::apply_helpers(&rt::HelperRequest {
+            cpus: cfg.cycle.helper_cpus.clone(),
             lock_memory: cfg.cycle.lock_memory,
         })
+    } else {
+        RtReport::default()
     };
-    for w in rt_report.warnings() {
-        tracing::warn!("{w}");
-    }
-    let mut streams = start_streams(&cfg, args)?;
+    let mut streams = start_streams(&cfg, args, realtime)?;
     if let (Some(p), Some(c)) = (&program, &streams.counters) {
         // Before the first cycle: frames are tagged by station, and not
         // published while the scanner is off between sweeps.
@@ -792,6 +793,25 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
         })
         .create()
         .context("cannot start the systemd watchdog thread")?;
+    // Placement, step 3: every other thread is running; only the main
+    // thread, which runs the cycle, gets SCHED_FIFO and the cycle's CPU.
+    if realtime {
+        rt_report.merge(rt::apply(&RtRequest {
+            priority: cfg.cycle.rt_priority,
+            cpu: cfg.cycle.cpu,
+            lock_memory: false,
+        }));
+        if let (Some(cpu), Some(helpers)) = (rt_report.pinned_cpu, &rt_report.helper_cpus)
+            && helpers.contains(&cpu)
+        {
+            tracing::warn!(
+                "cycle.helper_cpus {helpers:?} include the cycle's CPU {cpu}: receivers and recorder share it with the cycle"
+            );
+        }
+    }
+    for w in rt_report.warnings() {
+        tracing::warn!("{w}");
+    }
     let (summary, json_value, trace) = if args.lockstep {
         let dir = args
             .sim_dir
@@ -917,7 +937,7 @@ fn mono_now() -> u64 {
     MonotonicClock.now()
 }
 
-fn start_streams(cfg: &RobotConfig, args: &RunArgs) -> Result<Streams> {
+fn start_streams(cfg: &RobotConfig, args: &RunArgs, realtime: bool) -> Result<Streams> {
     let counters = Arc::new(SensorCounters::new());
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let mut s = Streams {
@@ -969,6 +989,9 @@ fn start_streams(cfg: &RobotConfig, args: &RunArgs) -> Result<Streams> {
     s.counters = Some(counters.clone());
     let mut setup = SensorSetup::from_config(cfg);
     setup.publish = s.publish;
+    if !realtime {
+        setup.receiver_priority = 0;
+    }
     if let Some(b) = &args.tracker_bind {
         setup.tracker_bind = b.clone();
     }
@@ -990,7 +1013,7 @@ fn start_streams(cfg: &RobotConfig, args: &RunArgs) -> Result<Streams> {
         s.recorder_tx.clone(),
     );
     s.threads
-        .push(tracker.spawn(tsock, stop.clone(), mono_now)?);
+        .push(tracker.spawn(tsock, stop.clone(), mono_now, setup.receiver_priority)?);
     let publishing = setup.publish;
     let scanner = ScannerReceiver::new(setup, history, counters.clone(), s.recorder_tx.clone());
     s.threads

@@ -328,6 +328,17 @@ pub struct CycleConfig {
     /// CPU to pin the cycle thread to (none: no pinning).
     #[serde(default)]
     pub cpu: Option<usize>,
+    /// CPUs for every other rt-control thread (tracker and scanner
+    /// receivers, iceoryx2 janitor, recorder, telemetry, logger), so they
+    /// never run on the cycle's CPU (none: they may run anywhere). Where
+    /// the placement is not permitted rt-control warns and runs unpinned.
+    #[serde(default)]
+    pub helper_cpus: Option<Vec<usize>>,
+    /// SCHED_FIFO priority of the tracker and scanner receiver threads,
+    /// below `rt_priority` so they never hold up the cycle; 0 (the
+    /// default): normal scheduling.
+    #[serde(default)]
+    pub receiver_priority: i32,
     /// Try `mlockall`.
     #[serde(default = "default_true")]
     pub lock_memory: bool,
@@ -775,6 +786,44 @@ impl RobotConfig {
                 format!("must be 0..=99, got {}", c.rt_priority),
             ));
         }
+        if !(0..=99).contains(&c.receiver_priority) {
+            return Err(bad(
+                "cycle.receiver_priority",
+                format!("must be 0..=99, got {}", c.receiver_priority),
+            ));
+        }
+        if c.receiver_priority > 0 && c.receiver_priority >= c.rt_priority {
+            return Err(bad(
+                "cycle.receiver_priority",
+                format!(
+                    "must be below cycle.rt_priority ({}) so the receivers never hold up the cycle, got {}",
+                    c.rt_priority, c.receiver_priority
+                ),
+            ));
+        }
+        if let Some(cpus) = &c.helper_cpus {
+            // CPU_SETSIZE: the largest set sched_setaffinity takes here.
+            if cpus.is_empty() {
+                return Err(bad(
+                    "cycle.helper_cpus",
+                    "must list at least one CPU (omit the key for no pinning)".into(),
+                ));
+            }
+            if let Some(cpu) = cpus.iter().find(|&&cpu| cpu >= 1024) {
+                return Err(bad(
+                    "cycle.helper_cpus",
+                    format!("CPU numbers must be below 1024, got {cpu}"),
+                ));
+            }
+        }
+        if let Some(cpu) = c.cpu
+            && cpu >= 1024
+        {
+            return Err(bad(
+                "cycle.cpu",
+                format!("CPU numbers must be below 1024, got {cpu}"),
+            ));
+        }
         let can = &self.can;
         if can.backend == CanBackendKind::CandumpReplay && can.replay_file.is_none() {
             return Err(bad(
@@ -1192,6 +1241,40 @@ mod tests {
         let text = example().replace("  estop_node: 16", "  estop_nod: 3\n  estop_node: 16");
         let e = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap_err();
         assert!(e.to_string().contains("estop_nod"), "{e}");
+    }
+
+    #[test]
+    fn thread_placement_is_checked() {
+        let c = RobotConfig::from_yaml_str(&example(), "robot.yaml").unwrap();
+        assert_eq!(c.cycle.helper_cpus, Some(vec![0]));
+        assert_eq!(c.cycle.cpu, Some(1));
+        let line = |l: &str| {
+            example()
+                .lines()
+                .map(|x| {
+                    if x.trim_start()
+                        .starts_with(l.split(':').next().unwrap_or_default())
+                    {
+                        format!("  {l}\n")
+                    } else {
+                        format!("{x}\n")
+                    }
+                })
+                .collect::<String>()
+        };
+        for (text, key) in [
+            (line("receiver_priority: 80"), "cycle.receiver_priority"),
+            (line("receiver_priority: 100"), "cycle.receiver_priority"),
+            (line("helper_cpus: []"), "cycle.helper_cpus"),
+            (line("helper_cpus: [0, 4096]"), "cycle.helper_cpus"),
+            (line("cpu: 5000"), "cycle.cpu"),
+        ] {
+            let e = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap_err();
+            assert_eq!(e.key(), Some(key), "{e}");
+            assert!(e.to_string().contains("robot.yaml"), "{e}");
+        }
+        let c = RobotConfig::from_yaml_str(&line("receiver_priority: 79"), "robot.yaml").unwrap();
+        assert_eq!(c.cycle.receiver_priority, 79);
     }
 
     #[test]

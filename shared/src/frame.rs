@@ -236,8 +236,11 @@ pub mod service {
     /// Mission events: `MissionEvent`.
     pub const MISSION_EVENTS: &str = "mobiscan/mission/events";
 
-    /// Frames: subscriber queue depth (frames, ~0.2 s at 300 Hz).
-    pub const FRAMES_SUBSCRIBER_BUFFER: usize = 64;
+    /// Frames: subscriber queue depth (frames): 1.7 s at 300 Hz, so a
+    /// subscriber that stalls for a second (a VM stall, a swap-in) loses
+    /// nothing. The publisher's pool grows with it; see
+    /// `ipc::frames_pool_bytes` for what it costs.
+    pub const FRAMES_SUBSCRIBER_BUFFER: usize = 512;
     /// Frames: samples a subscriber may hold at once (the pipeline's stages).
     pub const FRAMES_MAX_BORROWED: usize = 32;
     /// Frames: samples the publisher may have loaned at once (frames
@@ -248,6 +251,11 @@ pub mod service {
     pub const FRAMES_HISTORY: usize = 0;
     /// Most subscribers of any service (processing + a recorder/tool).
     pub const MAX_SUBSCRIBERS: usize = 4;
+    /// Most subscribers of the frames service: processing, a tool
+    /// (`rt-control listen`), and a `kill -9`ed processing until its port
+    /// is cleaned. Each costs the publisher a pool share of
+    /// `FRAMES_SUBSCRIBER_BUFFER + FRAMES_MAX_BORROWED` frames.
+    pub const FRAMES_MAX_SUBSCRIBERS: usize = 3;
     /// Most publishers of any service.
     pub const MAX_PUBLISHERS: usize = 2;
     /// Most nodes per service.

@@ -29,7 +29,9 @@
 //! assert_eq!(got.payload()[1].intensity, 1);
 //! ```
 
-use crate::frame::{FrameHeader, LidarScanMsg, MissionEvent, RobotState, ScanPoint, service};
+use crate::frame::{
+    FrameHeader, LidarScanMsg, MAX_POINTS, MissionEvent, RobotState, ScanPoint, service,
+};
 use iceoryx2::node::CleanupState;
 use iceoryx2::prelude::*;
 
@@ -126,6 +128,33 @@ fn service_name(name: &str) -> Result<ServiceName, IpcOpenError> {
     })
 }
 
+/// Samples in the frames publisher's shared-memory pool: iceoryx2 0.10
+/// sizes it (`required_amount_of_samples_per_data_segment`) so that every
+/// subscriber can have a full queue and its whole borrow limit at once,
+/// plus the publisher's own loans, so a loan never fails for lack of
+/// samples: `subscribers × (buffer + borrowed) + history + loaned`.
+pub const fn frames_pool_samples() -> usize {
+    service::FRAMES_MAX_SUBSCRIBERS
+        * (service::FRAMES_SUBSCRIBER_BUFFER + service::FRAMES_MAX_BORROWED)
+        + service::FRAMES_HISTORY
+        + service::FRAMES_MAX_LOANED
+        + 1
+}
+
+/// Bytes of that pool (one full frame per sample: the user header and
+/// [`MAX_POINTS`] points, 65 720 bytes, ignoring iceoryx2's own small
+/// chunk header and alignment): 1649 samples, about 108 MB of shared
+/// memory, locked in RAM with rt-control's `mlockall`.
+///
+/// ```
+/// use mobiscan_shared::ipc::{frames_pool_bytes, frames_pool_samples};
+/// assert_eq!(frames_pool_samples(), 1649);
+/// assert!(frames_pool_bytes() < 120_000_000);
+/// ```
+pub const fn frames_pool_bytes() -> usize {
+    frames_pool_samples() * (size_of::<FrameHeader>() + MAX_POINTS * size_of::<ScanPoint>())
+}
+
 /// Opens or creates the frames service `name` (normally
 /// `&scoped(service::FRAMES)`).
 ///
@@ -142,7 +171,7 @@ pub fn frames_service<S: Service>(
         .subscriber_max_buffer_size(service::FRAMES_SUBSCRIBER_BUFFER)
         .subscriber_max_borrowed_samples(service::FRAMES_MAX_BORROWED)
         .history_size(service::FRAMES_HISTORY)
-        .max_subscribers(service::MAX_SUBSCRIBERS)
+        .max_subscribers(service::FRAMES_MAX_SUBSCRIBERS)
         .max_publishers(service::MAX_PUBLISHERS)
         .max_nodes(service::MAX_NODES)
         .open_or_create()

@@ -228,11 +228,11 @@ fn frames_match_truth_and_faults_are_flagged() {
 fn stalled_and_killed_subscribers_do_not_disturb_the_cycle() {
     let _serial = one_at_a_time();
     let mut rig = rig("stall", &["--points", "2000"]);
-    let mut stalled = listen(&rig, "stalled", &["--never-read", "--seconds", "60"]);
+    let mut stalled = listen(&rig, "stalled", &["--never-read", "--seconds", "90"]);
     let reader = listen(&rig, "reader", &["--seconds", "90", "--idle-exit", "3"]);
-    let mut victim = listen(&rig, "victim", &["--seconds", "60"]);
+    let mut victim = listen(&rig, "victim", &["--seconds", "90"]);
     let rt_child = rig
-        .spawn("rt-control", &mut rt_command(&rig, &["--step", "wait:6"]))
+        .spawn("rt-control", &mut rt_command(&rig, &["--step", "wait:10"]))
         .unwrap();
     std::thread::sleep(Duration::from_secs(3));
     victim.kill9(); // no cleanup of its iceoryx2 resources
@@ -246,9 +246,19 @@ fn stalled_and_killed_subscribers_do_not_disturb_the_cycle() {
     let s = &rt["sensors"];
     let frames = n(s, "frames");
     assert!(frames > 500, "{s}");
-    // The stalled subscriber's queue holds 64 frames; the rest were
-    // refused for it and counted.
-    assert!(n(s, "frames_dropped_at_source") >= frames - 64 - 100, "{s}");
+    // The stalled subscriber's queue holds FRAMES_SUBSCRIBER_BUFFER
+    // frames; the rest were refused for it and counted, at the source,
+    // without the scanner thread waiting for it (every frame was still
+    // published, and the reader below got them all).
+    let buffer = mobiscan_shared::frame::service::FRAMES_SUBSCRIBER_BUFFER as u64;
+    assert!(
+        frames > buffer + 500,
+        "too short to overflow the queue: {s}"
+    );
+    assert!(
+        n(s, "frames_dropped_at_source") >= frames - buffer - 100,
+        "{s}"
+    );
     assert_eq!(n(s, "frames_published"), frames, "{s}");
     assert_eq!(n(s, "frames_loan_failed"), 0, "{s}");
     // The reading subscriber saw every frame, in order, without gaps.
@@ -263,7 +273,7 @@ fn stalled_and_killed_subscribers_do_not_disturb_the_cycle() {
     // The cycle kept its period: no overruns beyond what the idle VM shows.
     let cycles = n(&rt, "cycles");
     let period_ns = n(&rt, "period_ns");
-    assert!(cycles * period_ns >= 6_000_000_000, "{cycles} cycles");
+    assert!(cycles * period_ns >= 10_000_000_000, "{cycles} cycles");
 }
 
 /// `kill -9` of rt-control while recording: the log still opens, every

@@ -15,6 +15,17 @@
 //! subscriber queue fills, and the publisher in rt-control discards and
 //! counts the frames it cannot deliver: rt-control never waits for us.
 //!
+//! Where a stall is absorbed: in the subscriber queue, in shared memory
+//! ([`service::FRAMES_SUBSCRIBER_BUFFER`], 512 frames, 1.7 s at 300 Hz),
+//! not in these stages. The stages hold live samples in place, and every
+//! sample held counts against the subscriber's borrow limit
+//! ([`service::FRAMES_MAX_BORROWED`], 32), which iceoryx2 reserves in the
+//! publisher's pool for every possible subscriber; deeper stage queues
+//! would cost that pool three times what they hold and absorb nothing the
+//! subscriber queue does not. So the sample queues are sized from the
+//! borrow limit ([`PipelineParams::from_config`]) and a stall of serve of
+//! up to ~1.8 s (queue + borrowed) loses no frame.
+//!
 //! ```
 //! use mobiscan_processing::pipeline::{OwnedFrame, Pipeline, PipelineParams};
 //! use mobiscan_shared::frame::{FrameHeader, ScanPoint, flags};

@@ -59,6 +59,9 @@ pub struct SensorSetup {
     pub marker_from_scanner: Pose3,
     /// Publish frames over iceoryx2.
     pub publish: bool,
+    /// `SCHED_FIFO` priority of the receiver threads (0: normal
+    /// scheduling), from `cycle.receiver_priority`.
+    pub receiver_priority: i32,
 }
 
 impl SensorSetup {
@@ -83,6 +86,7 @@ impl SensorSetup {
             world_from_tracker: cfg.world_from_tracker(),
             marker_from_scanner: cfg.marker_from_scanner(),
             publish: cfg.pipeline.publish,
+            receiver_priority: cfg.cycle.receiver_priority,
         }
     }
 }

@@ -19,6 +19,23 @@
 //! that subscriber only; the backpressure handler counts each refusal in
 //! `frames_dropped_at_source`.
 //!
+//! **The one allocation per frame.** After start-up this thread allocates
+//! exactly one 48-byte block per frame, and it is iceoryx2 0.10's: every
+//! loan (`loan_slice_uninit`, and equally `loan_uninit` for a fixed-size
+//! payload and the flatbuffer loan, `iceoryx2-0.10.0/src/port/publisher.rs`
+//! lines 757, 808, 935) builds the sample through `SampleMutUninit::new`
+//! (`src/sample_mut_uninit.rs:326`), which creates a
+//! `ChunkMutSharedState` (`src/port/details/chunk_mut_shared_state.rs:102`)
+//! with `Service::ArcThreadSafetyPolicy::new`; for the `ipc` flavour that
+//! is `SingleThreaded`, an `Rc::new` (`iceoryx2-cal-0.10.0/src/
+//! arc_sync_policy/single_threaded.rs:69`, a 48-byte `RcBox`; the
+//! thread-safe flavour allocates an `Arc` and a mutex handle instead,
+//! `mutex_protected.rs:84`). No builder option reaches it: the allocation
+//! strategy, `initial_max_slice_len` and `max_loaned_samples` size the
+//! shared-memory segment, not this bookkeeping, and a sample cannot be
+//! loaned ahead and reused (`send` consumes it). The block is freed when
+//! the sample is sent, so the heap's size does not grow.
+//!
 //! ```
 //! use mobiscan_rt_control::sensors::scanner::ScannerReceiver;
 //! use mobiscan_rt_control::sensors::history::{PoseHistory, TrackerSample};
@@ -269,6 +286,9 @@ impl ScannerReceiver {
         let h = std::thread::Builder::new()
             .name("rt-scanner".into())
             .spawn(move || {
+                if let Some(w) = crate::rt::raise_receiver(self.setup.receiver_priority) {
+                    tracing::warn!("scanner: {w}");
+                }
                 let mut me = self;
                 let publishing = match me.publisher_parts() {
                     Ok(p) => {

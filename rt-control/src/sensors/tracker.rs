@@ -118,7 +118,9 @@ impl TrackerReceiver {
         }
     }
 
-    /// Runs the receiver on its own thread over `sock` until `stop`.
+    /// Runs the receiver on its own thread over `sock` until `stop`, at
+    /// `SCHED_FIFO` `priority` when it is above 0 and permitted (a warning
+    /// otherwise; see [`crate::rt::raise_receiver`]).
     ///
     /// # Errors
     /// The thread could not be spawned or the socket configured.
@@ -127,11 +129,15 @@ impl TrackerReceiver {
         sock: UdpSocket,
         stop: Arc<AtomicBool>,
         now: fn() -> u64,
+        priority: i32,
     ) -> std::io::Result<std::thread::JoinHandle<()>> {
         sock.set_read_timeout(Some(Duration::from_millis(50)))?;
         std::thread::Builder::new()
             .name("rt-tracker".into())
             .spawn(move || {
+                if let Some(w) = crate::rt::raise_receiver(priority) {
+                    tracing::warn!("tracker: {w}");
+                }
                 // One byte more than a valid datagram, so an oversized one
                 // is seen as such rather than cut to a valid length.
                 let mut buf = [0u8; TRACKER_LEN + 1];

@@ -6,7 +6,8 @@
 //!
 //! ```text
 //! bench-pipeline [--seconds 10] [--points 4000] [--hz 300] [--config config/robot.yaml]
-//!                [--no-rt] [--no-control] [--compare-frames 2000] [--json]
+//!                [--no-rt] [--no-control] [--compare-frames 2000] [--stall-serve-ms MS]
+//!                [--sim-priority P] [--sim-cpus LIST] [--serve-cpus LIST] [--json]
 //! ```
 //!
 //! The stream is the real chain, as processes: `sim run --sensors` (the
@@ -65,12 +66,29 @@ struct Cli {
     /// Run rt-control without SCHED_FIFO/mlockall/affinity.
     #[arg(long)]
     no_rt: bool,
+    /// SCHED_FIFO priority of every simulator thread (0: normal
+    /// scheduling). It stands in for devices with CPUs of their own; below
+    /// rt-control's cycle (80) either way.
+    #[arg(long, default_value_t = 0)]
+    sim_priority: i32,
+    /// Pin every simulator thread to these CPUs (comma-separated; empty:
+    /// no pinning).
+    #[arg(long, default_value = "")]
+    sim_cpus: String,
+    /// Pin every `processing serve` thread to these CPUs (empty: no pinning).
+    #[arg(long, default_value = "")]
+    serve_cpus: String,
     /// Skip the control-jitter runs.
     #[arg(long)]
     no_control: bool,
     /// Frames per transport in the hand-off comparison (0: skip it).
     #[arg(long, default_value_t = 2000)]
     compare_frames: usize,
+    /// Stop `processing serve` (SIGSTOP) for this many ms in the middle of
+    /// the stream, as a VM stall or a swapped-out process would (0: no
+    /// stall). The frames meanwhile must wait in its queue, not be dropped.
+    #[arg(long, default_value_t = 0)]
+    stall_serve_ms: u64,
     /// One JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -181,12 +199,18 @@ fn chain_run(cli: &Cli, stream: bool) -> Result<ChainRun> {
             .into_iter()
             .filter(|_| stream)
             .collect(),
-            // The simulator stands in for hardware with its own CPUs (as in bench-control).
-            fifo_priority: (!cli.no_rt).then_some(70),
+            // Placed below, every thread of it (the launcher would set the
+            // main thread only, racing the sensor threads it starts).
+            fifo_priority: None,
         },
     )?;
-    if let Some(w) = &rig.priority_warning {
-        eprintln!("bench-pipeline: {w}");
+    let sim_cpus = cpu_list(&cli.sim_cpus)?;
+    if let Some(pid) = child_named("sim") {
+        // The sensor threads start just after the ready flag.
+        wait_for_thread(pid, if stream { "sim-scanner" } else { "" });
+        for w in place_process(pid, cli.sim_priority, &sim_cpus) {
+            eprintln!("bench-pipeline: sim: {w}");
+        }
     }
     let serve = if stream {
         let mut cmd = rig.command("processing")?;
@@ -194,14 +218,31 @@ fn chain_run(cli: &Cli, stream: bool) -> Result<ChainRun> {
             .arg(&cli.config)
             .arg("--out")
             .arg(rig.dir().join("fused"))
-            .args(["--no-sor", "--json"]);
+            // One mission, one summary: serve drains what is queued when
+            // rt-control's mission-complete event arrives, writes, exits.
+            .args(["--no-sor", "--exit-on-complete", "--json"]);
         let serve = Running::spawn("serve", &mut cmd, rig.dir())?;
+        let serve_cpus = cpu_list(&cli.serve_cpus)?;
+        let serve_pid = serve.id();
         // rt-control publishes from its first profile: have serve
         // subscribed first, or those frames go to nobody.
         let probe = ipc::node(&format!("bench-pipeline-probe-{}", std::process::id()))?;
-        let svc = ipc::frames_service(&probe, &format!("{}/{}", rig.prefix(), service::FRAMES))?;
+        let name = ServiceName::new(&format!("{}/{}", rig.prefix(), service::FRAMES))
+            .map_err(|e| anyhow::anyhow!("service name: {e:?}"))?;
         let t0 = Instant::now();
-        while svc.dynamic_config().number_of_subscribers() == 0 {
+        loop {
+            // Opened, never created, and without QoS of its own: serve
+            // creates the service with whatever its build's contract says
+            // (so an older serve can be measured with this bench too).
+            let subscribed = probe
+                .service_builder(&name)
+                .publish_subscribe::<[ScanPoint]>()
+                .user_header::<FrameHeader>()
+                .open()
+                .is_ok_and(|svc| svc.dynamic_config().number_of_subscribers() > 0);
+            if subscribed {
+                break;
+            }
             if t0.elapsed() > Duration::from_secs(60) {
                 bail!(
                     "processing serve never subscribed: {}",
@@ -209,6 +250,12 @@ fn chain_run(cli: &Cli, stream: bool) -> Result<ChainRun> {
                 );
             }
             std::thread::sleep(Duration::from_millis(20));
+        }
+        // All of serve's stage threads exist once it has subscribed.
+        // Normal scheduling always (the processing side must never compete
+        // with the cycle); pinned only when asked.
+        for w in place_process(serve_pid, 0, &serve_cpus) {
+            eprintln!("bench-pipeline: serve: {w}");
         }
         Some(serve)
     } else {
@@ -225,15 +272,37 @@ fn chain_run(cli: &Cli, stream: bool) -> Result<ChainRun> {
         rt.arg("--no-rt");
     }
     let t0 = Instant::now();
-    let rt = Running::spawn("rt-control", &mut rt, rig.dir())?
-        .wait_json(Duration::from_secs_f64(cli.seconds + 120.0));
+    let rt = Running::spawn("rt-control", &mut rt, rig.dir())?;
+    let stall = match (&serve, cli.stall_serve_ms) {
+        (Some(serve), ms) if ms > 0 => {
+            let pid = serve.id() as libc::pid_t;
+            let at = Duration::from_secs_f64(cli.seconds / 2.0);
+            Some(std::thread::spawn(move || {
+                std::thread::sleep(at);
+                // SAFETY: plain syscalls on our own child's pid.
+                unsafe { libc::kill(pid, libc::SIGSTOP) };
+                std::thread::sleep(Duration::from_millis(ms));
+                // SAFETY: as above.
+                unsafe { libc::kill(pid, libc::SIGCONT) };
+            }))
+        }
+        _ => None,
+    };
+    let rt = rt.wait_json(Duration::from_secs_f64(cli.seconds + 120.0));
+    if let Some(stall) = stall {
+        let _ = stall.join();
+    }
     let seconds = t0.elapsed().as_secs_f64();
     let serve = match serve {
         Some(mut serve) => {
-            // rt-control has exited: every frame it sent is in serve's
-            // queue. Stop serve as an operator would; it drains the queue
-            // before it stops, so sent − dropped = received exactly.
-            std::thread::sleep(Duration::from_millis(500));
+            // rt-control has exited; serve ends on its mission-complete
+            // event after draining its queue (sent − dropped − published
+            // after that event = received). Should the event have been
+            // lost, stop it as an operator would (it drains on SIGTERM).
+            let t0 = Instant::now();
+            while serve.try_wait()?.is_none() && t0.elapsed() < Duration::from_secs(30) {
+                std::thread::sleep(Duration::from_millis(50));
+            }
             if serve.try_wait()?.is_none() {
                 serve.signal(libc::SIGTERM);
             }
@@ -250,6 +319,98 @@ fn chain_run(cli: &Cli, stream: bool) -> Result<ChainRun> {
     })
 }
 
+/// `"0,1"` → `[0, 1]`; empty → none.
+fn cpu_list(s: &str) -> Result<Vec<usize>> {
+    s.split(',')
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(|t| {
+            t.parse::<usize>()
+                .with_context(|| format!("bad CPU number `{t}` in `{s}`"))
+        })
+        .collect()
+}
+
+/// The pid of our child process whose command name is `name` (the
+/// launcher keeps the simulator's handle to itself).
+fn child_named(name: &str) -> Option<u32> {
+    let me = std::process::id();
+    std::fs::read_dir("/proc").ok()?.find_map(|e| {
+        let pid = e.ok()?.file_name().to_str()?.parse::<u32>().ok()?;
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+        // `pid (comm) state ppid ...`; comm may hold spaces, so split at the last ')'.
+        let (head, tail) = stat.rsplit_once(')')?;
+        let comm = head.split_once('(')?.1;
+        let ppid = tail.split_whitespace().nth(1)?.parse::<u32>().ok()?;
+        (ppid == me && comm == name).then_some(pid)
+    })
+}
+
+/// Thread ids of process `pid`.
+fn threads_of(pid: u32) -> Vec<(libc::pid_t, String)> {
+    let Ok(dir) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return Vec::new();
+    };
+    dir.filter_map(|e| {
+        let e = e.ok()?;
+        let tid = e.file_name().to_str()?.parse::<libc::pid_t>().ok()?;
+        let comm = std::fs::read_to_string(e.path().join("comm")).unwrap_or_default();
+        Some((tid, comm.trim().to_string()))
+    })
+    .collect()
+}
+
+/// Waits (up to 10 s) until process `pid` has a thread named `name`.
+fn wait_for_thread(pid: u32, name: &str) {
+    let t0 = Instant::now();
+    while !name.is_empty()
+        && t0.elapsed() < Duration::from_secs(10)
+        && !threads_of(pid).iter().any(|(_, c)| c == name)
+    {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Every thread of `pid`: SCHED_FIFO at `priority` (0: SCHED_OTHER) and
+/// pinned to `cpus` (empty: left alone). Returns what was refused.
+fn place_process(pid: u32, priority: i32, cpus: &[usize]) -> Vec<String> {
+    let mut warnings = Vec::new();
+    for (tid, comm) in threads_of(pid) {
+        let param = libc::sched_param {
+            sched_priority: priority.max(0),
+        };
+        let policy = if priority > 0 {
+            libc::SCHED_FIFO
+        } else {
+            libc::SCHED_OTHER
+        };
+        // SAFETY: plain syscalls on a thread id of our child with valid
+        // pointers; cpu_set_t is plain data and CPU_SET stays within it
+        // for CPU numbers below CPU_SETSIZE (checked).
+        unsafe {
+            if libc::sched_setscheduler(tid, policy, &param) != 0 {
+                warnings.push(format!(
+                    "{comm} ({tid}): scheduling policy: {}",
+                    std::io::Error::last_os_error()
+                ));
+            }
+            if !cpus.is_empty() {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                for &c in cpus.iter().filter(|&&c| c < libc::CPU_SETSIZE as usize) {
+                    libc::CPU_SET(c, &mut set);
+                }
+                if libc::sched_setaffinity(tid, size_of::<libc::cpu_set_t>(), &set) != 0 {
+                    warnings.push(format!(
+                        "{comm} ({tid}): CPUs {cpus:?}: {}",
+                        std::io::Error::last_os_error()
+                    ));
+                }
+            }
+        }
+    }
+    warnings
+}
+
 fn control_figures(v: &Value) -> Value {
     json!({
         "cycles": v["timing"]["cycles"],
@@ -257,6 +418,8 @@ fn control_figures(v: &Value) -> Value {
         "overruns": v["timing"]["overruns"],
         "late_cycles": v["metrics"]["late_cycles"],
         "sched_fifo": v["rt"]["sched_fifo"],
+        "pinned_cpu": v["rt"]["pinned_cpu"],
+        "helper_cpus": v["rt"]["helper_cpus"],
         "phase": v["phase"],
         "faults": v["fault_history"],
     })
@@ -593,7 +756,22 @@ fn real_main() -> Result<()> {
         "frames_sent": sent,
         "frames_received": received,
         "frames_dropped": dropped,
-        "frames_lost_in_between": sent.saturating_sub(dropped).saturating_sub(received),
+        // Stamped before the mission completed but sent after its event
+        // (they waited for their tracker sample): serve, which stops at
+        // that event, may not take them.
+        "frames_published_after_mission": s["frames_published_after_mission"],
+        "frames_lost_in_between": sent
+            .saturating_sub(dropped)
+            .saturating_sub(count(&s["frames_published_after_mission"]))
+            .saturating_sub(received),
+        // Frames that followed lost profiles (a full kernel receive
+        // buffer on rt-control's scanner socket): those profiles never
+        // became frames, so they are not in frames_dropped. (The sim's
+        // profiles_sent also counts those sent before rt-control bound
+        // its socket.)
+        "scanner_seq_gaps": s["flag_seq_gap"],
+        "frames_loan_failed": s["frames_loan_failed"],
+        "frames_dropped_at_source": s["frames_dropped_at_source"],
         "frames_without_subscriber": s["frames_without_subscriber"],
         "frames_unfusable": s["frames_unfusable"],
         "scanner_packets": s["scanner_packets"],
@@ -612,6 +790,19 @@ fn real_main() -> Result<()> {
         "cycle_jitter_ratio_p99": match (jitter_stream, jitter_idle) {
             (Some(a), Some(b)) if b > 0.0 => json!(a / b),
             _ => Value::Null,
+        },
+        "handoff_ms": compare.as_ref().map(|c| json!({
+            "iceoryx2_p50": c["ipc"]["paced_latency_ms_p50"],
+            "iceoryx2_p99": c["ipc"]["paced_latency_ms_p99"],
+            "unix_socket_p50": c["uds"]["paced_latency_ms_p50"],
+            "unix_socket_p99": c["uds"]["paced_latency_ms_p99"],
+        })),
+        "serve_stalled_ms": cli.stall_serve_ms,
+        "placement": {
+            "sim_priority": cli.sim_priority,
+            "sim_cpus": cli.sim_cpus,
+            "serve_cpus": cli.serve_cpus,
+            "config": cli.config,
         },
         "control_with_stream": with_stream,
         "control_without_stream": without,
