@@ -219,11 +219,13 @@ impl Client {
 }
 
 /// Every topic with its schema, as the issue asks.
-const SCHEMAS: [(&str, &str); 7] = [
+const SCHEMAS: [(&str, &str); 9] = [
     ("/tf", "foxglove.FrameTransforms"),
     ("/scanner/line", "foxglove.PointCloud"),
     ("/cloud/fused", "foxglove.PointCloud"),
     ("/lidar/scan", "foxglove.LaserScan"),
+    ("/lidar/map", "foxglove.PointCloud"),
+    ("/coverage", "foxglove.PointCloud"),
     ("/plan", "foxglove.SceneUpdate"),
     ("/part", "foxglove.SceneUpdate"),
     ("/inspection/deviation", "foxglove.PointCloud"),
@@ -375,6 +377,16 @@ fn live_mission_streams_transforms_scan_line_cloud_and_lidar() {
             .arg(&sim_dir)
             .args(["--lidar-port", &lidar_port, "--sensors"])
             .args(["--tracker-addr", &tracker, "--scanner-addr", &scanner])
+            // A known base pose and a known obstacle: the LiDAR's returns
+            // from it must land on it in the world.
+            .args([
+                "--start",
+                &format!("{},{},{}", START[0], START[1], START[2]),
+            ])
+            .args([
+                "--obstacle",
+                &format!("{},{},{}", OBSTACLE[0], OBSTACLE[1], OBSTACLE[2]),
+            ])
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(dir.path().join("sim.stderr")).unwrap())
             .spawn()
@@ -389,7 +401,13 @@ fn live_mission_streams_transforms_scan_line_cloud_and_lidar() {
     let _serve = serve(dir.path(), &prefix, port, &[]);
     let mut client = Client::connect(port, &SCHEMAS.map(|(t, _)| t));
     check_advertised(&client);
-    let live = ["/tf", "/scanner/line", "/cloud/fused", "/lidar/scan"];
+    let live = [
+        "/tf",
+        "/scanner/line",
+        "/cloud/fused",
+        "/lidar/scan",
+        "/lidar/map",
+    ];
     client.subscribe(&live);
     let _rt = Guard(
         Command::new(bin("rt-control"))
@@ -399,6 +417,10 @@ fn live_mission_streams_transforms_scan_line_cloud_and_lidar() {
             .arg("--sim-dir")
             .arg(&sim_dir)
             .args(["--lidar-bind", &lidar, "--no-rt", "--sensors"])
+            .args([
+                "--initial-pose",
+                &format!("{},{},{}", START[0], START[1], START[2]),
+            ])
             .args(["--tracker-bind", &tracker, "--scanner-bind", &scanner])
             .args(["--max-seconds", "120", "--exit-when-done"])
             .args(["--step", "arm-joints:0.3,-0.3,0.5,0.0,0.6,0.0"])
@@ -437,7 +459,236 @@ fn live_mission_streams_transforms_scan_line_cloud_and_lidar() {
     let cloud = PointCloud::decode(got["/cloud/fused"].as_slice()).unwrap();
     assert!(!floats(&cloud).is_empty());
     let scan = LaserScan::decode(got["/lidar/scan"].as_slice()).unwrap();
-    assert_eq!(scan.frame_id, "base");
+    assert_eq!(scan.frame_id, "lidar");
     assert!(!scan.ranges.is_empty());
     assert!(scan.end_angle > scan.start_angle);
+    lidar_scans_land_on_the_obstacle(&mut client);
+    // The map accumulates the returns in the world: some on the obstacle.
+    let got = client.collect(&["/lidar/map"], 60);
+    let map = floats(&PointCloud::decode(got["/lidar/map"].as_slice()).unwrap());
+    assert!(
+        map.iter().any(
+            |p| (obstacle_distance(f64::from(p[0]), f64::from(p[1])) - OBSTACLE[2]).abs() < 0.05
+        ),
+        "no map point on the obstacle among {}",
+        map.len()
+    );
+}
+
+/// The simulated base's start pose `[x, y, θ]` in the live test (it stays
+/// there: only the arm moves).
+const START: [f64; 3] = [0.3, -0.2, 0.35];
+/// A round obstacle `[x, y, r]` ahead of the LiDAR.
+const OBSTACLE: [f64; 3] = [1.9, 0.6, 0.2];
+
+fn obstacle_distance(x: f64, y: f64) -> f64 {
+    ((x - OBSTACLE[0]).powi(2) + (y - OBSTACLE[1]).powi(2)).sqrt()
+}
+
+/// Every `/lidar/scan` comes after a `/tf` of the same stamp with `world`
+/// → `base` and `base` → `lidar`; through that chain the returns near the
+/// obstacle lie on its circle, and `world` → `base` is the start pose.
+fn lidar_scans_land_on_the_obstacle(client: &mut Client) {
+    use foxglove::schemas::FrameTransform;
+    let t0 = Instant::now();
+    let mut tfs: Vec<FrameTransforms> = Vec::new();
+    let mut checked = 0;
+    while checked < 3 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "{checked} LiDAR scans checked"
+        );
+        let Some(Message::Binary(data)) = client.read() else {
+            continue;
+        };
+        if data.first() != Some(&1) || data.len() < 13 {
+            continue;
+        }
+        let sub = u32::from_le_bytes(data[1..5].try_into().unwrap());
+        match client.subscriptions.get(&sub).map(String::as_str) {
+            Some("/tf") => {
+                tfs.push(FrameTransforms::decode(&data[13..]).unwrap());
+                if tfs.len() > 500 {
+                    tfs.remove(0);
+                }
+            }
+            Some("/lidar/scan") => {
+                let scan = LaserScan::decode(&data[13..]).unwrap();
+                let find = |parent: &str, child: &str| -> Option<FrameTransform> {
+                    tfs.iter()
+                        .rev()
+                        .flat_map(|m| m.transforms.iter())
+                        .find(|t| {
+                            t.parent_frame_id == parent
+                                && t.child_frame_id == child
+                                && t.timestamp == scan.timestamp
+                        })
+                        .cloned()
+                };
+                let (Some(wb), Some(bl)) = (find("world", "base"), find("base", "lidar")) else {
+                    panic!(
+                        "no world -> base -> lidar transforms at the scan's stamp {:?}",
+                        scan.timestamp
+                    );
+                };
+                let iso = |t: &FrameTransform| {
+                    let v = t.translation.unwrap();
+                    let q = t.rotation.unwrap();
+                    nalgebra::Isometry3::from_parts(
+                        nalgebra::Translation3::new(v.x, v.y, v.z),
+                        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                            q.w, q.x, q.y, q.z,
+                        )),
+                    )
+                };
+                let world_from_base = iso(&wb);
+                let t = world_from_base.translation.vector;
+                assert!(
+                    (t.x - START[0]).abs() < 0.01 && (t.y - START[1]).abs() < 0.01,
+                    "base at {t:?}"
+                );
+                let world_from_lidar = world_from_base * iso(&bl);
+                let n = scan.ranges.len();
+                let step = (scan.end_angle - scan.start_angle) / (n - 1) as f64;
+                let mut near = 0;
+                for (i, r) in scan.ranges.iter().enumerate() {
+                    if !r.is_finite() {
+                        continue;
+                    }
+                    let a = scan.start_angle + step * i as f64;
+                    let point_in_lidar = nalgebra::Point3::new(r * a.cos(), r * a.sin(), 0.0);
+                    let point_in_world = world_from_lidar * point_in_lidar;
+                    let d = obstacle_distance(point_in_world.x, point_in_world.y);
+                    if d < 0.6 {
+                        near += 1;
+                        assert!(
+                            (d - OBSTACLE[2]).abs() < 0.05,
+                            "a return {d} m from the obstacle's centre"
+                        );
+                    }
+                }
+                assert!(near >= 3, "only {near} returns near the obstacle");
+                checked += 1;
+            }
+            _ => {}
+        }
+    }
+}
+
+#[test]
+fn coverage_on_the_design_surface_reaches_foxglove_as_the_page_gets_it() {
+    use mobiscan_processing::foxglove::{FoxgloveStream, Scene};
+    use mobiscan_processing::operator::LiveState;
+    use mobiscan_processing::operator::coverage::{CoverageRegions, MAX_REGIONS, share_rgb};
+    use mobiscan_processing::operator::live::{LiveFeed, LiveOptions};
+    use mobiscan_shared::frame::{FrameHeader, ScanPoint, flags};
+    let _one = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    // A 1 m sphere as the part; points on its upper half (z > 0.6 m).
+    let part = std::sync::Arc::new(mobiscan_processing::mesh::shapes::icosphere(
+        [2.0, 0.0, 0.6],
+        0.3,
+        3,
+    ));
+    let stream = FoxgloveStream::start(
+        "127.0.0.1:0".parse().unwrap(),
+        Scene {
+            part: Some(part.clone()),
+            ..Scene::default()
+        },
+    )
+    .unwrap();
+    let state = LiveState::new();
+    let feed = LiveFeed::spawn(
+        state.clone(),
+        LiveOptions {
+            part: Some(part.clone()),
+            coverage_every: Duration::from_millis(10),
+            subscribe_robot: false,
+            ..LiveOptions::default()
+        },
+        vec![stream.sink()],
+    )
+    .unwrap();
+    let mut client = Client::connect(stream.port(), &["/coverage"]);
+    client.subscribe(&["/coverage"]);
+    // Points on the upper half, one at the centre of each 5 mm preview
+    // cell they fall in: the live view's preview keeps them as they are, so
+    // they are the "fused" points coverage is measured from.
+    let mut cells = std::collections::BTreeSet::new();
+    let n = 60_000;
+    for i in 0..n {
+        // A Fibonacci lattice on the sphere.
+        let z = 1.0 - 2.0 * (f64::from(i) + 0.5) / f64::from(n);
+        let r = (1.0 - z * z).sqrt();
+        let a = f64::from(i) * std::f64::consts::PI * (3.0 - 5f64.sqrt());
+        let p = [2.0 + 0.3 * r * a.cos(), 0.3 * r * a.sin(), 0.6 + 0.3 * z];
+        if p[2] > 0.6 {
+            cells.insert(p.map(|v| (v / 0.005).floor() as i64));
+        }
+    }
+    let points: Vec<[f32; 3]> = cells
+        .iter()
+        .map(|k| k.map(|v| ((v as f64 + 0.5) * 0.005) as f32))
+        .collect();
+    let scan: Vec<ScanPoint> = points
+        .iter()
+        .map(|p| ScanPoint {
+            point_in_scanner: *p,
+            ..ScanPoint::default()
+        })
+        .collect();
+    for (k, chunk) in scan.chunks(400).enumerate() {
+        let header = FrameHeader {
+            frame_id: k as u64,
+            flags: flags::INTERPOLATED,
+            point_count: chunk.len() as u32,
+            world_from_scanner: mobiscan_shared::pose::Pose3::from_xyz_rpy([0.0; 6]),
+            ..FrameHeader::default()
+        };
+        let t0 = Instant::now();
+        while !feed.offer(&header, chunk) {
+            assert!(t0.elapsed() < Duration::from_secs(60), "live thread stuck");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+    let pts: Vec<[f64; 3]> = points.iter().map(|p| p.map(f64::from)).collect();
+    let o = LiveOptions::default();
+    let c = mobiscan_processing::inspect::analysis::coverage(
+        &part,
+        &pts,
+        o.coverage_radius_m,
+        o.coverage_radius_m,
+        o.coverage_samples,
+    );
+    assert!((0.3..0.7).contains(&c.fraction), "{}", c.fraction);
+    let regions = CoverageRegions::new(&part, MAX_REGIONS);
+    let want: Vec<[u8; 3]> = regions.shares(&c).iter().map(|s| share_rgb(*s)).collect();
+    let t0 = Instant::now();
+    loop {
+        let got = client.collect(&["/coverage"], 60);
+        let cloud = PointCloud::decode(got["/coverage"].as_slice()).unwrap();
+        assert_eq!(cloud.frame_id, "world");
+        assert_eq!(cloud.point_stride, 16);
+        let xyz = floats(&cloud);
+        assert_eq!(xyz.len(), regions.len());
+        let colours: Vec<[u8; 3]> = cloud
+            .data
+            .chunks_exact(16)
+            .map(|p| [p[12], p[13], p[14]])
+            .collect();
+        if colours == want {
+            for (p, c) in xyz.iter().zip(regions.centroids()) {
+                assert!((0..3).all(|k| (f64::from(p[k]) - c[k]).abs() < 1e-5));
+            }
+            // The page's figure is the same.
+            assert_eq!(state.snapshot().coverage_fraction, Some(c.fraction));
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "Foxglove coverage never matched coverage()"
+        );
+    }
 }
