@@ -20,7 +20,8 @@
 //! (and `SIGXFSZ` ignored): writes past the limit fail with `EFBIG`, the
 //! same failed `write` a full file system gives (`ENOSPC`), with no root
 //! and no mount. The limit also caps the iceoryx2 shared-memory segment
-//! rt-control creates (`ftruncate`), so it is set above that (~26 MB).
+//! rt-control creates (`ftruncate`), so it is set above that
+//! (`mobiscan_shared::ipc::frames_pool_bytes`, ~108 MB).
 //!
 //! Free-running tests use the demo's widened communication timeouts (see
 //! `harness::SimOptions::widened`) so that a VM stall is not a fault; they run
@@ -503,13 +504,15 @@ fn full_disk_while_recording_keeps_the_mission_and_the_recorded_frames() {
     let _one = one_at_a_time();
     let s = scan_rig("disk-full", &[]);
     let serve = s.serve("fused");
-    // ~10 MB/s of frames: the 32 MB limit (above the ~26 MB shared-memory
-    // segment it also caps) is reached mid-mission.
+    // The limit also caps the frames' shared-memory segment rt-control
+    // creates (`ftruncate`), so it sits 24 MB above that; at ~10 MB/s of
+    // frames the recording reaches it mid-mission (the arm rests 20 s).
+    let limit_bytes = (mobiscan_shared::ipc::frames_pool_bytes() + 24_000_000) as u64;
     let (rt, status) = s
         .rt(
-            &sweep(),
+            &arm_sweep_steps(&["wait:20"]),
             Limits {
-                file_size: Some(32_000_000),
+                file_size: Some(limit_bytes),
                 ..Limits::default()
             },
         )
@@ -528,7 +531,7 @@ fn full_disk_while_recording_keeps_the_mission_and_the_recorded_frames() {
     assert_eq!(rt["phase"], "done", "{:?}", fault_names(&rt));
     assert!(n(&fused["frames"], "fused") > 500, "{fused}");
     let size = std::fs::metadata(rig.path("log.mcap")).unwrap().len();
-    assert!(size <= 32_000_000, "{size}");
+    assert!(size <= limit_bytes, "{size} > {limit_bytes}");
     let l = assert_recorded(&rt, &rig.path("log.mcap"));
     assert!(n(st, "frames_durable") > 100, "{st}");
     assert!(n(&l, "frames") < n(st, "frames"), "the tail was lost: {l}");
