@@ -152,7 +152,8 @@ fn live_frames_fuse_onto_the_part_and_replay_matches() {
     let s = &rt["sensors"];
     assert_eq!(rt["timing"]["cycle_allocations"], 0, "{rt}");
     // `receiver_allocations` (the tracker and scanner threads after
-    // start-up) is reported but not yet zero: see issue 5's notes.
+    // start-up) is one per frame, inside iceoryx2 0.10's loan: see
+    // rt-control's sensors/scanner.rs; tests/rt_sensors.rs bounds it.
     let sent = n(s, "frames_published");
     assert!(sent > 300, "{s}");
     assert_eq!(

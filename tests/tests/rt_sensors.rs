@@ -130,9 +130,10 @@ fn frames_match_truth_and_faults_are_flagged() {
     assert_eq!(n(s, "frames_published"), n(s, "frames"), "{s}");
     assert_eq!(n(s, "frames_dropped_at_source"), 0, "{s}");
     // After start-up the receiver threads allocate one small block per
-    // frame, inside iceoryx2 0.10's loan (the sample's shared state), and
-    // nothing else: dead-node cleanup, which lists directories, runs on
-    // the janitor thread.
+    // frame, inside iceoryx2 0.10's loan (the sample's shared state, an
+    // `Rc` made by every loan API; located in rt-control's
+    // sensors/scanner.rs documentation), and nothing else: dead-node
+    // cleanup, which lists directories, runs on the janitor thread.
     assert!(
         n(s, "receiver_allocations") <= n(s, "frames"),
         "receiver threads allocate beyond the loans: {s}"
