@@ -34,7 +34,11 @@
 //! strategy, `initial_max_slice_len` and `max_loaned_samples` size the
 //! shared-memory segment, not this bookkeeping, and a sample cannot be
 //! loaned ahead and reused (`send` consumes it). The block is freed when
-//! the sample is sent, so the heap's size does not grow.
+//! the sample is sent, so the heap's size does not grow. The one way
+//! around it would be a service flavour of our own whose
+//! `ArcThreadSafetyPolicy` draws from a fixed pool: `iceoryx2::service::
+//! Service` can be implemented outside the crate, but only through its
+//! `#[doc(hidden)]` `internal` module, which 0.10 does not promise to keep.
 //!
 //! ```
 //! use mobiscan_rt_control::sensors::scanner::ScannerReceiver;
