@@ -13,7 +13,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 
-use mobiscan_processing::denoise::sor::{SorMode, SorParams, classify, mean_neighbour_distances};
+use mobiscan_processing::denoise::sor::{
+    SorMode, SorParams, classify, mean_neighbour_distances_with_stats,
+};
 use mobiscan_processing::io::{ReadOptions, read_cloud};
 use mobiscan_processing::spatial::knn::{KdTreeSearch, NeighbourSearch, Real};
 
@@ -70,13 +72,24 @@ fn run<S: Real>(points: &[[S; 3]], params: &SorParams, repeats: usize, check: bo
         let started = Instant::now();
         let search = NeighbourSearch::build(points)?;
         let built = started.elapsed().as_secs_f64();
-        let d = mean_neighbour_distances(&search, params.k, params.mode, &|_| {})?;
+        let (d, stats) =
+            mean_neighbour_distances_with_stats(&search, params.k, params.mode, &|_| {})?;
         let searched = started.elapsed().as_secs_f64();
         let outcome = classify(d, params);
         let total = started.elapsed().as_secs_f64();
+        let b = search.build_stats();
         println!(
-            "index {built:.3} s  search {:.3} s  classify {:.3} s  total {total:.3} s  kept {}",
+            "index {built:.3} s (sort {:.3}, reorder {:.3})  search {:.3} s (leaves {:.3}, redo {:.3} for {} points ({} unbounded, {} searched), scatter {:.3}; {} leaves)  classify {:.3} s  total {total:.3} s  kept {}",
+            b.sort_s,
+            b.reorder_s,
             searched - built,
+            stats.leaf_pass_s,
+            stats.redo_pass_s,
+            stats.redone,
+            stats.redone_unbounded,
+            stats.redone_searched,
+            stats.scatter_s,
+            stats.leaves,
             total - searched,
             outcome.kept.len()
         );

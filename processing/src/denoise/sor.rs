@@ -33,7 +33,7 @@
 
 use serde::Serialize;
 
-use crate::spatial::knn::{KnnError, NeighbourSearch, Real};
+use crate::spatial::knn::{KnnError, NeighbourSearch, Real, SearchStats};
 
 /// Which definition of SOR to follow.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -183,10 +183,23 @@ pub fn mean_neighbour_distances<S: Real>(
     mode: SorMode,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<Vec<f64>, KnnError> {
+    mean_neighbour_distances_with_stats(search, k, mode, progress).map(|(d, _)| d)
+}
+
+/// As [`mean_neighbour_distances`], with the search's stage timings.
+///
+/// # Errors
+/// `k == 0`.
+pub fn mean_neighbour_distances_with_stats<S: Real>(
+    search: &NeighbourSearch<'_, S>,
+    k: usize,
+    mode: SorMode,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<(Vec<f64>, SearchStats), KnnError> {
     #[allow(clippy::cast_precision_loss)]
     let k_f64 = k as f64;
     match mode {
-        SorMode::Paper => search.map_k_nearest(
+        SorMode::Paper => search.map_k_nearest_with_stats(
             k + 1,
             |d2| {
                 let sum: f64 = d2[1..].iter().map(|&d| Into::<f64>::into(d).sqrt()).sum();
@@ -194,7 +207,7 @@ pub fn mean_neighbour_distances<S: Real>(
             },
             progress,
         ),
-        SorMode::Pcl => search.map_k_nearest(
+        SorMode::Pcl => search.map_k_nearest_with_stats(
             k + 1,
             |d2| {
                 // PCL: float squared distances from FLANN, `sqrt` of each,
@@ -209,7 +222,7 @@ pub fn mean_neighbour_distances<S: Real>(
             },
             progress,
         ),
-        SorMode::Open3d => search.map_k_nearest(
+        SorMode::Open3d => search.map_k_nearest_with_stats(
             k,
             |d2| {
                 let mut sum = 0.0f64;

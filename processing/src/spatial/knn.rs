@@ -12,10 +12,16 @@
 //!    implicit octree (see [`super::morton`]), cut into leaves of at most
 //!    about 1.5 k points; leaves are handed to the threads in curve order,
 //!    in contiguous chunks, so each thread works on one region at a time.
-//! 2. For each leaf, the runs of its 26 neighbouring cells at the same level
-//!    are found by galloping search from the leaf's position (or taken from
-//!    the previous leaf's block, which mostly overlaps), and their points
-//!    are copied once into a small contiguous buffer. Every point of the
+//! 2. Each leaf's points are solved from a 3×3×3 block of cells around
+//!    them, at the level whose cells are about as wide as the previous
+//!    point's k-th distance (its neighbour on the curve, of similar
+//!    density): a leaf narrower than that uses its ancestor's block (shared
+//!    by the sibling leaves after it), a leaf much wider is split by the
+//!    cells of a finer level, each group with its own smaller block. The
+//!    runs of the block's 26 neighbouring cells are found by galloping
+//!    search from the group's position (or taken from the previous block,
+//!    which mostly overlaps), and their points are copied once into a small
+//!    contiguous buffer. Every point of the
 //!    leaf computes its distances to that buffer in one vectorised pass,
 //!    counts how many fall within the previous point's k-th distance (its
 //!    neighbour on the curve, so of similar density), widening that radius
@@ -190,7 +196,17 @@ fn squared<S: Real>(p: [S; 3], x: S, y: S, z: S) -> S {
 /// The fast engine: Morton-sorted structure of arrays over an implicit octree.
 pub struct NeighbourSearch<'a, S: Real> {
     points: &'a [[S; 3]],
+    build: BuildStats,
     index: Option<SortedIndex<S>>,
+}
+
+/// Where [`NeighbourSearch::build`] spent its time.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BuildStats {
+    /// Seconds computing and sorting the Morton keys.
+    pub sort_s: f64,
+    /// Seconds copying the points into curve order.
+    pub reorder_s: f64,
 }
 
 struct SortedIndex<S> {
@@ -210,6 +226,17 @@ impl<S: Real> std::fmt::Debug for NeighbourSearch<'_, S> {
     }
 }
 
+/// A leaf's block is widened (built around an ancestor) until its centre
+/// cell is this many times the previous point's k-th distance wide.
+const BLOCK_REACH: f64 = 1.0;
+/// A leaf's points are split by the cells of a finer level (each with its
+/// own block) while that level's cells are this many times the previous
+/// point's k-th distance wide, ...
+const FINER_REACH: f64 = 1.5;
+/// ... at most this many levels finer, ...
+const MAX_FINER_LEVELS: u32 = 2;
+/// ... and only in leaves of at least this many points.
+const SPLIT_MIN_POINTS: usize = 8;
 /// Leaves hold at most this many times k points.
 const LEAF_POINTS_PER_K: f64 = 1.5;
 /// The first squared radius tried, as a multiple of the previous point's
@@ -258,6 +285,8 @@ struct Scratch<S> {
     pool: Vec<u64>,
     failed: Vec<(usize, f64)>,
     tau: Option<S>,
+    /// The block whose points `cx`, `cy`, `cz` hold (level, coordinates).
+    gathered: Option<(u32, [u64; 3])>,
 }
 
 #[inline]
@@ -286,10 +315,13 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
         let Some(frame) = MortonFrame::fit(points) else {
             return Ok(Self {
                 points,
+                build: BuildStats::default(),
                 index: None,
             });
         };
+        let started = std::time::Instant::now();
         let (keys, order) = frame.sorted_keys(points);
+        let sort_s = started.elapsed().as_secs_f64();
         let gather = |axis: usize| -> Vec<S> {
             order
                 .par_iter()
@@ -297,8 +329,13 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
                 .collect()
         };
         let (x, (y, z)) = rayon::join(|| gather(0), || rayon::join(|| gather(1), || gather(2)));
+        let build = BuildStats {
+            sort_s,
+            reorder_s: started.elapsed().as_secs_f64() - sort_s,
+        };
         Ok(Self {
             points,
+            build,
             index: Some(SortedIndex {
                 frame,
                 keys,
@@ -313,6 +350,11 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
     /// The indexed points.
     pub fn points(&self) -> &'a [[S; 3]] {
         self.points
+    }
+
+    /// How long the stages of [`NeighbourSearch::build`] took.
+    pub fn build_stats(&self) -> BuildStats {
+        self.build
     }
 
     /// For every point, calls `reduce` with the squared distances to its `k`
@@ -335,12 +377,33 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
         V: Send + Copy + Default,
         F: Fn(&[S]) -> V + Sync,
     {
+        self.map_k_nearest_with_stats(k, reduce, progress)
+            .map(|(values, _)| values)
+    }
+
+    /// As [`NeighbourSearch::map_k_nearest`], also saying where the time
+    /// went (for tuning: `cargo bench -p mobiscan-processing --bench sor`).
+    ///
+    /// # Errors
+    /// `k == 0`.
+    pub fn map_k_nearest_with_stats<V, F>(
+        &self,
+        k: usize,
+        reduce: F,
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<(Vec<V>, SearchStats), KnnError>
+    where
+        V: Send + Copy + Default,
+        F: Fn(&[S]) -> V + Sync,
+    {
         if k == 0 {
             return Err(KnnError::ZeroK);
         }
+        let mut stats = SearchStats::default();
         let Some(index) = &self.index else {
-            return Ok(Vec::new());
+            return Ok((Vec::new(), stats));
         };
+        let started = std::time::Instant::now();
         let n = self.points.len();
         let k = k.min(n);
         #[allow(
@@ -373,27 +436,53 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
                 progress(leaf.len() as u64);
             });
         let failures = failures.into_inner().unwrap_or_default();
+        stats.leaves = leaves.len();
+        stats.redone = failures.len();
+        stats.leaf_pass_s = started.elapsed().as_secs_f64();
         tracing::debug!(
             leaves = leaves.len(),
             searched_one_by_one = failures.len(),
             "all-kNN"
         );
-        let redone: Vec<(usize, V)> = failures
+        let redone: Vec<(usize, V, bool)> = failures
             .par_iter()
             .map_init(Scratch::default, |s, &(pos, bound)| {
-                index.point_k_nearest(pos, k, bound, candidate_cap, s);
-                (pos, reduce(&s.sorted))
+                let searched = index.point_k_nearest(pos, k, bound, candidate_cap, s);
+                (pos, reduce(&s.sorted), searched)
             })
             .collect();
-        for (pos, value) in redone {
+        stats.redone_unbounded = failures.iter().filter(|f| f.1.is_infinite()).count();
+        for (pos, value, searched) in redone {
             in_sorted_order[pos] = value;
+            stats.redone_searched += usize::from(searched);
         }
+        stats.redo_pass_s = started.elapsed().as_secs_f64() - stats.leaf_pass_s;
         let mut result = vec![V::default(); n];
         for (&original, value) in index.order.iter().zip(in_sorted_order) {
             result[original as usize] = value;
         }
-        Ok(result)
+        stats.scatter_s = started.elapsed().as_secs_f64() - stats.leaf_pass_s - stats.redo_pass_s;
+        Ok((result, stats))
     }
+}
+
+/// Where an all-kNN run spent its time.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SearchStats {
+    /// Octree leaves (query groups).
+    pub leaves: usize,
+    /// Points whose block could not prove their k nearest, redone one by one.
+    pub redone: usize,
+    /// Of those, points whose block held fewer than k points (no bound).
+    pub redone_unbounded: usize,
+    /// Of those, points that needed the depth-first search.
+    pub redone_searched: usize,
+    /// Seconds in the pass over the leaves (block copies, scans, selection).
+    pub leaf_pass_s: f64,
+    /// Seconds redoing points one by one.
+    pub redo_pass_s: f64,
+    /// Seconds putting the results back into input order.
+    pub scatter_s: f64,
 }
 
 impl<S: Real> SortedIndex<S> {
@@ -551,32 +640,142 @@ impl<S: Real> SortedIndex<S> {
             out.fill(value);
             return;
         }
-        let total = self.block_runs(
-            leaf.level,
-            leaf.coords,
-            Some((leaf.start, leaf.end)),
-            leaf.start,
-            &mut s.runs,
-            &mut s.leaf_block,
-        );
-        if total > candidate_cap.max(8 * leaf.len()) {
-            // A sparse leaf beside dense cells: scanning them all for each
-            // point costs more than a search per point.
-            s.failed
-                .extend((leaf.start..leaf.end).map(|pos| (pos, f64::INFINITY)));
-            s.tau = None;
+        // The block is one cell wider than its centre on every side, so it
+        // proves the k nearest of points whose k-th distance is below the
+        // centre cell's side. The previous point's k-th distance (`s.tau`,
+        // its neighbour on the curve, of similar density) picks the level:
+        // a small leaf (its parent split among few points) is often
+        // narrower than that, and its block is built around the smallest
+        // ancestor wide enough (the copy shared by the sibling leaves that
+        // follow); a full leaf is often twice as wide as needed, and its
+        // points are split by the cells of a finer level, each group with
+        // its own block of about a quarter the candidates.
+        let mut level = leaf.level;
+        if let Some(tau) = s.tau {
+            let radius = Into::<f64>::into(tau).sqrt();
+            let reach = radius * BLOCK_REACH;
+            let finer = radius * FINER_REACH;
+            let quantum = self.frame.quantum();
+            #[allow(clippy::cast_precision_loss)]
+            let side = |level: u32| (super::morton::cell_side(level) as f64) * quantum;
+            while level > 0 && side(level) < reach {
+                level -= 1;
+            }
+            if level == leaf.level && leaf.len() >= SPLIT_MIN_POINTS {
+                while level < BITS_PER_AXIS
+                    && level < leaf.level + MAX_FINER_LEVELS
+                    && side(level + 1) >= finer
+                {
+                    level += 1;
+                }
+            }
+        }
+        if level <= leaf.level {
+            let coords = leaf.coords.map(|c| c >> (leaf.level - level));
+            self.solve_group(
+                level,
+                coords,
+                leaf,
+                leaf.start,
+                leaf.end,
+                candidate_cap,
+                k,
+                reduce,
+                s,
+                out,
+            );
             return;
         }
-        let (region_lo, region_hi) = self.block_region(leaf.level, leaf.coords);
+        let shift = 3 * (BITS_PER_AXIS - level);
+        let mut start = leaf.start;
+        while start < leaf.end {
+            let prefix = self.keys[start] >> shift;
+            let end =
+                start + self.keys[start..leaf.end].partition_point(|&key| key >> shift == prefix);
+            let coords = deinterleave(prefix);
+            let group = &mut out[start - leaf.start..end - leaf.start];
+            self.solve_group(
+                level,
+                coords,
+                leaf,
+                start,
+                end,
+                candidate_cap,
+                k,
+                reduce,
+                s,
+                group,
+            );
+            start = end;
+        }
+    }
+
+    /// Solves the points at sorted positions `start..end` (all inside the
+    /// cell `coords` at `level`, and inside `leaf`) from the 3×3×3 block
+    /// of cells at `level` around them; `out` holds their results.
+    #[allow(clippy::too_many_arguments)]
+    fn solve_group<V, F>(
+        &self,
+        level: u32,
+        coords: [u64; 3],
+        leaf: &OctreeCell,
+        start: usize,
+        end: usize,
+        candidate_cap: usize,
+        k: usize,
+        reduce: &F,
+        s: &mut Scratch<S>,
+        out: &mut [V],
+    ) where
+        V: Copy,
+        F: Fn(&[S]) -> V,
+    {
+        let cap = candidate_cap.max(8 * (end - start));
+        let mut level = level;
+        let mut coords = coords;
+        let total = if s.gathered == Some((level, coords)) {
+            s.cx.len()
+        } else {
+            // The group's own run when it is a whole cell at `level`.
+            let own = (level >= leaf.level).then_some((start, end));
+            let mut total =
+                self.block_runs(level, coords, own, start, &mut s.runs, &mut s.leaf_block);
+            if total > cap && level < leaf.level {
+                // The wider block is too full: the leaf's own is cheaper.
+                level = leaf.level;
+                coords = leaf.coords;
+                total = self.block_runs(
+                    level,
+                    coords,
+                    Some((leaf.start, leaf.end)),
+                    leaf.start,
+                    &mut s.runs,
+                    &mut s.leaf_block,
+                );
+            }
+            if total > cap {
+                // A sparse leaf beside dense cells: scanning them all for
+                // each point costs more than a search per point.
+                s.failed
+                    .extend((start..end).map(|pos| (pos, f64::INFINITY)));
+                s.tau = None;
+                s.gathered = None;
+                return;
+            }
+            // Every candidate of the block, gathered once for all the
+            // group's points into contiguous buffers: each point then scans
+            // them in one vectorised pass instead of 27 short ones.
+            self.gather(s);
+            s.gathered = Some((level, coords));
+            total
+        };
+        let _ = total;
+        let (region_lo, region_hi) = self.block_region(level, coords);
         let slack_abs = self.slack_abs();
-        // Every candidate of the block, gathered once for all the leaf's
-        // points into contiguous buffers: each point then scans them in one
-        // vectorised pass instead of 27 short ones.
-        self.gather(s);
         // The previous point's k-th distance (kept across leaves: neighbours
         // in Morton order have similar density) bounds this one's selection.
         let mut tau = s.tau;
-        for (slot, pos) in (leaf.start..leaf.end).enumerate() {
+        for (slot, pos) in (start..end).enumerate() {
             let p = self.point(pos);
             distances_to(p, &s.cx, &s.cy, &s.cz, &mut s.distances);
             let hint = tau.map(|t| S::from_f64(t.into() * HINT_START));
@@ -619,7 +818,8 @@ impl<S: Real> SortedIndex<S> {
     /// infinity). The 3×3×3 block of the finest cells at least as wide as
     /// that ball contains it: its points are scanned when there are at most
     /// `candidate_cap` of them, else the block's cells are searched depth
-    /// first. Leaves the sorted squared distances in `s.sorted`.
+    /// first. Leaves the sorted squared distances in `s.sorted`; returns
+    /// whether the depth-first search was needed.
     fn point_k_nearest(
         &self,
         pos: usize,
@@ -627,7 +827,7 @@ impl<S: Real> SortedIndex<S> {
         bound_sq: f64,
         candidate_cap: usize,
         s: &mut Scratch<S>,
-    ) {
+    ) -> bool {
         let bound_sq = if bound_sq.is_finite() {
             bound_sq
         } else {
@@ -646,6 +846,7 @@ impl<S: Real> SortedIndex<S> {
         let p = self.point(pos);
         if total <= candidate_cap {
             self.gather(s);
+            s.gathered = None;
             distances_to(p, &s.cx, &s.cy, &s.cz, &mut s.distances);
             let kept = select_k_smallest(
                 &s.distances,
@@ -657,7 +858,7 @@ impl<S: Real> SortedIndex<S> {
             s.sorted
                 .extend(s.selected[..kept].iter().map(|&key| S::from_key(key)));
             if kept == k || kept == self.keys.len() {
-                return;
+                return false;
             }
         }
         let p64 = p.map(Into::<f64>::into);
@@ -668,6 +869,7 @@ impl<S: Real> SortedIndex<S> {
         }
         s.stack.sort_unstable_by(|a, b| b.1.total_cmp(&a.1));
         self.exact_k_nearest(p, k, bound_sq, s);
+        true
     }
 
     fn all_coincide(&self, leaf: &OctreeCell) -> bool {
@@ -1187,6 +1389,33 @@ mod tests {
             let k = rng.random_range(1..60);
             assert_exact(&points, &[k, k + 1], &format!("seed {seed}"));
         }
+    }
+
+    #[test]
+    fn blocks_of_every_width_are_exact() {
+        // A wavy sheet whose density changes a hundredfold across it, with
+        // a sparse halo: full leaves are split into finer groups, small ones
+        // take their ancestor's block, and both must stay exact.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(23);
+        let points: Vec<[f32; 3]> = (0..8000)
+            .map(|i| {
+                let u: f32 = rng.random::<f32>().powi(3);
+                let v: f32 = rng.random();
+                let lift = if i % 97 == 0 {
+                    0.2 * rng.random::<f32>()
+                } else {
+                    0.0
+                };
+                [u, v, 0.05 * (9.0 * u).sin() * (7.0 * v).cos() + lift]
+            })
+            .collect();
+        let search = NeighbourSearch::build(&points).unwrap();
+        let (_, stats) = search
+            .map_k_nearest_with_stats(11, |d| d[10], &|_| {})
+            .unwrap();
+        // Most points are proven from their group's block, not redone.
+        assert!(stats.redone * 10 < points.len(), "{stats:?}");
+        assert_exact(&points, &[5, 11, 21], "varying density");
     }
 
     #[test]

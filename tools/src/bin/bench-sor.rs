@@ -4,7 +4,11 @@
 //!
 //! ```text
 //! bench-sor [--sizes 1000000,10000000] [--repeats 3] [--json] [--skip-real]
+//!           [--only "bun000,blade 1M"] [--peers open3d,pcl] [--generate-only]
 //! ```
+//!
+//! `--only` and `--peers` split the table into several shorter runs (each
+//! row still times mobiscan and its peer back to back in one run).
 //!
 //! Each tool runs as its own process on the same file (binary PCD, so every
 //! reader sees the same `f32` values). Times are the SOR call alone (each
@@ -46,6 +50,16 @@ struct Args {
     /// Where generated clouds are cached.
     #[arg(long, default_value = "target/bench-data")]
     cache: PathBuf,
+    /// Run only these datasets (names as in the table, e.g. `bun000,blade 1M`;
+    /// default all), so that a long table can be measured in several runs.
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<String>,
+    /// Run only these peers' rows (`open3d`, `pcl`; default both).
+    #[arg(long, value_delimiter = ',', default_value = "open3d,pcl")]
+    peers: Vec<String>,
+    /// Write the cached clouds and stop (no timing).
+    #[arg(long)]
+    generate_only: bool,
 }
 
 const REAL: &[&str] = &[
@@ -116,6 +130,15 @@ fn main() -> Result<()> {
         }
         datasets.push((format!("blade {}", human(size)), path));
     }
+    if args.generate_only {
+        return Ok(());
+    }
+    if !args.only.is_empty() {
+        datasets.retain(|(name, _)| args.only.iter().any(|o| o == name));
+        if datasets.is_empty() {
+            bail!("--only {:?} matches no dataset", args.only);
+        }
+    }
     let mut rows = Vec::new();
     for (name, path) in &datasets {
         let cloud = read_cloud(path, &ReadOptions::default())?.cloud;
@@ -124,6 +147,9 @@ fn main() -> Result<()> {
             ("open3d", "open3d", 20usize, 2.0f64),
             ("pcl", "pcl", 50, 1.0),
         ] {
+            if !args.peers.iter().any(|p| p == peer) {
+                continue;
+            }
             let ours = median_of(args.repeats, || {
                 run_ours(&processing, path, mode, k, ratio, &cloud, &args.cache)
             })?;
