@@ -758,11 +758,22 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
         rt::apply_helpers(&rt::HelperRequest {
             cpus: cfg.cycle.helper_cpus.clone(),
             lock_memory: cfg.cycle.lock_memory,
+            cycle_priority: cfg.cycle.rt_priority,
         })
     } else {
         RtReport::default()
     };
-    let mut streams = start_streams(&cfg, args, realtime)?;
+    // Receivers at SCHED_FIFO while the cycle is refused it would outrank
+    // the cycle: then they stay at normal scheduling too.
+    let raise_receivers = realtime && rt_report.cycle_fifo_permitted;
+    if realtime && !raise_receivers && cfg.cycle.receiver_priority > 0 {
+        tracing::warn!(
+            "cycle.receiver_priority {} not applied: the cycle's SCHED_FIFO {} is not permitted, and the receivers must never outrank the cycle",
+            cfg.cycle.receiver_priority,
+            cfg.cycle.rt_priority
+        );
+    }
+    let mut streams = start_streams(&cfg, args, raise_receivers)?;
     if let (Some(p), Some(c)) = (&program, &streams.counters) {
         // Before the first cycle: frames are tagged by station, and not
         // published while the scanner is off between sweeps.
@@ -801,13 +812,6 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             cpu: cfg.cycle.cpu,
             lock_memory: false,
         }));
-        if let (Some(cpu), Some(helpers)) = (rt_report.pinned_cpu, &rt_report.helper_cpus)
-            && helpers.contains(&cpu)
-        {
-            tracing::warn!(
-                "cycle.helper_cpus {helpers:?} include the cycle's CPU {cpu}: receivers and recorder share it with the cycle"
-            );
-        }
     }
     for w in rt_report.warnings() {
         tracing::warn!("{w}");
@@ -937,7 +941,7 @@ fn mono_now() -> u64 {
     MonotonicClock.now()
 }
 
-fn start_streams(cfg: &RobotConfig, args: &RunArgs, realtime: bool) -> Result<Streams> {
+fn start_streams(cfg: &RobotConfig, args: &RunArgs, raise_receivers: bool) -> Result<Streams> {
     let counters = Arc::new(SensorCounters::new());
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let mut s = Streams {
@@ -989,7 +993,7 @@ fn start_streams(cfg: &RobotConfig, args: &RunArgs, realtime: bool) -> Result<St
     s.counters = Some(counters.clone());
     let mut setup = SensorSetup::from_config(cfg);
     setup.publish = s.publish;
-    if !realtime {
+    if !raise_receivers {
         setup.receiver_priority = 0;
     }
     if let Some(b) = &args.tracker_bind {

@@ -824,6 +824,27 @@ impl RobotConfig {
                 format!("CPU numbers must be below 1024, got {cpu}"),
             ));
         }
+        if let Some(cpus) = &c.helper_cpus {
+            // Without a CPU of its own the cycle would stay where step 1 of
+            // the placement put the main thread: on the helper CPUs.
+            match c.cpu {
+                None => {
+                    return Err(bad(
+                        "cycle.helper_cpus",
+                        "needs cycle.cpu (the cycle's own CPU, not in this list); omit both for no pinning".into(),
+                    ));
+                }
+                Some(cpu) if cpus.contains(&cpu) => {
+                    return Err(bad(
+                        "cycle.helper_cpus",
+                        format!(
+                            "must not include cycle.cpu ({cpu}): the helper threads would share the cycle's CPU"
+                        ),
+                    ));
+                }
+                Some(_) => {}
+            }
+        }
         let can = &self.can;
         if can.backend == CanBackendKind::CandumpReplay && can.replay_file.is_none() {
             return Err(bad(
@@ -1268,6 +1289,12 @@ mod tests {
             (line("helper_cpus: []"), "cycle.helper_cpus"),
             (line("helper_cpus: [0, 4096]"), "cycle.helper_cpus"),
             (line("cpu: 5000"), "cycle.cpu"),
+            (line("helper_cpus: [0, 1]"), "cycle.helper_cpus"),
+            (line("cpu: 0"), "cycle.helper_cpus"),
+            (
+                example().replace("  cpu: 1", "  # no cycle CPU"),
+                "cycle.helper_cpus",
+            ),
         ] {
             let e = RobotConfig::from_yaml_str(&text, "robot.yaml").unwrap_err();
             assert_eq!(e.key(), Some(key), "{e}");
