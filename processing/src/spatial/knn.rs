@@ -1002,6 +1002,94 @@ fn count_at_most<S: Real>(distances: &[S], tau: S) -> usize {
 /// that pass, so no misprediction depends on the data.
 #[inline]
 fn compact_at_most<S: Real>(distances: &[S], tau: S, out: &mut [u64]) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if std::any::TypeId::of::<S>() == std::any::TypeId::of::<f64>()
+        && out.len() >= distances.len()
+        && std::arch::is_x86_feature_detected!("avx2")
+    {
+        // SAFETY: `S` is `f64` (same type id), so the slice is one of f64.
+        let distances = unsafe {
+            std::slice::from_raw_parts(distances.as_ptr().cast::<f64>(), distances.len())
+        };
+        let tau: f64 = tau.into();
+        // SAFETY: AVX2 is present; `out` is at least as long as `distances`.
+        return unsafe { avx2::compact_f64(distances, tau, out) };
+    }
+    compact_at_most_scalar(distances, tau, out)
+}
+
+/// AVX2 compaction of `f64` distances: four compared at once, the passing
+/// lanes packed to the front by a permutation from a table of the sixteen
+/// masks, stored together (the scalar loop stores lane by lane).
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::{
+        __m256i, _CMP_LE_OQ, _mm256_castpd_si256, _mm256_cmp_pd, _mm256_loadu_pd,
+        _mm256_loadu_si256, _mm256_movemask_pd, _mm256_permutevar8x32_epi32, _mm256_set1_pd,
+        _mm256_storeu_si256,
+    };
+
+    /// For each 4-bit mask, the 32-bit lane pairs of its set 64-bit lanes,
+    /// in order, packed to the front.
+    const fn table() -> [[i32; 8]; 16] {
+        let mut t = [[0i32; 8]; 16];
+        let mut mask = 0;
+        while mask < 16 {
+            let mut out = 0;
+            let mut lane: i32 = 0;
+            while lane < 4 {
+                if mask & (1 << lane) != 0 {
+                    t[mask][2 * out] = 2 * lane;
+                    t[mask][2 * out + 1] = 2 * lane + 1;
+                    out += 1;
+                }
+                lane += 1;
+            }
+            mask += 1;
+        }
+        t
+    }
+    static PACK: [[i32; 8]; 16] = table();
+
+    /// As [`super::compact_at_most`] for `f64`.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and `out.len() >= distances.len()`.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn compact_f64(distances: &[f64], tau: f64, out: &mut [u64]) -> usize {
+        let t = _mm256_set1_pd(tau);
+        let mut n = 0usize;
+        let mut chunks = distances.chunks_exact(4);
+        for chunk in &mut chunks {
+            // SAFETY: `chunk` holds 4 f64 (unaligned load allowed).
+            let v = unsafe { _mm256_loadu_pd(chunk.as_ptr()) };
+            #[allow(clippy::cast_sign_loss)]
+            let mask = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(v, t)) as usize & 15;
+            if mask != 0 {
+                // SAFETY: the table row holds 8 i32 (32 bytes). `n` is at most
+                // the number of distances before this chunk, so the 4 lanes
+                // stored at `n` end within `distances.len() <= out.len()`.
+                unsafe {
+                    let index = _mm256_loadu_si256(PACK[mask].as_ptr().cast::<__m256i>());
+                    let packed = _mm256_permutevar8x32_epi32(_mm256_castpd_si256(v), index);
+                    _mm256_storeu_si256(out.as_mut_ptr().add(n).cast::<__m256i>(), packed);
+                }
+                n += mask.count_ones() as usize;
+            }
+        }
+        for &d in chunks.remainder() {
+            if let Some(slot) = out.get_mut(n) {
+                *slot = d.to_bits();
+            }
+            n += usize::from(d <= tau);
+        }
+        n
+    }
+}
+
+/// The portable compaction.
+#[inline]
+fn compact_at_most_scalar<S: Real>(distances: &[S], tau: S, out: &mut [u64]) -> usize {
     let mut n = 0;
     let mut blocks = distances.chunks_exact(8);
     let mut base = 0;
@@ -1060,13 +1148,20 @@ fn select_k_smallest<S: Real>(
         distances.len()
     });
     let chosen = &mut out[..count];
-    if count > k {
-        chosen.select_nth_unstable(k - 1);
-    }
     let kept = count.min(k);
-    chosen[..kept].sort_unstable();
+    if count <= k || (count <= 2 * k && count <= SORT_ALL) {
+        // A few more than k (the usual case, the radius being counted):
+        // sorting them all costs less than partitioning first.
+        chosen.sort_unstable();
+    } else {
+        chosen.select_nth_unstable(k - 1);
+        chosen[..kept].sort_unstable();
+    }
     kept
 }
+
+/// Up to this many values within the counted radius are sorted whole.
+const SORT_ALL: usize = 48;
 
 /// Makes `buffer` at least `len` long, growing only (no clearing).
 #[inline]
@@ -1416,6 +1511,66 @@ mod tests {
         // Most points are proven from their group's block, not redone.
         assert!(stats.redone * 10 < points.len(), "{stats:?}");
         assert_exact(&points, &[5, 11, 21], "varying density");
+    }
+
+    #[test]
+    fn selection_matches_a_full_sort() {
+        // Every k against every size (fewer than k, about k, many more),
+        // with ties, zeros and hints too small, right and too large.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(37);
+        for len in [1usize, 7, 20, 47, 48, 49, 50, 51, 60, 100, 300] {
+            let d64: Vec<f64> = (0..len)
+                .map(|_| f64::from(rng.random_range(0u32..40)) * 0.125)
+                .collect();
+            let d32: Vec<f32> = d64.iter().map(|&v| v as f32).collect();
+            for k in [1usize, 5, 20, 21, 49, 50, 51, 64] {
+                let mut want: Vec<u64> = d64.iter().map(|v| v.to_bits()).collect();
+                want.sort_unstable();
+                want.truncate(k);
+                let mut want32: Vec<u64> = d32.iter().map(|v| v.to_key()).collect();
+                want32.sort_unstable();
+                want32.truncate(k);
+                for hint in [None, Some(0.0), Some(0.5), Some(2.0), Some(100.0)] {
+                    let mut out = vec![0u64; len];
+                    let kept = select_k_smallest(&d64, k, hint, &mut out);
+                    assert_eq!(out[..kept], want[..], "f64 len {len} k {k} hint {hint:?}");
+                    let mut out = vec![0u64; len];
+                    let kept = select_k_smallest(&d32, k, hint.map(|h| h as f32), &mut out);
+                    assert_eq!(out[..kept], want32[..], "f32 len {len} k {k} hint {hint:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn compaction_matches_the_portable_loop() {
+        // Every length around the vector width, ties at the threshold,
+        // zeros and duplicates: the vector path keeps exactly what the
+        // portable loop keeps, in the same order.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(31);
+        for len in (0..40).chain([257, 1000]) {
+            let d: Vec<f64> = (0..len)
+                .map(|i| match i % 5 {
+                    0 => 0.5,
+                    1 => 0.0,
+                    _ => f64::from(rng.random_range(0u32..8)) * 0.25,
+                })
+                .collect();
+            for tau in [-1.0, 0.0, 0.25, 0.5, 1.0, 10.0] {
+                let mut fast = vec![0u64; len];
+                let mut slow = vec![0u64; len];
+                let a = compact_at_most(&d, tau, &mut fast);
+                let b = compact_at_most_scalar(&d, tau, &mut slow);
+                assert_eq!(a, b, "len {len} tau {tau}");
+                assert_eq!(fast[..a], slow[..b], "len {len} tau {tau}");
+                let want: Vec<u64> = d
+                    .iter()
+                    .filter(|&&v| v <= tau)
+                    .map(|v| v.to_bits())
+                    .collect();
+                assert_eq!(fast[..a], want[..]);
+            }
+        }
     }
 
     #[test]
