@@ -984,7 +984,6 @@ fn start_streams(cfg: &RobotConfig, args: &RunArgs, raise_receivers: bool) -> Re
         s.publish,
         s.recorder_tx.clone(),
         stop.clone(),
-        mono_now,
     )?);
     s.telemetry = Some(telemetry);
     if !args.sensors {

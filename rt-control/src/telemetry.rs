@@ -37,6 +37,11 @@ struct Snapshot {
     state_seq: u64,
     lidar: LidarBuf,
     lidar_seq: u64,
+    /// The cycle time at which the cycle read `lidar`: on the same clock
+    /// as `state.host_time_ns`, so a subscriber can place the scan at the
+    /// base pose of its time (in lockstep that clock is the simulated one,
+    /// not the host's).
+    lidar_host_ns: u64,
 }
 
 /// The hand-over point between the cycle and the telemetry thread.
@@ -76,6 +81,7 @@ impl Telemetry {
             s.lidar.clear();
             let _ = s.lidar.extend_from_slice(d);
             s.lidar_seq += 1;
+            s.lidar_host_ns = now_ns;
         }
     }
 
@@ -91,7 +97,6 @@ impl Telemetry {
         publish: bool,
         recorder: Option<RecorderTx>,
         stop: Arc<AtomicBool>,
-        now: fn() -> u64,
     ) -> anyhow::Result<std::thread::JoinHandle<()>> {
         let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel::<Result<(), String>>(1);
         let period = Duration::from_secs_f64(1.0 / rate_hz.clamp(0.1, 1000.0));
@@ -111,6 +116,7 @@ impl Telemetry {
                 let mut rec = recorder;
                 let (mut state_seen, mut lidar_seen) = (0u64, 0u64);
                 let mut lidar = LidarBuf::new();
+                let mut lidar_host_ns = 0u64;
                 while !stop.load(Ordering::Relaxed) {
                     std::thread::sleep(period);
                     let (state, new_state, new_lidar) = match self.slot.lock() {
@@ -120,6 +126,7 @@ impl Telemetry {
                                 lidar.clear();
                                 let _ = lidar.extend_from_slice(&s.lidar);
                                 lidar_seen = s.lidar_seq;
+                                lidar_host_ns = s.lidar_host_ns;
                             }
                             let new_state = s.state_seq != state_seen;
                             state_seen = s.state_seq;
@@ -137,7 +144,7 @@ impl Telemetry {
                     }
                     if new_lidar && let Ok(scan) = LidarScan::decode(&lidar) {
                         let mut m = LidarScanMsg {
-                            host_time_ns: now(),
+                            host_time_ns: lidar_host_ns,
                             stamp_ns: scan.stamp_ns,
                             seq: scan.seq,
                             count: u32::from(scan.count),

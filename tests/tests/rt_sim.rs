@@ -411,6 +411,54 @@ fn rt_obstacle_stops_the_base() {
 }
 
 #[test]
+fn rt_lidar_scans_are_stamped_on_the_robot_states_clock() {
+    // In lockstep the cycle's clock is the simulator's (seconds from 0),
+    // not the host's: a scan stamped on another clock than the robot
+    // states could not be placed at the base pose of its time.
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("lockstep.mcap");
+    let r = run_pair(
+        &[],
+        &[
+            "--goal",
+            "1.0,0,0",
+            "--max-seconds",
+            "8",
+            "--record",
+            log.to_str().unwrap(),
+        ],
+        true,
+    );
+    common_checks(&r);
+    let mut reader = mobiscan_shared::record::LogReader::open(&log).unwrap();
+    let (mut states, mut scans) = (Vec::new(), Vec::new());
+    while let Some(item) = reader.next_item() {
+        match item {
+            mobiscan_shared::record::LogItem::RobotState(s) => states.push(s.host_time_ns),
+            mobiscan_shared::record::LogItem::Lidar(l) => scans.push(l.host_time_ns),
+            _ => {}
+        }
+    }
+    assert!(
+        states.len() >= 3 && scans.len() >= 3,
+        "{} states, {} scans",
+        states.len(),
+        scans.len()
+    );
+    let (first, last) = (states[0], states[states.len() - 1]);
+    assert!(
+        last < 60_000_000_000,
+        "lockstep states on the simulated clock: {last}"
+    );
+    for t in &scans {
+        assert!(
+            (first.saturating_sub(1_000_000_000)..=last + 1_000_000_000).contains(t),
+            "scan at {t} ns outside the states' {first}..{last} ns"
+        );
+    }
+}
+
+#[test]
 fn rt_serial_garbage_is_survived() {
     let r = run_pair(
         &[
