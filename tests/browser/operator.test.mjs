@@ -2,8 +2,10 @@
 // --operator --sensors + processing serve --operator, started by run.sh):
 // progress advances, the pipeline's counters and cloud arrive live, Pause
 // stops the robot (rt-control reports held), Resume finishes the mission,
-// the inspection report shows with its histogram, region table and a
-// clickable colour map, and a screenshot is kept.
+// the design surface turns covered where the scanner swept it, the LiDAR
+// map lies where the walls are, the inspection report shows with its
+// histogram, region table and a clickable colour map, and a screenshot is
+// kept.
 import { launch, check, summary, assert } from './browser.mjs';
 import { writeFileSync, statSync } from 'node:fs';
 
@@ -28,6 +30,33 @@ await check('the page loads before the mission and shows it running', async () =
   assert((await text('#rt-status')).includes('connected'), 'rt-control not connected');
 });
 
+await check('the LiDAR is drawn in the world: the latest scan lies on the hall walls, the map accumulates', async () => {
+  // Early, while the base has hardly moved: odometry (what the page places
+  // scans by) is then still close to the simulator's truth. The same scan
+  // drawn in the base frame would miss the walls as soon as the base has
+  // moved or turned.
+  await page.waitForFunction(() => Number(document.body.dataset.lidarMapPoints) > 20, null, { timeout: 60000 });
+  const m = await page.evaluate(async () => {
+    const token = new URLSearchParams(location.search).get('token');
+    const r = await fetch('/api/lidar', { headers: token ? { Authorization: 'Bearer ' + token } : {} });
+    const buf = await r.arrayBuffer(), dv = new DataView(buf);
+    const ns = dv.getUint32(4, true), nm = dv.getUint32(8, true);
+    const p = new Float32Array(buf, 12, 3 * ns);
+    // The simulator's hall (tools/src/sim/world.rs): walls at x -6 and 18,
+    // y -7 and 7; the blade footprint near (5..11, 2.8..3.5).
+    let on = 0;
+    for (let i = 0; i < ns; i++) {
+      const x = p[3 * i], y = p[3 * i + 1];
+      const wall = Math.min(Math.abs(x + 6), Math.abs(x - 18), Math.abs(y + 7), Math.abs(y - 7)) < 0.25;
+      const blade = x > 4.8 && x < 11.2 && y > 2.6 && y < 3.7;
+      if (wall || blade) on++;
+    }
+    return { ns, nm, on };
+  });
+  assert(m.ns > 100 && m.nm > 20, `LiDAR view empty: ${JSON.stringify(m)}`);
+  assert(m.on >= 0.9 * m.ns, `the latest LiDAR scan is off the walls (drawn in the wrong frame?): ${m.on} of ${m.ns} on them`);
+});
+
 await check('progress advances', async () => {
   const first = await stepsDone();
   await page.waitForFunction((f) => Number(document.querySelector('#steps').dataset.done) > f, first, { timeout: 120000 });
@@ -43,6 +72,38 @@ await check('the live pipeline feeds the page: frames counted, the cloud grows',
   await page.waitForFunction((f) => Number(document.querySelector('#frames').textContent) > f, first, { timeout: 60000 });
   await page.waitForFunction(() => Number(document.body.dataset.cloudPoints) > 0, null, { timeout: 60000 });
   assert(Number(await text('#frames')) > first, 'frames did not advance');
+});
+
+await check('coverage on the design surface: the plate drawn, regions turn covered as frames fuse', async () => {
+  // run.sh's plate is the mission's design surface: the scanner sweeps it
+  // as the base drives to its first goal.
+  await page.waitForFunction(() => Number(document.body.dataset.coverageRegions) > 0, null, { timeout: 60000 });
+  await page.waitForFunction(() => Number(document.body.dataset.coveredRegions) > 0, null, { timeout: 180000 });
+  const c = await page.evaluate(() => ({
+    regions: Number(document.body.dataset.coverageRegions),
+    covered: Number(document.body.dataset.coveredRegions),
+    fromRegions: Number(document.body.dataset.coverageFromRegions),
+    shown: document.querySelector('#coverage').textContent,
+  }));
+  assert(c.covered < c.regions, `every region covered already: ${JSON.stringify(c)}`);
+  // The page's area-weighted sum of the per-region bytes agrees with the
+  // fraction serve computed (report definition), to the byte quantisation
+  // and the display's 0.1 %.
+  const served = parseFloat(c.shown) / 100;
+  assert(Math.abs(served - c.fromRegions) < 0.006, `page ${c.fromRegions} vs served ${c.shown}`);
+  // Both colours are on the screen: covered (green) and not yet (red).
+  const px = await page.evaluate(() => {
+    const gl = document.querySelector('#view canvas').getContext('webgl2') || document.querySelector('#view canvas').getContext('webgl');
+    const w = gl.drawingBufferWidth, h = gl.drawingBufferHeight, d = new Uint8Array(4 * w * h);
+    gl.readPixels(0, 0, w, h, gl.RGBA, gl.UNSIGNED_BYTE, d);
+    let green = 0, red = 0;
+    for (let i = 0; i < d.length; i += 4) {
+      if (d[i + 1] > 110 && d[i + 1] > d[i] + 50 && d[i + 1] > d[i + 2] + 30) green++;
+      if (d[i] > 90 && d[i] > d[i + 1] + 50 && d[i] > d[i + 2] + 50) red++;
+    }
+    return { green, red };
+  });
+  assert(px.green > 50 && px.red > 50, `coverage colours not drawn: ${JSON.stringify(px)}`);
 });
 
 await check('pause stops the robot and rt-control reports it held', async () => {

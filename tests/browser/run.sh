@@ -56,6 +56,15 @@ port_open() { (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
 robot="$work/robot-widened.yaml"
 "$bin/sim" widen-config "$root/config/robot.yaml" "$robot"
 
+# The design surface of the mission: a plate the scanner sweeps as the base
+# drives (the simulator scans it; serve measures coverage on it), placed
+# from the configuration's kinematics at the arm's start joints.
+# The base starts off the origin and turned, so that a LiDAR scan drawn in
+# the base frame instead of the world misses the walls the page checks.
+arm_start="0,-0.3,0.5,0,0.6,0"
+base_start="0.3,-0.2,0.35"
+node "$here/plate.mjs" "$robot" "$work/plate.stl" "$arm_start" "$base_start"
+
 echo "== a finished inspection report to show"
 "$bin/make-scan" --part "$part" --points 150000 --isolated-rate 0 --dust-rate 0 --out "$work/scan.ply"
 "$bin/processing" inspect "$work/scan.ply" "$part" --tolerance 12 --units m --report "$work/report" >/dev/null
@@ -80,7 +89,7 @@ attempt() {
   # flowing, and the full stream on top of Chromium starves the simulated
   # mission on this 2-core machine (arm link and drive timeouts).
   "$bin/processing" serve --config "$robot" --out "$dir/out" --report "$work/report" \
-    --operator "127.0.0.1:$http" --part "$part" --mission-name "browser test" \
+    --operator "127.0.0.1:$http" --part "$work/plate.stl" --mission-name "browser test" \
     --station "first goal:2" --station "second goal:2" --station "return:1" --max-seconds 900 \
     >"$art/serve.json" 2>"$art/serve.log" &
   local op=$!
@@ -94,12 +103,13 @@ attempt() {
     wait_for "the browser" 300 test -e "$dir/browser-ready"
     "$bin/sim" run --config "$robot" --dir "$dir/sim" --lidar-port "$lidar" \
       --sensors --tracker-addr "127.0.0.1:$tracker" --scanner-addr "127.0.0.1:$scanner" \
-      --scanner-hz 50 --points 1000 \
+      --scanner-hz 50 --points 1000 --start "$base_start" --arm-start "$arm_start" \
+      --part "$work/plate.stl" --part-pose 0,0,0,0,0,0 \
       >"$art/sim.json" 2>"$art/sim.log" &
     echo $! >"$dir/sim.pid"
     wait_for "the simulator" 60 test -e "$dir/sim/sim-ready"
     exec "$bin/rt-control" run --config "$robot" --sim-dir "$dir/sim" --lidar-bind "127.0.0.1:$lidar" \
-      --no-rt --operator --json --max-seconds 600 \
+      --no-rt --operator --json --max-seconds 600 --initial-pose "$base_start" \
       --sensors --tracker-bind "127.0.0.1:$tracker" --scanner-bind "127.0.0.1:$scanner" \
       --goal 1.0,0,0 --step wait:1 --goal 2.0,0.5,0.5 --step wait:1 --goal 0.5,0,0 \
       >"$art/rt-control.json" 2>"$art/rt-control.log"

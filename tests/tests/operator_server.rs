@@ -399,3 +399,32 @@ fn coverage_on_the_design_surface_agrees_with_the_report_and_grows() {
     wait_for(&want, "whole plate");
     assert_eq!(server.state().snapshot().covered_regions, 800);
 }
+
+#[test]
+fn commands_beyond_the_rate_limit_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    // A burst of 3 and (practically) no refill: the limit is the same
+    // whatever the machine's speed.
+    let server = OperatorServer::builder()
+        .bind("127.0.0.1:0".parse().unwrap())
+        .report_dir(dir.path())
+        .command_rate(1e-6, 3)
+        .create()
+        .unwrap();
+    let addr = server.local_addr();
+    let statuses: Vec<u16> = (0..6)
+        .map(|_| exchange(addr, b"POST /api/command/pause HTTP/1.1\r\n\r\n").0)
+        .collect();
+    // Within the burst the command gets as far as the (absent) link.
+    assert_eq!(statuses, [503, 503, 503, 429, 429, 429]);
+    let (status, body) = exchange(addr, b"POST /api/command/resume HTTP/1.1\r\n\r\n");
+    assert_eq!(status, 429, "{body}");
+    assert!(body.contains("too many commands"), "{body}");
+    // Unknown commands are refused before they cost a token; reading the
+    // state is never limited.
+    assert_eq!(
+        exchange(addr, b"POST /api/command/start HTTP/1.1\r\n\r\n").0,
+        400
+    );
+    assert_eq!(get(addr, "/api/state", "").0, 200);
+}

@@ -5,6 +5,13 @@
 //! configuration), and an accumulated map of the returns: one point per
 //! grid cell, at most a fixed number of cells.
 //!
+//! A scan is stamped when rt-control passes it on (tens of ms after the
+//! LiDAR took it), so while the base turns its heading at the stamp is off
+//! by the turn rate times that delay: at 10 m, 0.5 rad/s and 20 ms a wall
+//! lands 10 cm away. Only scans taken while the base turns slower than
+//! [`MAX_MAP_TURN_RATE`] go into the map; every scan is still shown as the
+//! latest.
+//!
 //! Robot states arrive at ~50 Hz and scans at ~10 Hz on separate services,
 //! so a scan can arrive before the state that follows it: it waits (in a
 //! queue of fixed size) until a later state brackets it, and is dropped
@@ -22,7 +29,7 @@
 //! let mut scan = LidarScanMsg { host_time_ns: 2_000, count: 1, range_max: 10.0, ..LidarScanMsg::default() };
 //! scan.ranges_mm[0] = 1500;
 //! let mut world = LidarWorld::new([0.5, 0.0, 0.0], 0.05, 1000);
-//! let points = world.place(&scan, at);
+//! let points = world.place(&scan, at, true);
 //! assert!((points[0][0] - 4.0).abs() < 1e-6 && points[0][1].abs() < 1e-6);
 //! assert_eq!(world.map_points().len(), 1);
 //! ```
@@ -37,6 +44,11 @@ pub const MAX_GAP_NS: u64 = 200_000_000;
 /// Binary LiDAR magic (`MSL1`, `u32` scan points, `u32` map points, then
 /// (scan + map) × 3 `f32`, world, m).
 pub const LIDAR_MAGIC: &[u8; 4] = b"MSL1";
+/// Scans taken while the base turns faster than this (rad/s) are left out
+/// of the map (see the module documentation).
+pub const MAX_MAP_TURN_RATE: f64 = 0.05;
+/// Over how long the turn rate is measured, ns.
+pub const TURN_WINDOW_NS: u64 = 100_000_000;
 /// Height the LiDAR's points are drawn at, m (its scan plane; the
 /// configuration gives its mounting in the plane only).
 pub const DRAW_HEIGHT_M: f32 = 0.05;
@@ -77,6 +89,18 @@ impl PoseHistory {
             self.ring[self.next] = entry;
             self.next = (self.next + 1) % POSE_HISTORY;
         }
+    }
+
+    /// The base's turn rate around `t` (rad/s), from the pose
+    /// [`TURN_WINDOW_NS`] before it; `None` when the history does not reach
+    /// back that far.
+    pub fn turn_rate(&self, t: u64) -> Option<f64> {
+        let now = self.at(t)?;
+        let before = self.at(t.checked_sub(TURN_WINDOW_NS)?)?;
+        let pi = std::f64::consts::PI;
+        let d = (now[2] - before[2] + pi).rem_euclid(std::f64::consts::TAU) - pi;
+        #[allow(clippy::cast_precision_loss)]
+        Some(d.abs() / (TURN_WINDOW_NS as f64 * 1e-9))
     }
 
     /// Time of the newest state.
@@ -160,9 +184,14 @@ impl LidarWorld {
     }
 
     /// Places `scan` taken with the base at `world_from_base` `[x, y, θ]`:
-    /// its returns in the world (also added to the map), at
-    /// [`DRAW_HEIGHT_M`].
-    pub fn place(&mut self, scan: &LidarScanMsg, world_from_base: [f64; 3]) -> &[[f32; 3]] {
+    /// its returns in the world, at [`DRAW_HEIGHT_M`], added to the map when
+    /// `map` is set.
+    pub fn place(
+        &mut self,
+        scan: &LidarScanMsg,
+        world_from_base: [f64; 3],
+        map: bool,
+    ) -> &[[f32; 3]] {
         let [bx, by, bt] = world_from_base;
         let [lx, ly, lyaw] = self.base_from_lidar;
         let (s, c) = bt.sin_cos();
@@ -186,6 +215,9 @@ impl LidarWorld {
                 point_in_world[1] as f32,
                 DRAW_HEIGHT_M,
             ]);
+            if !map {
+                continue;
+            }
             let key = point_in_world.map(|v| (v / self.cell_m).floor());
             if key.iter().any(|k| k.abs() > f64::from(i32::MAX - 1)) {
                 continue;
@@ -324,7 +356,7 @@ mod tests {
         };
         scan.ranges_mm[..3].copy_from_slice(&[0, 1000, 9000]);
         let pts = w
-            .place(&scan, [2.0, 1.0, std::f64::consts::FRAC_PI_2])
+            .place(&scan, [2.0, 1.0, std::f64::consts::FRAC_PI_2], true)
             .to_vec();
         assert_eq!(pts.len(), 1, "no return and beyond range_max are left out");
         assert!((pts[0][0] - 2.0).abs() < 1e-5 && (pts[0][1] - 2.45).abs() < 1e-5);
@@ -332,5 +364,21 @@ mod tests {
         let (s, m) = decode_lidar(&bytes).unwrap();
         assert_eq!((s.len(), m.len()), (1, 1));
         assert!(decode_lidar(&bytes[..bytes.len() - 1]).is_none());
+        // Shown, not mapped.
+        w.place(&scan, [0.0, 0.0, 0.0], false);
+        assert_eq!(w.scan().len(), 1);
+        assert_eq!(w.map_points().len(), 1);
+    }
+
+    #[test]
+    fn the_turn_rate_comes_from_the_history() {
+        let mut h = PoseHistory::new();
+        for i in 0..20u64 {
+            #[allow(clippy::cast_precision_loss)]
+            h.push(&state(i * 20_000_000, [0.0, 0.0, 0.5 * (i as f64) * 0.02]));
+        }
+        let w = h.turn_rate(300_000_000).unwrap();
+        assert!((w - 0.5).abs() < 1e-9, "{w}");
+        assert!(h.turn_rate(50_000_000).is_none());
     }
 }

@@ -54,7 +54,7 @@
 //! ```
 
 use super::coverage::{CoverageRegions, MAX_REGIONS};
-use super::lidar::{LidarWorld, MAX_GAP_NS, PoseHistory};
+use super::lidar::{LidarWorld, MAX_GAP_NS, MAX_MAP_TURN_RATE, PoseHistory};
 use super::state::{Counters, LiveState, MAX_CLOUD_POINTS, StageCounter};
 use crate::inspect::analysis::coverage;
 use crate::mesh::TriangleMesh;
@@ -516,7 +516,12 @@ impl Worker {
     }
 
     fn place(&mut self, scan: &LidarScanMsg, world_from_base: [f64; 3]) {
-        self.lidar.place(scan, world_from_base);
+        // A turning base smears the map (see `lidar`): map only when still enough.
+        let steady = self
+            .poses
+            .turn_rate(scan.host_time_ns)
+            .is_some_and(|w| w <= MAX_MAP_TURN_RATE);
+        self.lidar.place(scan, world_from_base, steady);
         self.lidar_changed = true;
         let base_from_lidar = self.lidar.base_from_lidar();
         for sink in &mut self.sinks {
