@@ -189,7 +189,9 @@ pub const LIDAR_BEAMS: usize = crate::lidar::MAX_BEAMS;
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct LidarScanMsg {
-    /// Host time of reception, ns.
+    /// The cycle time at which rt-control read the scan, ns (the clock of
+    /// [`RobotState::host_time_ns`]: the host's monotonic clock, the
+    /// simulated one in lockstep).
     pub host_time_ns: u64,
     /// Sender stamp, ns.
     pub stamp_ns: u64,
