@@ -15,11 +15,15 @@
 //! of the running pipeline ([`LiveFeed::set_pipeline`]) every
 //! [`LiveOptions::counters_every`], the decimated cloud every
 //! [`LiveOptions::cloud_every`] when it changed, the coverage of the part
-//! every [`LiveOptions::coverage_every`]. It also subscribes to rt-control's
-//! robot state and LiDAR services (iceoryx2, [`mobiscan_shared::ipc`]) for
-//! the pose, the phase and steps when the command link is not there, and
-//! the LiDAR scans. Everything it sees also goes to the [`LiveSink`]s (the
-//! Foxglove server).
+//! every [`LiveOptions::coverage_every`] (the whole fraction and each
+//! region's share of the part, [`super::coverage`]). It also subscribes to
+//! rt-control's robot state and LiDAR services (iceoryx2,
+//! [`mobiscan_shared::ipc`]) for the pose, the phase and steps when the
+//! command link is not there, and the LiDAR scans, which it places in the
+//! world at the base pose of their time and accumulates into a map
+//! ([`super::lidar`]), published every [`LiveOptions::lidar_every`].
+//! Everything it sees also goes to the [`LiveSink`]s (the Foxglove
+//! server).
 //!
 //! ```
 //! use mobiscan_processing::operator::LiveState;
