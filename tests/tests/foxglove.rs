@@ -431,13 +431,14 @@ fn live_mission_streams_transforms_scan_line_cloud_and_lidar() {
             .spawn()
             .unwrap(),
     );
-    // /tf carries robot-state transforms (world → base) and, with each
-    // scan line, world → base and base → scanner: wait for the latter.
+    // /tf carries robot-state transforms (world → base), with each LiDAR
+    // scan world → base → lidar and with each scan line world → base and
+    // base → scanner: wait for the last.
     let t0 = Instant::now();
     let (tf, got) = loop {
         let got = client.collect(&live, 120);
         let tf = FrameTransforms::decode(got["/tf"].as_slice()).unwrap();
-        if tf.transforms.len() == 2 {
+        if tf.transforms.iter().any(|t| t.child_frame_id == "scanner") {
             break (tf, got);
         }
         assert!(
