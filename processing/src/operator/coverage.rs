@@ -81,11 +81,14 @@ impl CoverageRegions {
         let region_of_triangle: Vec<u32> = if n <= max_regions {
             (0..n as u32).collect()
         } else {
-            // Grid cells over the centroids, doubled until few enough.
-            let (lo, hi) = mesh.bounds();
-            let extent = (0..3).map(|k| hi[k] - lo[k]).fold(0.0f64, f64::max);
+            // Grid cells over the centroids, coarsened until few enough.
+            // The first edge is sized for a surface (a cell per
+            // area / max_regions), not a filled volume, which would give a
+            // surface only about max_regions^(2/3) cells.
+            let (lo, _) = mesh.bounds();
+            let total_area: f64 = triangle_area.iter().sum();
             #[allow(clippy::cast_precision_loss)]
-            let mut edge = (extent / (max_regions as f64).cbrt()).max(1e-9);
+            let mut edge = (total_area / max_regions as f64).sqrt().max(1e-9);
             loop {
                 let mut ids: HashMap<[i64; 3], u32> = HashMap::new();
                 let mut map = Vec::with_capacity(n);
@@ -303,8 +306,10 @@ mod tests {
     fn large_meshes_are_grouped_into_at_most_the_bound() {
         let mesh = grid(60); // 7200 triangles
         let regions = CoverageRegions::new(&mesh, 500);
+        // A grid sized for the surface: 225 regions (one sized for a filled
+        // volume gave 64).
         assert!(
-            regions.len() <= 500 && regions.len() > 50,
+            regions.len() <= 500 && regions.len() > 200,
             "{}",
             regions.len()
         );

@@ -109,6 +109,11 @@ impl PoseHistory {
     }
 
     fn get(&self, i: usize) -> Option<&(u64, [f64; 3])> {
+        // Past the newest entry: nothing (a full ring would wrap round to
+        // its oldest entry otherwise).
+        if i >= self.ring.len() {
+            return None;
+        }
         if self.ring.len() < POSE_HISTORY {
             self.ring.get(i)
         } else {
