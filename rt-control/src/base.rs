@@ -177,6 +177,8 @@ impl TwistShaper {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct WheelTrack {
     last_counts: Option<i32>,
+    /// Cycle time of `last_counts`, ns.
+    last_fresh_ns: Option<u64>,
     extrapolated_rad: f64,
     missing: u32,
     last_speed_rad_s: f64,
@@ -203,17 +205,33 @@ impl WheelTrack {
     /// extrapolation from the last speed when none arrived. Returns the
     /// increment and the consecutive missing count. When feedback returns,
     /// the increment covers the whole gap minus what was extrapolated.
-    pub fn update(&mut self, fresh: Option<(i32, f64)>, lim: &TrackLimits) -> (f64, u32) {
+    /// `now_ns` is the cycle's time: a jump is judged against the time that
+    /// really passed since the last position, not the cycles counted (a
+    /// late cycle on a loaded machine covers several periods of travel, and
+    /// discarding it as a counter jump made the odometry drift: 0.17 rad
+    /// of heading in a short mission without real-time priority).
+    pub fn update(
+        &mut self,
+        fresh: Option<(i32, f64)>,
+        now_ns: u64,
+        lim: &TrackLimits,
+    ) -> (f64, u32) {
         match fresh {
             Some((counts, speed_counts)) => {
                 self.last_speed_rad_s = speed_counts / lim.counts_per_rad;
                 let gap_cycles = f64::from(self.missing + 1);
+                #[allow(clippy::cast_precision_loss)]
+                let elapsed_s = self
+                    .last_fresh_ns
+                    .map_or(0.0, |t| now_ns.saturating_sub(t) as f64 * 1e-9);
+                let window_s = (gap_cycles * lim.dt).max(elapsed_s);
                 let d = match self.last_counts {
                     Some(prev) => f64::from(counts.wrapping_sub(prev)) / lim.counts_per_rad,
                     None => 0.0,
                 };
-                let plausible = d.abs() <= lim.max_wheel_speed * 1.5 * gap_cycles * lim.dt + 1e-3;
+                let plausible = d.abs() <= lim.max_wheel_speed * 1.5 * window_s + 1e-3;
                 self.last_counts = Some(counts);
+                self.last_fresh_ns = Some(now_ns);
                 self.missing = 0;
                 let corrected = if plausible {
                     d - self.extrapolated_rad
@@ -325,29 +343,54 @@ mod tests {
             max_extrapolation: 3,
             max_wheel_speed: 10.0,
         };
+        // One call per 2 ms cycle.
+        let mut now = 0u64;
+        let mut tick = || {
+            now += 2_000_000;
+            now
+        };
         let mut w = WheelTrack::default();
-        assert_eq!(w.update(Some((0, 1000.0)), &lim).0, 0.0);
-        let (d, m) = w.update(None, &lim);
+        assert_eq!(w.update(Some((0, 1000.0)), tick(), &lim).0, 0.0);
+        let (d, m) = w.update(None, tick(), &lim);
         assert!((d - 0.002).abs() < 1e-12 && m == 1);
         // Real position arrives: 4 counts moved over two cycles.
-        let (d2, m2) = w.update(Some((4, 1000.0)), &lim);
+        let (d2, m2) = w.update(Some((4, 1000.0)), tick(), &lim);
         assert!((d2 - 0.002).abs() < 1e-12 && m2 == 0);
         // Extrapolation stops after the bound: no phantom motion.
         for i in 1..=3 {
-            assert!(w.update(None, &lim).0 > 0.0, "cycle {i}");
+            assert!(w.update(None, tick(), &lim).0 > 0.0, "cycle {i}");
         }
-        assert_eq!(w.update(None, &lim), (0.0, 4));
-        assert_eq!(w.update(None, &lim), (0.0, 5));
+        assert_eq!(w.update(None, tick(), &lim), (0.0, 4));
+        assert_eq!(w.update(None, tick(), &lim), (0.0, 5));
         // Feedback returns: the true travel minus the extrapolated part.
-        let (d3, _) = w.update(Some((4 + 20, 0.0)), &lim);
+        let (d3, _) = w.update(Some((4 + 20, 0.0)), tick(), &lim);
         assert!((d3 - (0.020 - 0.006)).abs() < 1e-12, "{d3}");
         // An impossible jump (counter reset) is discarded.
-        w.update(None, &lim);
-        assert_eq!(w.update(Some((-5_000_000, 0.0)), &lim).0, 0.0);
+        w.update(None, tick(), &lim);
+        assert_eq!(w.update(Some((-5_000_000, 0.0)), tick(), &lim).0, 0.0);
         // Counter wrap-around.
         let mut w = WheelTrack::default();
-        w.update(Some((i32::MAX, 0.0)), &lim);
-        let (d, _) = w.update(Some((i32::MIN, 0.0)), &lim);
+        w.update(Some((i32::MAX, 0.0)), tick(), &lim);
+        let (d, _) = w.update(Some((i32::MIN, 0.0)), tick(), &lim);
         assert!((d - 0.001).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_late_cycle_keeps_the_travel_it_covers() {
+        let lim = TrackLimits {
+            counts_per_rad: 1000.0,
+            dt: 0.002,
+            max_extrapolation: 3,
+            max_wheel_speed: 10.0,
+        };
+        let mut w = WheelTrack::default();
+        w.update(Some((0, 5000.0)), 0, &lim);
+        // The next cycle ran 50 ms late, with fresh feedback: 5 rad/s for
+        // 50 ms is 0.25 rad, far beyond one period's worth (0.031 rad).
+        let (d, missing) = w.update(Some((250, 5000.0)), 50_000_000, &lim);
+        assert!((d - 0.25).abs() < 1e-12, "{d}");
+        assert_eq!(missing, 0);
+        // A counter reset is still a jump no wheel can make in that time.
+        assert_eq!(w.update(Some((-5_000_000, 0.0)), 100_000_000, &lim).0, 0.0);
     }
 }

@@ -688,7 +688,7 @@ impl Controller {
         self.master.poll(now, cycle, &mut tx, &mut self.report);
         // ---- update
         self.monitor(now, cycle);
-        self.update_odometry();
+        self.update_odometry(now);
         if reset {
             self.try_reset(now);
         }
@@ -792,7 +792,7 @@ impl Controller {
         }
     }
 
-    fn update_odometry(&mut self) {
+    fn update_odometry(&mut self, now_ns: u64) {
         if !self.master.operational() {
             return;
         }
@@ -813,7 +813,7 @@ impl Controller {
                 max_extrapolation: self.d.max_extrapolation,
                 max_wheel_speed: self.d.max_wheel_speed,
             };
-            let (d, missing) = self.tracks[i].update(sample, &lim);
+            let (d, missing) = self.tracks[i].update(sample, now_ns, &lim);
             if missing > self.d.max_extrapolation {
                 self.report.latch(
                     Fault::StaleFeedback,
