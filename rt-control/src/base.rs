@@ -207,9 +207,9 @@ impl WheelTrack {
     /// the increment covers the whole gap minus what was extrapolated.
     /// `now_ns` is the cycle's time: a jump is judged against the time that
     /// really passed since the last position, not the cycles counted (a
-    /// late cycle on a loaded machine covers several periods of travel, and
-    /// discarding it as a counter jump made the odometry drift: 0.17 rad
-    /// of heading in a short mission without real-time priority).
+    /// cycle that runs 50 ms late with fresh feedback covers 25 periods of
+    /// travel; judged by one period it was discarded as a counter jump,
+    /// and that travel was lost from the odometry).
     pub fn update(
         &mut self,
         fresh: Option<(i32, f64)>,
