@@ -219,24 +219,11 @@ fn get_bytes(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
     (status, answer[head_end + 4..].to_vec())
 }
 
-/// A 1 m × 1 m plate at z = 0.3 m (world), 20 × 20 cells of two triangles.
+/// A 1 m × 1 m plate over [0, 1]² at z = 0.3 m (world), 20 × 20 cells of two triangles.
 fn plate() -> mobiscan_processing::mesh::TriangleMesh {
-    let n = 20usize;
-    let mut v = Vec::new();
-    for j in 0..=n {
-        for i in 0..=n {
-            v.push([i as f64 / n as f64, j as f64 / n as f64, 0.3]);
-        }
-    }
-    let id = |i: usize, j: usize| (j * (n + 1) + i) as u32;
-    let mut t = Vec::new();
-    for j in 0..n {
-        for i in 0..n {
-            t.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
-            t.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
-        }
-    }
-    mobiscan_processing::mesh::TriangleMesh::try_new(v, t).unwrap()
+    let mut mesh = mobiscan_processing::mesh::shapes::grid_plane(1.0, 1.0, 20, 20);
+    mesh.map_vertices(|[x, y, z]| [x + 0.5, y + 0.5, z + 0.3]);
+    mesh
 }
 
 /// Points on the plate for x in `[x0, x1)`, 10 mm apart, at the centres of

@@ -284,22 +284,11 @@ pub fn decode_regions(bytes: &[u8]) -> Option<(Vec<u32>, Vec<f32>)> {
 mod tests {
     use super::*;
 
+    /// The unit square [0, 1]² at z = 0, `n` × `n` cells of two triangles.
     fn grid(n: usize) -> TriangleMesh {
-        let mut v = Vec::new();
-        for j in 0..=n {
-            for i in 0..=n {
-                v.push([i as f64 / n as f64, j as f64 / n as f64, 0.0]);
-            }
-        }
-        let id = |i: usize, j: usize| (j * (n + 1) + i) as u32;
-        let mut t = Vec::new();
-        for j in 0..n {
-            for i in 0..n {
-                t.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
-                t.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
-            }
-        }
-        TriangleMesh::try_new(v, t).unwrap()
+        let mut mesh = crate::mesh::shapes::grid_plane(1.0, 1.0, n, n);
+        mesh.map_vertices(|[x, y, z]| [x + 0.5, y + 0.5, z]);
+        mesh
     }
 
     #[test]
