@@ -426,6 +426,11 @@ pub fn coverage_cloud(centroids: &[[f64; 3]], shares: &[f32]) -> PointCloud {
         data.extend_from_slice(&crate::operator::coverage::share_rgb(*s));
         data.push(255);
     }
+    world_rgba_cloud(data)
+}
+
+/// A world-frame cloud of (x, y, z `f32`, r, g, b, a `u8`) points.
+fn world_rgba_cloud(data: Vec<u8>) -> PointCloud {
     PointCloud {
         timestamp: Some(Timestamp::now()),
         frame_id: frame::WORLD.into(),
@@ -528,14 +533,7 @@ pub fn deviation_cloud(msd1: &[u8]) -> Option<PointCloud> {
         data.extend_from_slice(&deviation_rgb(d, range));
         data.push(255);
     }
-    Some(PointCloud {
-        timestamp: Some(Timestamp::now()),
-        frame_id: frame::WORLD.into(),
-        pose: Some(identity_pose()),
-        point_stride: 16,
-        fields: rgba_fields(),
-        data: data.into(),
-    })
+    Some(world_rgba_cloud(data))
 }
 
 fn color(r: f64, g: f64, b: f64, a: f64) -> Color {
