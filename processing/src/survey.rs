@@ -31,6 +31,10 @@ use mobiscan_shared::frame::{LidarScanMsg, RobotState};
 use mobiscan_shared::mission::{SurveyLog, SurveyScan};
 use mobiscan_shared::record::LogItem;
 
+/// Robot states further apart than this do not bracket a scan by default,
+/// ns (rt-control publishes them at `pipeline.state_rate_hz`).
+pub const DEFAULT_MAX_GAP_NS: u64 = 200_000_000;
+
 /// How scans are paired with poses.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SurveyOptions {
@@ -43,7 +47,7 @@ pub struct SurveyOptions {
 impl Default for SurveyOptions {
     fn default() -> Self {
         Self {
-            max_gap_ns: 200_000_000,
+            max_gap_ns: DEFAULT_MAX_GAP_NS,
             every: 1,
         }
     }
@@ -119,14 +123,32 @@ fn pose_at(states: &[&RobotState], t: u64, max_gap_ns: u64) -> Option<[f64; 3]> 
         return Some(b.world_from_base);
     }
     let a = states.get(after.checked_sub(1)?)?;
-    let gap = b.host_time_ns - a.host_time_ns;
-    if gap > max_gap_ns {
+    interpolate_base_pose(
+        (a.host_time_ns, a.world_from_base),
+        (b.host_time_ns, b.world_from_base),
+        t,
+        max_gap_ns,
+    )
+}
+
+/// `world_from_base` `[x, y, θ]` at `t` between the states `a` and `b`
+/// (times in ns, `a.0 < t < b.0`): linear in x and y, the short way round
+/// in θ; `None` when they are more than `max_gap_ns` apart. The survey and
+/// the operator's live LiDAR view both place scans with it.
+pub fn interpolate_base_pose(
+    a: (u64, [f64; 3]),
+    b: (u64, [f64; 3]),
+    t: u64,
+    max_gap_ns: u64,
+) -> Option<[f64; 3]> {
+    let gap = b.0.checked_sub(a.0)?;
+    if gap > max_gap_ns || gap == 0 {
         return None;
     }
     #[allow(clippy::cast_precision_loss)]
-    let s = (t - a.host_time_ns) as f64 / gap as f64;
-    let [ax, ay, at] = a.world_from_base;
-    let [bx, by, bt] = b.world_from_base;
+    let s = t.saturating_sub(a.0) as f64 / gap as f64;
+    let [ax, ay, at] = a.1;
+    let [bx, by, bt] = b.1;
     let dt =
         (bt - at + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
     Some([ax + s * (bx - ax), ay + s * (by - ay), at + s * dt])

@@ -39,8 +39,9 @@ use std::collections::HashMap;
 
 /// Robot states kept for interpolation (~5 s at 50 Hz).
 pub const POSE_HISTORY: usize = 256;
-/// Robot states further apart than this do not bracket a scan, ns (as the survey).
-pub const MAX_GAP_NS: u64 = 200_000_000;
+/// Robot states further apart than this do not bracket a scan, ns (the
+/// survey's default).
+pub const MAX_GAP_NS: u64 = crate::survey::DEFAULT_MAX_GAP_NS;
 /// Binary LiDAR magic (`MSL1`, `u32` scan points, `u32` map points, then
 /// (scan + map) × 3 `f32`, world, m).
 pub const LIDAR_MAGIC: &[u8; 4] = b"MSL1";
@@ -141,17 +142,7 @@ impl PoseHistory {
             return Some(b.1);
         }
         let a = self.get(lo.checked_sub(1)?)?;
-        let gap = b.0 - a.0;
-        if gap > MAX_GAP_NS {
-            return None;
-        }
-        #[allow(clippy::cast_precision_loss)]
-        let s = (t - a.0) as f64 / gap as f64;
-        let [ax, ay, at] = a.1;
-        let [bx, by, bt] = b.1;
-        let pi = std::f64::consts::PI;
-        let dt = (bt - at + pi).rem_euclid(std::f64::consts::TAU) - pi;
-        Some([ax + s * (bx - ax), ay + s * (by - ay), at + s * dt])
+        crate::survey::interpolate_base_pose(*a, *b, t, MAX_GAP_NS)
     }
 }
 
