@@ -435,6 +435,12 @@ pub struct SimOptions {
     /// scheduler stall of a loaded 2-core VM is not mistaken for a dead
     /// device (the timeouts themselves are tested in lockstep).
     pub widen_watchdogs: bool,
+    /// Let rt-control apply the configuration's real-time placement
+    /// (FIFO cycle on its own CPU, locked memory) instead of `--no-rt`: for
+    /// tests whose subject is the cycle's timing under load. Where the user
+    /// may not use SCHED_FIFO, rt-control warns and runs without it; its
+    /// summary's `rt` object says which.
+    pub realtime: bool,
 }
 
 impl Default for SimOptions {
@@ -445,6 +451,7 @@ impl Default for SimOptions {
             sensors: false,
             args: Vec::new(),
             widen_watchdogs: false,
+            realtime: false,
         }
     }
 }
@@ -462,6 +469,13 @@ impl SimOptions {
     #[must_use]
     pub fn widened(mut self) -> Self {
         self.widen_watchdogs = true;
+        self
+    }
+
+    /// With [`SimOptions::realtime`] set.
+    #[must_use]
+    pub fn realtime(mut self) -> Self {
+        self.realtime = true;
         self
     }
 
@@ -597,7 +611,7 @@ impl Rig {
 
     /// `rt-control run` pointed at this simulator (config, sim dir, LiDAR,
     /// lockstep and the sensor ports as the simulator was started), with
-    /// `--no-rt` (tests do not need real-time scheduling); add the mission.
+    /// `--no-rt` unless [`SimOptions::realtime`]; add the mission.
     ///
     /// # Errors
     /// [`HarnessError::MissingBinary`].
@@ -607,7 +621,10 @@ impl Rig {
             .arg(&self.opts.config)
             .arg("--sim-dir")
             .arg(self.dir.path())
-            .args(["--lidar-bind", &self.lidar.to_string(), "--no-rt"]);
+            .args(["--lidar-bind", &self.lidar.to_string()]);
+        if !self.opts.realtime {
+            c.arg("--no-rt");
+        }
         if self.opts.lockstep {
             c.arg("--lockstep");
         }
