@@ -1161,16 +1161,18 @@ impl RobotConfig {
 
 /// The floors [`raise_to_floors`] applies for free-running tests of the
 /// real processes against the simulator on a loaded 2-core machine: serial,
-/// LiDAR and the arm's setpoint watchdog at least 1 s, drive heartbeat 2 s,
-/// SDO 0.5 s, feedback extrapolation 500 cycles, the late-cycle stop 2 s.
-/// (The timeouts themselves are tested in lockstep with the real values.)
+/// LiDAR, the drive heartbeat and the arm's setpoint watchdog at least 3 s,
+/// SDO 0.5 s, feedback extrapolation 1500 cycles, the late-cycle stop 3 s.
+/// (A CI run on a shared VM saw the simulator silent for over a second while
+/// nothing of its own was busy; the timeouts themselves are tested in
+/// lockstep with the real values.)
 pub const SHARED_MACHINE_FLOORS: &[(&str, f64)] = &[
-    ("timeout_ms", 1000.0),
-    ("heartbeat_timeout_ms", 2000.0),
+    ("timeout_ms", 3000.0),
+    ("heartbeat_timeout_ms", 3000.0),
     ("sdo_timeout_ms", 500.0),
-    ("max_extrapolation_cycles", 500.0),
-    ("late_cycle_stop_ms", 2000.0),
-    ("setpoint_watchdog_ms", 1000.0),
+    ("max_extrapolation_cycles", 1500.0),
+    ("late_cycle_stop_ms", 3000.0),
+    ("setpoint_watchdog_ms", 3000.0),
 ];
 
 /// The configuration text with the listed keys raised to at least their

@@ -377,10 +377,9 @@ pub fn json_of(name: &str, out: &Output) -> Result<Value, HarnessError> {
 }
 
 /// `config` with the communication watchdogs widened for a simulator
-/// sharing a loaded 2-core VM (serial and LiDAR timeouts at least 1 s,
-/// drive heartbeat 2 s, SDO 0.5 s, feedback extrapolation 500 cycles, the
-/// late-cycle stop at 2 s, the simulated arm's setpoint watchdog 1 s),
-/// written into `dir` as `robot-widened.yaml`.
+/// sharing a loaded 2-core VM (the floors of
+/// [`mobiscan_shared::config::SHARED_MACHINE_FLOORS`]), written into `dir`
+/// as `robot-widened.yaml`.
 ///
 /// # Errors
 /// [`HarnessError::Io`] reading or writing.
