@@ -79,7 +79,7 @@ fn run<S: Real>(points: &[[S; 3]], params: &SorParams, repeats: usize, check: bo
         let total = started.elapsed().as_secs_f64();
         let b = search.build_stats();
         println!(
-            "index {built:.3} s (sort {:.3}, reorder {:.3})  search {:.3} s (leaves {:.3}, redo {:.3} for {} points ({} unbounded, {} searched), scatter {:.3}; {} leaves)  classify {:.3} s  total {total:.3} s  kept {}",
+            "index {built:.3} s (sort {:.3}, reorder {:.3})  search {:.3} s (leaves {:.3}, redo {:.3} for {} points ({} unbounded, {} searched), scatter {:.3}; {} leaves, {:.0} candidates per point)  classify {:.3} s  total {total:.3} s  kept {}",
             b.sort_s,
             b.reorder_s,
             searched - built,
@@ -90,6 +90,7 @@ fn run<S: Real>(points: &[[S; 3]], params: &SorParams, repeats: usize, check: bo
             stats.redone_searched,
             stats.scatter_s,
             stats.leaves,
+            stats.candidates_per_point,
             total - searched,
             outcome.kept.len()
         );

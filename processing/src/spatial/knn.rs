@@ -21,12 +21,14 @@
 //!    runs of the block's 26 neighbouring cells are found by galloping
 //!    search from the group's position (or taken from the previous block,
 //!    which mostly overlaps), and their points are copied once into a small
-//!    contiguous buffer. Every point of the
-//!    leaf computes its distances to that buffer in one vectorised pass,
-//!    counts how many fall within the previous point's k-th distance (its
-//!    neighbour on the curve, so of similar density), widening that radius
-//!    until k do, gathers only those (branch-free) and sorts the k smallest
-//!    in fixed scratch buffers: no allocation per point.
+//!    contiguous buffer. Every point of the leaf scans that buffer in one
+//!    vectorised pass that computes each distance and keeps (branch-free)
+//!    only those within a little more than the previous point's k-th
+//!    distance (its neighbour on the curve, so of similar density); the
+//!    distances themselves are not stored. When fewer than k are kept, all
+//!    distances are computed and the radius is widened by counting until k
+//!    fall inside. The k smallest are sorted in fixed scratch buffers: no
+//!    allocation per point.
 //! 3. The result is exact when the k-th distance is within the point's
 //!    clearance to the edge of the 3×3×3 block of cells (triangle
 //!    inequality). Points that fail (isolated outliers, dust, the sparse
@@ -246,6 +248,10 @@ const HINT_START: f64 = 1.0;
 const HINT_GROWTH: f64 = 1.25;
 /// ... and how many radii are tried before all candidates are sorted.
 const HINT_TRIES: usize = 4;
+/// The one-pass scan gathers the candidates within this multiple of the
+/// previous point's k-th squared distance (wider: fewer points fall back
+/// to the counting passes, more values to select from).
+const FUSED_REACH: f64 = 1.3;
 /// A block holding more than this many points per leaf point (of the
 /// leaf size) is not scanned for every point of the leaf: its points are
 /// searched one by one instead.
@@ -284,6 +290,9 @@ struct Scratch<S> {
     children: Vec<(OctreeCell, f64)>,
     pool: Vec<u64>,
     failed: Vec<(usize, f64)>,
+    /// Candidate distances computed and points solved in the leaf pass.
+    scanned: u64,
+    solved: u64,
     tau: Option<S>,
     /// The block whose points `cx`, `cy`, `cz` hold (level, coordinates).
     gathered: Option<(u32, [u64; 3])>,
@@ -423,6 +432,7 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
             rest = tail;
         }
         let failures: Mutex<Vec<(usize, f64)>> = Mutex::new(Vec::new());
+        let counts: Mutex<(u64, u64)> = Mutex::new((0, 0));
         slices
             .into_par_iter()
             .for_each_init(Scratch::default, |s, (out, leaf)| {
@@ -433,9 +443,18 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
                 {
                     all.extend_from_slice(&s.failed);
                 }
+                if let Ok(mut c) = counts.lock() {
+                    c.0 += std::mem::take(&mut s.scanned);
+                    c.1 += std::mem::take(&mut s.solved);
+                }
                 progress(leaf.len() as u64);
             });
         let failures = failures.into_inner().unwrap_or_default();
+        let (scanned, solved) = counts.into_inner().unwrap_or_default();
+        #[allow(clippy::cast_precision_loss)]
+        {
+            stats.candidates_per_point = scanned as f64 / solved.max(1) as f64;
+        }
         stats.leaves = leaves.len();
         stats.redone = failures.len();
         stats.leaf_pass_s = started.elapsed().as_secs_f64();
@@ -477,6 +496,9 @@ pub struct SearchStats {
     pub redone_unbounded: usize,
     /// Of those, points that needed the depth-first search.
     pub redone_searched: usize,
+    /// Candidate distances computed in the pass over the leaves, per point
+    /// solved there (the size of its block).
+    pub candidates_per_point: f64,
     /// Seconds in the pass over the leaves (block copies, scans, selection).
     pub leaf_pass_s: f64,
     /// Seconds redoing points one by one.
@@ -775,11 +797,25 @@ impl<S: Real> SortedIndex<S> {
         // The previous point's k-th distance (kept across leaves: neighbours
         // in Morton order have similar density) bounds this one's selection.
         let mut tau = s.tau;
+        s.scanned += (s.cx.len() * (end - start)) as u64;
+        s.solved += (end - start) as u64;
         for (slot, pos) in (start..end).enumerate() {
             let p = self.point(pos);
-            distances_to(p, &s.cx, &s.cy, &s.cz, &mut s.distances);
-            let hint = tau.map(|t| S::from_f64(t.into() * HINT_START));
-            let kept = select_k_smallest(&s.distances, k, hint, &mut s.selected);
+            // Usually one pass: the candidates within a little more than
+            // the previous point's k-th distance, computed and gathered
+            // together. Only when fewer than k fall inside are all the
+            // distances computed and the radius widened by counting.
+            let within = tau.map_or(0, |t| {
+                let reach = S::from_f64(t.into() * FUSED_REACH);
+                scan_within(p, &s.cx, &s.cy, &s.cz, reach, &mut s.selected)
+            });
+            let kept = if within >= k {
+                sort_k_smallest(&mut s.selected[..within], k)
+            } else {
+                distances_to(p, &s.cx, &s.cy, &s.cz, &mut s.distances);
+                let hint = tau.map(|t| S::from_f64(t.into() * HINT_START));
+                select_k_smallest(&s.distances, k, hint, &mut s.selected)
+            };
             if kept < k {
                 // Fewer than k points in the whole block.
                 s.failed.push((pos, f64::INFINITY));
@@ -996,6 +1032,53 @@ fn count_at_most<S: Real>(distances: &[S], tau: S) -> usize {
     distances.iter().map(|&d| usize::from(d <= tau)).sum()
 }
 
+/// Writes the keys of the squared distances from `p` to the points
+/// `(x, y, z)` that are at most `tau` to the front of `out` (at least as
+/// long as `x`) and returns how many: [`distances_to`] and
+/// [`compact_at_most`] in one pass, without storing the distances.
+#[inline]
+fn scan_within<S: Real>(p: [S; 3], x: &[S], y: &[S], z: &[S], tau: S, out: &mut [u64]) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if std::any::TypeId::of::<S>() == std::any::TypeId::of::<f64>()
+        && out.len() >= x.len()
+        && y.len() == x.len()
+        && z.len() == x.len()
+        && std::arch::is_x86_feature_detected!("avx2")
+    {
+        let as_f64 = |v: &[S]| {
+            // SAFETY: `S` is `f64` (same type id), so the slice is one of f64.
+            unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<f64>(), v.len()) }
+        };
+        let p = p.map(Into::<f64>::into);
+        let tau: f64 = tau.into();
+        // SAFETY: AVX2 is present; the slices are checked above.
+        return unsafe { avx2::scan_within_f64(p, as_f64(x), as_f64(y), as_f64(z), tau, out) };
+    }
+    scan_within_scalar(p, x, y, z, tau, out)
+}
+
+/// The portable one-pass scan (branch-free, as [`compact_at_most_scalar`]).
+#[inline]
+fn scan_within_scalar<S: Real>(
+    p: [S; 3],
+    x: &[S],
+    y: &[S],
+    z: &[S],
+    tau: S,
+    out: &mut [u64],
+) -> usize {
+    let mut n = 0;
+    for ((&x, &y), &z) in x.iter().zip(y).zip(z) {
+        let d = squared(p, x, y, z);
+        // `n` never passes the values read so far: in bounds.
+        if let Some(slot) = out.get_mut(n) {
+            *slot = d.to_key();
+        }
+        n += usize::from(d <= tau);
+    }
+    n
+}
+
 /// Writes the keys of the `distances` at most `tau` to the front of `out`
 /// (at least as long as `distances`) and returns how many. Branch-free:
 /// every key is stored, and the write position advances only past those
@@ -1024,9 +1107,9 @@ fn compact_at_most<S: Real>(distances: &[S], tau: S, out: &mut [u64]) -> usize {
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::{
-        __m256i, _CMP_LE_OQ, _mm256_castpd_si256, _mm256_cmp_pd, _mm256_loadu_pd,
-        _mm256_loadu_si256, _mm256_movemask_pd, _mm256_permutevar8x32_epi32, _mm256_set1_pd,
-        _mm256_storeu_si256,
+        __m256i, _CMP_LE_OQ, _mm256_add_pd, _mm256_castpd_si256, _mm256_cmp_pd, _mm256_loadu_pd,
+        _mm256_loadu_si256, _mm256_movemask_pd, _mm256_mul_pd, _mm256_permutevar8x32_epi32,
+        _mm256_set1_pd, _mm256_storeu_si256, _mm256_sub_pd,
     };
 
     /// For each 4-bit mask, the 32-bit lane pairs of its set 64-bit lanes,
@@ -1050,6 +1133,64 @@ mod avx2 {
         t
     }
     static PACK: [[i32; 8]; 16] = table();
+
+    /// As [`super::scan_within`] for `f64`: the squared distances in the
+    /// same operation order as [`super::squared`], `(dx·dx + dy·dy) + dz·dz`
+    /// with no fused multiply-add, so they equal the scalar ones bit for bit.
+    ///
+    /// # Safety
+    /// The CPU has AVX2; `x`, `y`, `z` have one length and `out` is at least
+    /// that long.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn scan_within_f64(
+        p: [f64; 3],
+        x: &[f64],
+        y: &[f64],
+        z: &[f64],
+        tau: f64,
+        out: &mut [u64],
+    ) -> usize {
+        let len = x.len();
+        let (px, py, pz) = (
+            _mm256_set1_pd(p[0]),
+            _mm256_set1_pd(p[1]),
+            _mm256_set1_pd(p[2]),
+        );
+        let t = _mm256_set1_pd(tau);
+        let mut n = 0usize;
+        let mut i = 0usize;
+        while i + 4 <= len {
+            // SAFETY: `i + 4 <= len` for all three slices (one length). The
+            // 4 lanes stored at `n <= i` end within `len <= out.len()`; the
+            // table row holds 8 i32 (32 bytes).
+            let mask = unsafe {
+                let dx = _mm256_sub_pd(px, _mm256_loadu_pd(x.as_ptr().add(i)));
+                let dy = _mm256_sub_pd(py, _mm256_loadu_pd(y.as_ptr().add(i)));
+                let dz = _mm256_sub_pd(pz, _mm256_loadu_pd(z.as_ptr().add(i)));
+                let d = _mm256_add_pd(
+                    _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                    _mm256_mul_pd(dz, dz),
+                );
+                #[allow(clippy::cast_sign_loss)]
+                let mask = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(d, t)) as usize & 15;
+                let index = _mm256_loadu_si256(PACK[mask].as_ptr().cast::<__m256i>());
+                let packed = _mm256_permutevar8x32_epi32(_mm256_castpd_si256(d), index);
+                _mm256_storeu_si256(out.as_mut_ptr().add(n).cast::<__m256i>(), packed);
+                mask
+            };
+            n += mask.count_ones() as usize;
+            i += 4;
+        }
+        while i < len {
+            let d = super::squared(p, x[i], y[i], z[i]);
+            if let Some(slot) = out.get_mut(n) {
+                *slot = d.to_bits();
+            }
+            n += usize::from(d <= tau);
+            i += 1;
+        }
+        n
+    }
 
     /// As [`super::compact_at_most`] for `f64`.
     ///
@@ -1147,7 +1288,14 @@ fn select_k_smallest<S: Real>(
         }
         distances.len()
     });
-    let chosen = &mut out[..count];
+    sort_k_smallest(&mut out[..count], k)
+}
+
+/// Leaves the `min(k, len)` smallest of `chosen` ascending at its front and
+/// returns how many.
+#[inline]
+fn sort_k_smallest(chosen: &mut [u64], k: usize) -> usize {
+    let count = chosen.len();
     let kept = count.min(k);
     if count <= k || (count <= 2 * k && count <= SORT_ALL) {
         // A few more than k (the usual case, the radius being counted):
@@ -1569,6 +1717,45 @@ mod tests {
                     .map(|v| v.to_bits())
                     .collect();
                 assert_eq!(fast[..a], want[..]);
+            }
+        }
+    }
+
+    #[test]
+    fn one_pass_scan_matches_distances_then_compaction() {
+        // Every length around the vector width, points at exactly the
+        // threshold and the query point itself: the fused scan keeps what
+        // computing all distances and compacting them keeps, bit for bit.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(32);
+        for len in (0..40).chain([257, 1000]) {
+            let points: Vec<[f64; 3]> = (0..len)
+                .map(|i| match i % 7 {
+                    0 => [0.1, 0.2, 0.3],
+                    1 => [0.6, 0.2, 0.3],
+                    _ => [0, 1, 2].map(|_| rng.random_range(-1.0..1.0)),
+                })
+                .collect();
+            let x: Vec<f64> = points.iter().map(|p| p[0]).collect();
+            let y: Vec<f64> = points.iter().map(|p| p[1]).collect();
+            let z: Vec<f64> = points.iter().map(|p| p[2]).collect();
+            let p = [0.1, 0.2, 0.3];
+            let mut d = vec![0.0; len];
+            distances_to(p, &x, &y, &z, &mut d);
+            for tau in [-1.0, 0.0, 0.25, 0.5 * 0.5, 0.5, 10.0] {
+                let mut fused = vec![0u64; len];
+                let mut want = vec![0u64; len];
+                let a = scan_within(p, &x, &y, &z, tau, &mut fused);
+                let b = compact_at_most_scalar(&d, tau, &mut want);
+                assert_eq!(fused[..a], want[..b], "len {len} tau {tau}");
+                let xs: Vec<f32> = x.iter().map(|&v| v as f32).collect();
+                let ys: Vec<f32> = y.iter().map(|&v| v as f32).collect();
+                let zs: Vec<f32> = z.iter().map(|&v| v as f32).collect();
+                let p32 = p.map(|v| v as f32);
+                let mut d32 = vec![0.0f32; len];
+                distances_to(p32, &xs, &ys, &zs, &mut d32);
+                let a = scan_within(p32, &xs, &ys, &zs, tau as f32, &mut fused);
+                let b = compact_at_most_scalar(&d32, tau as f32, &mut want);
+                assert_eq!(fused[..a], want[..b], "f32 len {len} tau {tau}");
             }
         }
     }
