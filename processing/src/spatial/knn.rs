@@ -1054,6 +1054,26 @@ fn scan_within<S: Real>(p: [S; 3], x: &[S], y: &[S], z: &[S], tau: S, out: &mut 
         // SAFETY: AVX2 is present; the slices are checked above.
         return unsafe { avx2::scan_within_f64(p, as_f64(x), as_f64(y), as_f64(z), tau, out) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if std::any::TypeId::of::<S>() == std::any::TypeId::of::<f32>()
+        && out.len() >= x.len()
+        && y.len() == x.len()
+        && z.len() == x.len()
+        && std::arch::is_x86_feature_detected!("avx2")
+    {
+        let as_f32 = |v: &[S]| {
+            // SAFETY: `S` is `f32` (same type id), so the slice is one of f32.
+            unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<f32>(), v.len()) }
+        };
+        let p = p.map(|c| {
+            // SAFETY: `S` is `f32` (same type id).
+            unsafe { std::mem::transmute_copy::<S, f32>(&c) }
+        });
+        // SAFETY: as above.
+        let tau = unsafe { std::mem::transmute_copy::<S, f32>(&tau) };
+        // SAFETY: AVX2 is present; the slices are checked above.
+        return unsafe { avx2::scan_within_f32(p, as_f32(x), as_f32(y), as_f32(z), tau, out) };
+    }
     scan_within_scalar(p, x, y, z, tau, out)
 }
 
@@ -1107,9 +1127,12 @@ fn compact_at_most<S: Real>(distances: &[S], tau: S, out: &mut [u64]) -> usize {
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::{
-        __m256i, _CMP_LE_OQ, _mm256_add_pd, _mm256_castpd_si256, _mm256_cmp_pd, _mm256_loadu_pd,
-        _mm256_loadu_si256, _mm256_movemask_pd, _mm256_mul_pd, _mm256_permutevar8x32_epi32,
-        _mm256_set1_pd, _mm256_storeu_si256, _mm256_sub_pd,
+        __m256i, _CMP_LE_OQ, _mm256_add_pd, _mm256_add_ps, _mm256_castpd_si256,
+        _mm256_castps_si256, _mm256_castsi256_si128, _mm256_cmp_pd, _mm256_cmp_ps,
+        _mm256_cvtepu32_epi64, _mm256_extracti128_si256, _mm256_loadu_pd, _mm256_loadu_ps,
+        _mm256_loadu_si256, _mm256_movemask_pd, _mm256_movemask_ps, _mm256_mul_pd, _mm256_mul_ps,
+        _mm256_permutevar8x32_epi32, _mm256_set1_pd, _mm256_set1_ps, _mm256_storeu_si256,
+        _mm256_sub_pd, _mm256_sub_ps,
     };
 
     /// For each 4-bit mask, the 32-bit lane pairs of its set 64-bit lanes,
@@ -1185,6 +1208,72 @@ mod avx2 {
             let d = super::squared(p, x[i], y[i], z[i]);
             if let Some(slot) = out.get_mut(n) {
                 *slot = d.to_bits();
+            }
+            n += usize::from(d <= tau);
+            i += 1;
+        }
+        n
+    }
+
+    /// As [`super::scan_within`] for `f32`: eight distances at a time (in
+    /// the scalar operation order, so equal bit for bit), each half of the
+    /// eight widened to the `u64` keys of [`super::Real::to_key`] and packed
+    /// as [`scan_within_f64`] packs.
+    ///
+    /// # Safety
+    /// The CPU has AVX2; `x`, `y`, `z` have one length and `out` is at least
+    /// that long.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn scan_within_f32(
+        p: [f32; 3],
+        x: &[f32],
+        y: &[f32],
+        z: &[f32],
+        tau: f32,
+        out: &mut [u64],
+    ) -> usize {
+        let len = x.len();
+        let (px, py, pz) = (
+            _mm256_set1_ps(p[0]),
+            _mm256_set1_ps(p[1]),
+            _mm256_set1_ps(p[2]),
+        );
+        let t = _mm256_set1_ps(tau);
+        let mut n = 0usize;
+        let mut i = 0usize;
+        while i + 8 <= len {
+            // SAFETY: `i + 8 <= len` for all three slices (one length). Each
+            // half stores 4 lanes at `n`, which is at most `i` before the
+            // first and `i + 4` before the second, so both stores end within
+            // `i + 8 <= len <= out.len()`; the table rows hold 8 i32.
+            unsafe {
+                let dx = _mm256_sub_ps(px, _mm256_loadu_ps(x.as_ptr().add(i)));
+                let dy = _mm256_sub_ps(py, _mm256_loadu_ps(y.as_ptr().add(i)));
+                let dz = _mm256_sub_ps(pz, _mm256_loadu_ps(z.as_ptr().add(i)));
+                let d = _mm256_add_ps(
+                    _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
+                    _mm256_mul_ps(dz, dz),
+                );
+                #[allow(clippy::cast_sign_loss)]
+                let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(d, t)) as usize & 255;
+                let bits = _mm256_castps_si256(d);
+                for (half, lanes) in [
+                    (mask & 15, _mm256_castsi256_si128(bits)),
+                    (mask >> 4, _mm256_extracti128_si256::<1>(bits)),
+                ] {
+                    let wide = _mm256_cvtepu32_epi64(lanes);
+                    let index = _mm256_loadu_si256(PACK[half].as_ptr().cast::<__m256i>());
+                    let packed = _mm256_permutevar8x32_epi32(wide, index);
+                    _mm256_storeu_si256(out.as_mut_ptr().add(n).cast::<__m256i>(), packed);
+                    n += half.count_ones() as usize;
+                }
+            }
+            i += 8;
+        }
+        while i < len {
+            let d = super::squared(p, x[i], y[i], z[i]);
+            if let Some(slot) = out.get_mut(n) {
+                *slot = u64::from(d.to_bits());
             }
             n += usize::from(d <= tau);
             i += 1;
