@@ -271,6 +271,21 @@ fn offer(feed: &mobiscan_processing::operator::live::LiveFeed, points: &[[f32; 3
 
 /// What the served coverage must be for `points`: the report's definition
 /// (`inspect::analysis::coverage`) with the live view's radius and samples.
+/// The server's status snapshot once `ready` holds of it (up to 60 s).
+fn wait_for_snapshot(
+    server: &OperatorServer,
+    ready: impl Fn(&mobiscan_processing::operator::Snapshot) -> bool,
+) -> std::sync::Arc<mobiscan_processing::operator::Snapshot> {
+    let t0 = std::time::Instant::now();
+    loop {
+        let state = server.state().snapshot();
+        if ready(&state) || t0.elapsed() > Duration::from_secs(60) {
+            return state;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 fn expected_coverage(
     part: &mobiscan_processing::mesh::TriangleMesh,
     regions: &mobiscan_processing::operator::coverage::CoverageRegions,
@@ -365,7 +380,9 @@ fn coverage_on_the_design_surface_agrees_with_the_report_and_grows() {
     // What the page computes from the bytes is the report's figure.
     assert!((regions.fraction_of(&per_region) - fraction).abs() < 1.0 / 255.0);
     let covered = per_region.iter().filter(|&&b| b >= 128).count();
-    let state = server.state().snapshot();
+    // The status snapshot is written just after the coverage bytes (two
+    // locks): wait for it rather than race it.
+    let state = wait_for_snapshot(&server, |s| s.covered_regions == covered);
     assert_eq!(state.covered_regions, covered);
     assert_eq!(state.coverage_fraction, Some(fraction));
     // Regions left of x = 0.4 m are covered, right of it not.
@@ -384,7 +401,8 @@ fn coverage_on_the_design_surface_agrees_with_the_report_and_grows() {
     let (fraction, want) = expected_coverage(&part, &regions, &points);
     assert!(fraction > 0.99, "{fraction}");
     wait_for(&want, "whole plate");
-    assert_eq!(server.state().snapshot().covered_regions, 800);
+    let state = wait_for_snapshot(&server, |s| s.covered_regions == 800);
+    assert_eq!(state.covered_regions, 800);
 }
 
 #[test]
