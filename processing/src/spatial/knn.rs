@@ -432,10 +432,11 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
             rest = tail;
         }
         let failures: Mutex<Vec<(usize, f64)>> = Mutex::new(Vec::new());
-        let counts: Mutex<(u64, u64)> = Mutex::new((0, 0));
-        slices
+        // (candidate distances computed, points solved) per leaf, summed by
+        // rayon's reduction rather than under a lock.
+        let (scanned, solved) = slices
             .into_par_iter()
-            .for_each_init(Scratch::default, |s, (out, leaf)| {
+            .map_init(Scratch::default, |s, (out, leaf)| {
                 s.failed.clear();
                 index.solve_leaf(leaf, candidate_cap, k, &reduce, s, out);
                 if !s.failed.is_empty()
@@ -443,14 +444,14 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
                 {
                     all.extend_from_slice(&s.failed);
                 }
-                if let Ok(mut c) = counts.lock() {
-                    c.0 += std::mem::take(&mut s.scanned);
-                    c.1 += std::mem::take(&mut s.solved);
-                }
                 progress(leaf.len() as u64);
-            });
+                (
+                    std::mem::take(&mut s.scanned),
+                    std::mem::take(&mut s.solved),
+                )
+            })
+            .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
         let failures = failures.into_inner().unwrap_or_default();
-        let (scanned, solved) = counts.into_inner().unwrap_or_default();
         #[allow(clippy::cast_precision_loss)]
         {
             stats.candidates_per_point = scanned as f64 / solved.max(1) as f64;
@@ -1039,42 +1040,36 @@ fn count_at_most<S: Real>(distances: &[S], tau: S) -> usize {
 #[inline]
 fn scan_within<S: Real>(p: [S; 3], x: &[S], y: &[S], z: &[S], tau: S, out: &mut [u64]) -> usize {
     #[cfg(target_arch = "x86_64")]
-    if std::any::TypeId::of::<S>() == std::any::TypeId::of::<f64>()
-        && out.len() >= x.len()
+    if out.len() >= x.len()
         && y.len() == x.len()
         && z.len() == x.len()
         && std::arch::is_x86_feature_detected!("avx2")
     {
-        let as_f64 = |v: &[S]| {
-            // SAFETY: `S` is `f64` (same type id), so the slice is one of f64.
-            unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<f64>(), v.len()) }
-        };
-        let p = p.map(Into::<f64>::into);
-        let tau: f64 = tau.into();
-        // SAFETY: AVX2 is present; the slices are checked above.
-        return unsafe { avx2::scan_within_f64(p, as_f64(x), as_f64(y), as_f64(z), tau, out) };
-    }
-    #[cfg(target_arch = "x86_64")]
-    if std::any::TypeId::of::<S>() == std::any::TypeId::of::<f32>()
-        && out.len() >= x.len()
-        && y.len() == x.len()
-        && z.len() == x.len()
-        && std::arch::is_x86_feature_detected!("avx2")
-    {
-        let as_f32 = |v: &[S]| {
-            // SAFETY: `S` is `f32` (same type id), so the slice is one of f32.
-            unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<f32>(), v.len()) }
-        };
-        let p = p.map(|c| {
-            // SAFETY: `S` is `f32` (same type id).
-            unsafe { std::mem::transmute_copy::<S, f32>(&c) }
-        });
-        // SAFETY: as above.
-        let tau = unsafe { std::mem::transmute_copy::<S, f32>(&tau) };
-        // SAFETY: AVX2 is present; the slices are checked above.
-        return unsafe { avx2::scan_within_f32(p, as_f32(x), as_f32(y), as_f32(z), tau, out) };
+        let p64 = p.map(Into::<f64>::into);
+        let tau64: f64 = tau.into();
+        if let (Some(x), Some(y), Some(z)) = (as_slice_of(x), as_slice_of(y), as_slice_of(z)) {
+            // SAFETY: AVX2 is present; the slices are checked above.
+            return unsafe { avx2::scan_within_f64(p64, x, y, z, tau64, out) };
+        }
+        if let (Some(x), Some(y), Some(z)) = (as_slice_of(x), as_slice_of(y), as_slice_of(z)) {
+            // `S` is `f32` here: narrowing its widened values is exact.
+            #[allow(clippy::cast_possible_truncation)]
+            let (p32, tau32) = (p64.map(|c| c as f32), tau64 as f32);
+            // SAFETY: as above.
+            return unsafe { avx2::scan_within_f32(p32, x, y, z, tau32, out) };
+        }
     }
     scan_within_scalar(p, x, y, z, tau, out)
+}
+
+/// `v` as a slice of `T` when `S` is `T` (the vector kernels are written
+/// for one coordinate type each), else `None`.
+#[inline]
+fn as_slice_of<T: 'static, S: 'static>(v: &[S]) -> Option<&[T]> {
+    (std::any::TypeId::of::<S>() == std::any::TypeId::of::<T>()).then(|| {
+        // SAFETY: `S` and `T` are the same type (same type id).
+        unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<T>(), v.len()) }
+    })
 }
 
 /// The portable one-pass scan (branch-free, as [`compact_at_most_scalar`]).
@@ -1106,17 +1101,12 @@ fn scan_within_scalar<S: Real>(
 #[inline]
 fn compact_at_most<S: Real>(distances: &[S], tau: S, out: &mut [u64]) -> usize {
     #[cfg(target_arch = "x86_64")]
-    if std::any::TypeId::of::<S>() == std::any::TypeId::of::<f64>()
-        && out.len() >= distances.len()
+    if out.len() >= distances.len()
         && std::arch::is_x86_feature_detected!("avx2")
+        && let Some(distances) = as_slice_of::<f64, S>(distances)
     {
-        // SAFETY: `S` is `f64` (same type id), so the slice is one of f64.
-        let distances = unsafe {
-            std::slice::from_raw_parts(distances.as_ptr().cast::<f64>(), distances.len())
-        };
-        let tau: f64 = tau.into();
         // SAFETY: AVX2 is present; `out` is at least as long as `distances`.
-        return unsafe { avx2::compact_f64(distances, tau, out) };
+        return unsafe { avx2::compact_f64(distances, tau.into(), out) };
     }
     compact_at_most_scalar(distances, tau, out)
 }
@@ -1157,6 +1147,26 @@ mod avx2 {
     }
     static PACK: [[i32; 8]; 16] = table();
 
+    /// Stores the 64-bit lanes of `lanes` whose bits are set in `mask`
+    /// (below 16), in order, at `out[n..]` (all four lanes are written; those
+    /// past the kept ones are overwritten later or ignored) and returns how
+    /// many were kept.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and `n + 4 <= out.len()`.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn store_packed(lanes: __m256i, mask: usize, out: &mut [u64], n: usize) -> usize {
+        // SAFETY: the table row holds 8 i32 (32 bytes, unaligned load); the
+        // caller guarantees 4 u64 of room at `n`.
+        unsafe {
+            let index = _mm256_loadu_si256(PACK[mask & 15].as_ptr().cast::<__m256i>());
+            let packed = _mm256_permutevar8x32_epi32(lanes, index);
+            _mm256_storeu_si256(out.as_mut_ptr().add(n).cast::<__m256i>(), packed);
+        }
+        mask.count_ones() as usize
+    }
+
     /// As [`super::scan_within`] for `f64`: the squared distances in the
     /// same operation order as [`super::squared`], `(dx·dx + dy·dy) + dz·dz`
     /// with no fused multiply-add, so they equal the scalar ones bit for bit.
@@ -1183,10 +1193,10 @@ mod avx2 {
         let mut n = 0usize;
         let mut i = 0usize;
         while i + 4 <= len {
-            // SAFETY: `i + 4 <= len` for all three slices (one length). The
-            // 4 lanes stored at `n <= i` end within `len <= out.len()`; the
-            // table row holds 8 i32 (32 bytes).
-            let mask = unsafe {
+            // SAFETY: `i + 4 <= len` for all three slices (one length), and
+            // `n <= i`, so the 4 lanes stored at `n` end within
+            // `len <= out.len()`.
+            unsafe {
                 let dx = _mm256_sub_pd(px, _mm256_loadu_pd(x.as_ptr().add(i)));
                 let dy = _mm256_sub_pd(py, _mm256_loadu_pd(y.as_ptr().add(i)));
                 let dz = _mm256_sub_pd(pz, _mm256_loadu_pd(z.as_ptr().add(i)));
@@ -1196,14 +1206,12 @@ mod avx2 {
                 );
                 #[allow(clippy::cast_sign_loss)]
                 let mask = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(d, t)) as usize & 15;
-                let index = _mm256_loadu_si256(PACK[mask].as_ptr().cast::<__m256i>());
-                let packed = _mm256_permutevar8x32_epi32(_mm256_castpd_si256(d), index);
-                _mm256_storeu_si256(out.as_mut_ptr().add(n).cast::<__m256i>(), packed);
-                mask
-            };
-            n += mask.count_ones() as usize;
+                n += store_packed(_mm256_castpd_si256(d), mask, out, n);
+            }
             i += 4;
         }
+        // The last few points inline: calling `scan_within_scalar` for them
+        // measured 2.6 % more instructions over a whole 1 M-point SOR.
         while i < len {
             let d = super::squared(p, x[i], y[i], z[i]);
             if let Some(slot) = out.get_mut(n) {
@@ -1245,7 +1253,7 @@ mod avx2 {
             // SAFETY: `i + 8 <= len` for all three slices (one length). Each
             // half stores 4 lanes at `n`, which is at most `i` before the
             // first and `i + 4` before the second, so both stores end within
-            // `i + 8 <= len <= out.len()`; the table rows hold 8 i32.
+            // `i + 8 <= len <= out.len()`.
             unsafe {
                 let dx = _mm256_sub_ps(px, _mm256_loadu_ps(x.as_ptr().add(i)));
                 let dy = _mm256_sub_ps(py, _mm256_loadu_ps(y.as_ptr().add(i)));
@@ -1257,19 +1265,14 @@ mod avx2 {
                 #[allow(clippy::cast_sign_loss)]
                 let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(d, t)) as usize & 255;
                 let bits = _mm256_castps_si256(d);
-                for (half, lanes) in [
-                    (mask & 15, _mm256_castsi256_si128(bits)),
-                    (mask >> 4, _mm256_extracti128_si256::<1>(bits)),
-                ] {
-                    let wide = _mm256_cvtepu32_epi64(lanes);
-                    let index = _mm256_loadu_si256(PACK[half].as_ptr().cast::<__m256i>());
-                    let packed = _mm256_permutevar8x32_epi32(wide, index);
-                    _mm256_storeu_si256(out.as_mut_ptr().add(n).cast::<__m256i>(), packed);
-                    n += half.count_ones() as usize;
-                }
+                let low = _mm256_cvtepu32_epi64(_mm256_castsi256_si128(bits));
+                n += store_packed(low, mask & 15, out, n);
+                let high = _mm256_cvtepu32_epi64(_mm256_extracti128_si256::<1>(bits));
+                n += store_packed(high, mask >> 4, out, n);
             }
             i += 8;
         }
+        // The last few points inline, as in `scan_within_f64`.
         while i < len {
             let d = super::squared(p, x[i], y[i], z[i]);
             if let Some(slot) = out.get_mut(n) {
@@ -1296,15 +1299,10 @@ mod avx2 {
             #[allow(clippy::cast_sign_loss)]
             let mask = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(v, t)) as usize & 15;
             if mask != 0 {
-                // SAFETY: the table row holds 8 i32 (32 bytes). `n` is at most
-                // the number of distances before this chunk, so the 4 lanes
-                // stored at `n` end within `distances.len() <= out.len()`.
-                unsafe {
-                    let index = _mm256_loadu_si256(PACK[mask].as_ptr().cast::<__m256i>());
-                    let packed = _mm256_permutevar8x32_epi32(_mm256_castpd_si256(v), index);
-                    _mm256_storeu_si256(out.as_mut_ptr().add(n).cast::<__m256i>(), packed);
-                }
-                n += mask.count_ones() as usize;
+                // SAFETY: `n` is at most the number of distances before this
+                // chunk, so the 4 lanes stored at `n` end within
+                // `distances.len() <= out.len()`.
+                n += unsafe { store_packed(_mm256_castpd_si256(v), mask, out, n) };
             }
         }
         for &d in chunks.remainder() {
