@@ -6,6 +6,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use mobiscan_processing::operator::{CreateError, OperatorServer};
+use mobiscan_tests::harness::wait_until;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::time::Duration;
@@ -271,21 +272,6 @@ fn offer(feed: &mobiscan_processing::operator::live::LiveFeed, points: &[[f32; 3
 
 /// What the served coverage must be for `points`: the report's definition
 /// (`inspect::analysis::coverage`) with the live view's radius and samples.
-/// The server's status snapshot once `ready` holds of it (up to 60 s).
-fn wait_for_snapshot(
-    server: &OperatorServer,
-    ready: impl Fn(&mobiscan_processing::operator::Snapshot) -> bool,
-) -> std::sync::Arc<mobiscan_processing::operator::Snapshot> {
-    let t0 = std::time::Instant::now();
-    loop {
-        let state = server.state().snapshot();
-        if ready(&state) || t0.elapsed() > Duration::from_secs(60) {
-            return state;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 fn expected_coverage(
     part: &mobiscan_processing::mesh::TriangleMesh,
     regions: &mobiscan_processing::operator::coverage::CoverageRegions,
@@ -381,8 +367,12 @@ fn coverage_on_the_design_surface_agrees_with_the_report_and_grows() {
     assert!((regions.fraction_of(&per_region) - fraction).abs() < 1.0 / 255.0);
     let covered = per_region.iter().filter(|&&b| b >= 128).count();
     // The status snapshot is written just after the coverage bytes (two
-    // locks): wait for it rather than race it.
-    let state = wait_for_snapshot(&server, |s| s.covered_regions == covered);
+    // locks): wait for it rather than race it (the assertions below say
+    // what it holds if it never comes).
+    let _ = wait_until("the status snapshot", Duration::from_secs(60), || {
+        server.state().snapshot().covered_regions == covered
+    });
+    let state = server.state().snapshot();
     assert_eq!(state.covered_regions, covered);
     assert_eq!(state.coverage_fraction, Some(fraction));
     // Regions left of x = 0.4 m are covered, right of it not.
@@ -401,8 +391,10 @@ fn coverage_on_the_design_surface_agrees_with_the_report_and_grows() {
     let (fraction, want) = expected_coverage(&part, &regions, &points);
     assert!(fraction > 0.99, "{fraction}");
     wait_for(&want, "whole plate");
-    let state = wait_for_snapshot(&server, |s| s.covered_regions == 800);
-    assert_eq!(state.covered_regions, 800);
+    let _ = wait_until("the status snapshot", Duration::from_secs(60), || {
+        server.state().snapshot().covered_regions == 800
+    });
+    assert_eq!(server.state().snapshot().covered_regions, 800);
 }
 
 #[test]
