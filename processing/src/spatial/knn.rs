@@ -67,7 +67,7 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
 use super::morton::{
-    BITS_PER_AXIS, MortonFrame, OctreeCell, cell_run_near, deinterleave, octree_leaves,
+    BITS_PER_AXIS, LeafTable, MortonFrame, OctreeCell, deinterleave, key_range, octree_leaves,
 };
 
 /// Coordinate types the engines run on.
@@ -274,6 +274,25 @@ struct BlockCache {
     runs: [(usize, usize); 27],
 }
 
+/// A leaf of the pass, with its number in the [`LeafTable`] (where the
+/// lookups of its neighbour cells start).
+#[derive(Clone, Copy)]
+struct LeafRef<'a> {
+    cell: &'a OctreeCell,
+    number: usize,
+}
+
+/// A point the leaf pass could not prove, to be redone on its own.
+#[derive(Clone, Copy, Debug)]
+struct Redo {
+    /// Its sorted position.
+    pos: usize,
+    /// A squared distance known to hold k points around it, or infinity.
+    bound_sq: f64,
+    /// The leaf holding it.
+    leaf: usize,
+}
+
 #[derive(Default)]
 struct Scratch<S> {
     leaf_block: BlockCache,
@@ -289,7 +308,7 @@ struct Scratch<S> {
     stack: Vec<(OctreeCell, f64)>,
     children: Vec<(OctreeCell, f64)>,
     pool: Vec<u64>,
-    failed: Vec<(usize, f64)>,
+    failed: Vec<Redo>,
     /// Candidate distances computed and points solved in the leaf pass.
     scanned: u64,
     solved: u64,
@@ -422,29 +441,30 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
         )]
         let leaf_points = ((k as f64 * LEAF_POINTS_PER_K) as usize).max(8);
         let leaves = octree_leaves(&index.keys, leaf_points);
+        let table = LeafTable::new(&leaves, n);
         let candidate_cap = CANDIDATES_PER_LEAF_POINT * leaf_points;
         let mut in_sorted_order = vec![V::default(); n];
-        let mut slices: Vec<(&mut [V], &OctreeCell)> = Vec::with_capacity(leaves.len());
+        let mut slices: Vec<(&mut [V], LeafRef<'_>)> = Vec::with_capacity(leaves.len());
         let mut rest: &mut [V] = &mut in_sorted_order;
-        for leaf in &leaves {
-            let (head, tail) = rest.split_at_mut(leaf.len());
-            slices.push((head, leaf));
+        for (number, cell) in leaves.iter().enumerate() {
+            let (head, tail) = rest.split_at_mut(cell.len());
+            slices.push((head, LeafRef { cell, number }));
             rest = tail;
         }
-        let failures: Mutex<Vec<(usize, f64)>> = Mutex::new(Vec::new());
+        let failures: Mutex<Vec<Redo>> = Mutex::new(Vec::new());
         // (candidate distances computed, points solved) per leaf, summed by
         // rayon's reduction rather than under a lock.
         let (scanned, solved) = slices
             .into_par_iter()
             .map_init(Scratch::default, |s, (out, leaf)| {
                 s.failed.clear();
-                index.solve_leaf(leaf, candidate_cap, k, &reduce, s, out);
+                index.solve_leaf(leaf, &table, candidate_cap, k, &reduce, s, out);
                 if !s.failed.is_empty()
                     && let Ok(mut all) = failures.lock()
                 {
                     all.extend_from_slice(&s.failed);
                 }
-                progress(leaf.len() as u64);
+                progress(leaf.cell.len() as u64);
                 (
                     std::mem::take(&mut s.scanned),
                     std::mem::take(&mut s.solved),
@@ -466,12 +486,12 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
         );
         let redone: Vec<(usize, V, bool)> = failures
             .par_iter()
-            .map_init(Scratch::default, |s, &(pos, bound)| {
-                let searched = index.point_k_nearest(pos, k, bound, candidate_cap, s);
-                (pos, reduce(&s.sorted), searched)
+            .map_init(Scratch::default, |s, redo| {
+                let searched = index.point_k_nearest(redo, &table, k, candidate_cap, s);
+                (redo.pos, reduce(&s.sorted), searched)
             })
             .collect();
-        stats.redone_unbounded = failures.iter().filter(|f| f.1.is_infinite()).count();
+        stats.redone_unbounded = failures.iter().filter(|f| f.bound_sq.is_infinite()).count();
         for (pos, value, searched) in redone {
             in_sorted_order[pos] = value;
             stats.redone_searched += usize::from(searched);
@@ -524,7 +544,7 @@ impl<S: Real> SortedIndex<S> {
 
     /// Fills `runs` with the non-empty runs of the 3×3×3 block of cells at
     /// `level` around the cell `coords` (whose own run, when known, is
-    /// `own`), searching near sorted position `near`; returns the number of
+    /// `own`), searching `table` from leaf `near`; returns the number of
     /// points they hold. Runs the previous block (in `cache`) shares are
     /// taken from it: consecutive leaves in Morton order are mostly
     /// siblings, whose blocks overlap by a third to two thirds.
@@ -534,6 +554,7 @@ impl<S: Real> SortedIndex<S> {
         coords: [u64; 3],
         own: Option<(usize, usize)>,
         near: usize,
+        table: &LeafTable,
         runs: &mut Vec<OctreeCell>,
         cache: &mut BlockCache,
     ) -> usize {
@@ -575,7 +596,11 @@ impl<S: Real> SortedIndex<S> {
                     let (start, end) = match (own, shared) {
                         (Some(run), _) if d == [0, 0, 0] => run,
                         (_, Some(run)) => run,
-                        _ => cell_run_near(&self.keys, level, cell, near),
+                        _ => {
+                            let (start, end, _) =
+                                table.cell_run_near(&self.keys, level, cell, near);
+                            (start, end)
+                        }
                     };
                     fresh[this] = (start, end);
                     if start < end {
@@ -639,9 +664,11 @@ impl<S: Real> SortedIndex<S> {
         grow(&mut s.selected, candidates);
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn solve_leaf<V, F>(
         &self,
-        leaf: &OctreeCell,
+        leaf: LeafRef<'_>,
+        table: &LeafTable,
         candidate_cap: usize,
         k: usize,
         reduce: &F,
@@ -651,6 +678,7 @@ impl<S: Real> SortedIndex<S> {
         V: Copy,
         F: Fn(&[S]) -> V,
     {
+        let LeafRef { cell: leaf, number } = leaf;
         if leaf.level == BITS_PER_AXIS
             && leaf.len() >= DUPLICATE_LEAF
             && k <= leaf.len()
@@ -698,7 +726,8 @@ impl<S: Real> SortedIndex<S> {
             self.solve_group(
                 level,
                 coords,
-                leaf,
+                LeafRef { cell: leaf, number },
+                table,
                 leaf.start,
                 leaf.end,
                 candidate_cap,
@@ -720,7 +749,8 @@ impl<S: Real> SortedIndex<S> {
             self.solve_group(
                 level,
                 coords,
-                leaf,
+                LeafRef { cell: leaf, number },
+                table,
                 start,
                 end,
                 candidate_cap,
@@ -741,7 +771,8 @@ impl<S: Real> SortedIndex<S> {
         &self,
         level: u32,
         coords: [u64; 3],
-        leaf: &OctreeCell,
+        leaf: LeafRef<'_>,
+        table: &LeafTable,
         start: usize,
         end: usize,
         candidate_cap: usize,
@@ -753,6 +784,7 @@ impl<S: Real> SortedIndex<S> {
         V: Copy,
         F: Fn(&[S]) -> V,
     {
+        let LeafRef { cell: leaf, number } = leaf;
         let cap = candidate_cap.max(8 * (end - start));
         let mut level = level;
         let mut coords = coords;
@@ -761,8 +793,15 @@ impl<S: Real> SortedIndex<S> {
         } else {
             // The group's own run when it is a whole cell at `level`.
             let own = (level >= leaf.level).then_some((start, end));
-            let mut total =
-                self.block_runs(level, coords, own, start, &mut s.runs, &mut s.leaf_block);
+            let mut total = self.block_runs(
+                level,
+                coords,
+                own,
+                number,
+                table,
+                &mut s.runs,
+                &mut s.leaf_block,
+            );
             if total > cap && level < leaf.level {
                 // The wider block is too full: the leaf's own is cheaper.
                 level = leaf.level;
@@ -771,7 +810,8 @@ impl<S: Real> SortedIndex<S> {
                     level,
                     coords,
                     Some((leaf.start, leaf.end)),
-                    leaf.start,
+                    number,
+                    table,
                     &mut s.runs,
                     &mut s.leaf_block,
                 );
@@ -779,8 +819,11 @@ impl<S: Real> SortedIndex<S> {
             if total > cap {
                 // A sparse leaf beside dense cells: scanning them all for
                 // each point costs more than a search per point.
-                s.failed
-                    .extend((start..end).map(|pos| (pos, f64::INFINITY)));
+                s.failed.extend((start..end).map(|pos| Redo {
+                    pos,
+                    bound_sq: f64::INFINITY,
+                    leaf: number,
+                }));
                 s.tau = None;
                 s.gathered = None;
                 return;
@@ -819,7 +862,11 @@ impl<S: Real> SortedIndex<S> {
             };
             if kept < k {
                 // Fewer than k points in the whole block.
-                s.failed.push((pos, f64::INFINITY));
+                s.failed.push(Redo {
+                    pos,
+                    bound_sq: f64::INFINITY,
+                    leaf: number,
+                });
                 tau = None;
                 continue;
             }
@@ -832,7 +879,11 @@ impl<S: Real> SortedIndex<S> {
                     .extend(s.selected[..k].iter().map(|&key| S::from_key(key)));
                 out[slot] = reduce(&s.sorted);
             } else {
-                s.failed.push((pos, kth_sq));
+                s.failed.push(Redo {
+                    pos,
+                    bound_sq: kth_sq,
+                    leaf: number,
+                });
             }
         }
         s.tau = tau;
@@ -859,12 +910,17 @@ impl<S: Real> SortedIndex<S> {
     /// whether the depth-first search was needed.
     fn point_k_nearest(
         &self,
-        pos: usize,
+        redo: &Redo,
+        table: &LeafTable,
         k: usize,
-        bound_sq: f64,
         candidate_cap: usize,
         s: &mut Scratch<S>,
     ) -> bool {
+        let Redo {
+            pos,
+            bound_sq,
+            leaf,
+        } = *redo;
         let bound_sq = if bound_sq.is_finite() {
             bound_sq
         } else {
@@ -879,7 +935,15 @@ impl<S: Real> SortedIndex<S> {
             level -= 1;
         }
         let coords = deinterleave(self.keys[pos] >> (3 * (BITS_PER_AXIS - level)));
-        let total = self.block_runs(level, coords, None, pos, &mut s.runs, &mut s.point_block);
+        let total = self.block_runs(
+            level,
+            coords,
+            None,
+            leaf,
+            table,
+            &mut s.runs,
+            &mut s.point_block,
+        );
         let p = self.point(pos);
         if total <= candidate_cap {
             self.gather(s);
@@ -905,7 +969,7 @@ impl<S: Real> SortedIndex<S> {
             s.stack.push((*run, box_distance_sq(p64, lo, hi)));
         }
         s.stack.sort_unstable_by(|a, b| b.1.total_cmp(&a.1));
-        self.exact_k_nearest(p, k, bound_sq, s);
+        self.exact_k_nearest(p, k, bound_sq, leaf, table, s);
         true
     }
 
@@ -924,7 +988,15 @@ impl<S: Real> SortedIndex<S> {
     /// first), which must hold every point within `bound_sq`, a squared
     /// distance known to hold at least k points. Leaves the sorted squared
     /// distances in `s.sorted`.
-    fn exact_k_nearest(&self, p: [S; 3], k: usize, bound_sq: f64, s: &mut Scratch<S>) {
+    fn exact_k_nearest(
+        &self,
+        p: [S; 3],
+        k: usize,
+        bound_sq: f64,
+        near: usize,
+        table: &LeafTable,
+        s: &mut Scratch<S>,
+    ) {
         let p64 = p.map(Into::<f64>::into);
         let widen = 1.0 + 4.0 * S::SLACK;
         // Candidates within the current k-th distance, as keys; pruned back
@@ -963,17 +1035,26 @@ impl<S: Real> SortedIndex<S> {
                 }
                 continue;
             }
-            // Split into children, nearest popped first.
+            // Split into children, nearest popped first. The children's
+            // boundaries are found in the leaf table (cells this large hold
+            // whole leaves), each search starting where the last ended.
             let level = cell.level + 1;
-            let shift = 3 * (BITS_PER_AXIS - level);
             let mut child_start = cell.start;
+            let mut leaf = table
+                .lower_bound_near(&self.keys, key_range(cell.level, cell.coords).0, near)
+                .1;
             children.clear();
             for digit in 0..8u64 {
-                let child_end = child_start
-                    + self.keys[child_start..cell.end]
-                        .partition_point(|&key| (key >> shift) & 7 <= digit);
+                let coords = [0, 1, 2].map(|a| cell.coords[a] * 2 + ((digit >> a) & 1));
+                let child_end = if digit == 7 {
+                    cell.end
+                } else {
+                    let (end, end_leaf) =
+                        table.lower_bound_near(&self.keys, key_range(level, coords).1, leaf);
+                    leaf = end_leaf;
+                    end
+                };
                 if child_end > child_start {
-                    let coords = [0, 1, 2].map(|a| cell.coords[a] * 2 + ((digit >> a) & 1));
                     let (lo, hi) = self.frame.cell_box(level, coords);
                     let child = OctreeCell {
                         level,

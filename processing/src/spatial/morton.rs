@@ -259,6 +259,101 @@ fn partition_point_near(keys: &[u64], near: usize, pred: impl Fn(u64) -> bool) -
     }
 }
 
+/// The leaves of [`octree_leaves`] as a compact search table: each leaf's
+/// key range and first sorted position, in key order.
+///
+/// A run of the sorted keys is found here in about one key per leaf
+/// instead of one per point (a leaf holds tens of points): the table of a
+/// million points fits in the CPU's second-level cache where the keys do
+/// not, so the galloping searches of the neighbour lookups stop missing the
+/// cache at every step. Only a run boundary inside a leaf (a cell finer
+/// than the leaf holding it) is finished in the keys themselves, within
+/// that one leaf.
+///
+/// ```
+/// use mobiscan_processing::spatial::morton::{LeafTable, MortonFrame, cell_run, octree_leaves};
+/// let points: Vec<[f32; 3]> = (0..500).map(|i| [i as f32, (i % 7) as f32, 0.0]).collect();
+/// let frame = MortonFrame::fit(&points).unwrap();
+/// let (keys, _) = frame.sorted_keys(&points);
+/// let leaves = octree_leaves(&keys, 16);
+/// let table = LeafTable::new(&leaves, keys.len());
+/// let (start, end, _) = table.cell_run_near(&keys, 4, [3, 0, 0], 0);
+/// assert_eq!((start, end), cell_run(&keys, 4, [3, 0, 0]));
+/// ```
+#[derive(Debug, Clone, Default)]
+pub struct LeafTable {
+    /// Each leaf's lowest key (its cell's), ascending.
+    low: Vec<u64>,
+    /// One past each leaf's highest possible key (its cell's).
+    high: Vec<u64>,
+    /// Each leaf's first sorted position, then the number of points.
+    start: Vec<usize>,
+}
+
+impl LeafTable {
+    /// The table of `leaves` (as [`octree_leaves`] returns them) of a sorted
+    /// array of `points` keys.
+    pub fn new(leaves: &[OctreeCell], points: usize) -> Self {
+        let mut table = Self {
+            low: Vec::with_capacity(leaves.len()),
+            high: Vec::with_capacity(leaves.len()),
+            start: Vec::with_capacity(leaves.len() + 1),
+        };
+        for leaf in leaves {
+            let (low, high) = key_range(leaf.level, leaf.coords);
+            table.low.push(low);
+            table.high.push(high);
+            table.start.push(leaf.start);
+        }
+        table.start.push(points);
+        table
+    }
+
+    /// Leaves in the table.
+    pub fn len(&self) -> usize {
+        self.low.len()
+    }
+
+    /// Whether the table has no leaves.
+    pub fn is_empty(&self) -> bool {
+        self.low.is_empty()
+    }
+
+    /// The first sorted position whose key is at least `key`, and the leaf
+    /// holding it (the table's length past the last), searching outwards
+    /// from leaf `near`. `keys` are the sorted keys the leaves were cut from.
+    #[inline]
+    pub fn lower_bound_near(&self, keys: &[u64], key: u64, near: usize) -> (usize, usize) {
+        // Leaves before `leaf` start below `key`; the ones from it on start
+        // at or above it, so only the one before can straddle `key`.
+        let leaf = partition_point_near(&self.low, near, |low| low < key);
+        if leaf > 0 && self.high[leaf - 1] > key {
+            let (first, last) = (self.start[leaf - 1], self.start[leaf]);
+            let inside = keys[first..last].partition_point(|&k| k < key);
+            if first + inside < last {
+                return (first + inside, leaf - 1);
+            }
+        }
+        (self.start[leaf], leaf)
+    }
+
+    /// As [`cell_run_near`], searching this table from leaf `near`; also
+    /// returns the leaf holding the run's first position.
+    #[inline]
+    pub fn cell_run_near(
+        &self,
+        keys: &[u64],
+        level: u32,
+        coords: [u64; 3],
+        near: usize,
+    ) -> (usize, usize, usize) {
+        let (low, high) = key_range(level, coords);
+        let (start, leaf) = self.lower_bound_near(keys, low, near);
+        let (end, _) = self.lower_bound_near(keys, high, leaf);
+        (start, end, leaf)
+    }
+}
+
 /// Splits sorted `keys` into the leaves of an octree with at most
 /// `max_points` points each (cells at the finest level may hold more when
 /// points coincide). Leaves come in key order and tile `0..keys.len()`.
@@ -384,6 +479,53 @@ mod tests {
         }
         let empty: [u64; 0] = [];
         assert_eq!(cell_run_near(&empty, 3, [1, 2, 3], 0), (0, 0));
+    }
+
+    #[test]
+    fn leaf_table_finds_the_same_runs_from_any_leaf() {
+        let points: Vec<[f32; 3]> = (0..3000)
+            .map(|i| {
+                let t = i as f32 * 0.11;
+                [t.sin() * (1.0 + t * 0.01), t.cos(), (t * 0.07).sin()]
+            })
+            .chain(std::iter::repeat_n([0.25, 0.5, 0.0], 40))
+            .collect();
+        let frame = MortonFrame::fit(&points).unwrap();
+        let (keys, _) = frame.sorted_keys(&points);
+        for max_points in [1, 8, 30, 5000] {
+            let leaves = octree_leaves(&keys, max_points);
+            let table = LeafTable::new(&leaves, keys.len());
+            assert_eq!(table.len(), leaves.len());
+            let nears = [0, 1, leaves.len() / 2, leaves.len() - 1, leaves.len()];
+            for level in [0, 1, 3, 6, 9, 14, BITS_PER_AXIS] {
+                for pos in (0..keys.len()).step_by(97).chain([keys.len() - 1]) {
+                    let cell = deinterleave(keys[pos] >> (3 * (BITS_PER_AXIS - level)));
+                    for d in [[0i64, 0, 0], [1, 0, 0], [-1, 1, 0], [1, 1, 1], [-1, -1, -1]] {
+                        let coords = [0, 1, 2].map(|a| cell[a].wrapping_add_signed(d[a]));
+                        if coords.iter().any(|&c| c >= 1 << level) {
+                            continue;
+                        }
+                        let want = cell_run(&keys, level, coords);
+                        for near in nears {
+                            let (start, end, leaf) =
+                                table.cell_run_near(&keys, level, coords, near);
+                            assert_eq!(
+                                (start, end),
+                                want,
+                                "level {level} cell {coords:?} from leaf {near}, {max_points} per leaf"
+                            );
+                            if start < keys.len() {
+                                assert!(leaves[leaf].start <= start && start < leaves[leaf].end);
+                            } else {
+                                assert_eq!(leaf, leaves.len());
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let table = LeafTable::new(&[], 0);
+        assert_eq!(table.cell_run_near(&[], 3, [1, 2, 3], 0), (0, 0, 0));
     }
 
     #[test]
