@@ -548,6 +548,7 @@ impl<S: Real> SortedIndex<S> {
     /// points they hold. Runs the previous block (in `cache`) shares are
     /// taken from it: consecutive leaves in Morton order are mostly
     /// siblings, whose blocks overlap by a third to two thirds.
+    #[allow(clippy::too_many_arguments)]
     fn block_runs(
         &self,
         level: u32,
