@@ -1199,12 +1199,15 @@ fn compact_at_most<S: Real>(distances: &[S], tau: S, out: &mut [u64]) -> usize {
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::{
-        __m256i, _CMP_LE_OQ, _mm256_add_pd, _mm256_add_ps, _mm256_castpd_si256,
-        _mm256_castps_si256, _mm256_castsi256_si128, _mm256_cmp_pd, _mm256_cmp_ps,
-        _mm256_cvtepu32_epi64, _mm256_extracti128_si256, _mm256_loadu_pd, _mm256_loadu_ps,
-        _mm256_loadu_si256, _mm256_movemask_pd, _mm256_movemask_ps, _mm256_mul_pd, _mm256_mul_ps,
-        _mm256_permutevar8x32_epi32, _mm256_set1_pd, _mm256_set1_ps, _mm256_storeu_si256,
-        _mm256_sub_pd, _mm256_sub_ps,
+        __m256i, _CMP_LE_OQ, _mm256_add_epi64, _mm256_add_pd, _mm256_add_ps, _mm256_blendv_epi8,
+        _mm256_castpd_si256, _mm256_castps_si256, _mm256_castsi256_si128, _mm256_cmp_pd,
+        _mm256_cmp_ps, _mm256_cmpgt_epi64, _mm256_cvtepu32_epi64, _mm256_extracti128_si256,
+        _mm256_loadu_pd, _mm256_loadu_ps, _mm256_loadu_si256, _mm256_maskload_epi64,
+        _mm256_maskstore_epi64, _mm256_movemask_pd, _mm256_movemask_ps, _mm256_mul_pd,
+        _mm256_mul_ps, _mm256_permute2x128_si256, _mm256_permute4x64_epi64,
+        _mm256_permutevar8x32_epi32, _mm256_set_epi64x, _mm256_set1_epi64x, _mm256_set1_pd,
+        _mm256_set1_ps, _mm256_shuffle_epi32, _mm256_storeu_si256, _mm256_sub_pd, _mm256_sub_ps,
+        _mm256_unpackhi_epi64, _mm256_unpacklo_epi64, _mm256_xor_si256,
     };
 
     /// For each 4-bit mask, the 32-bit lane pairs of its set 64-bit lanes,
@@ -1247,6 +1250,184 @@ mod avx2 {
             _mm256_storeu_si256(out.as_mut_ptr().add(n).cast::<__m256i>(), packed);
         }
         mask.count_ones() as usize
+    }
+
+    /// Lane-wise minimum and maximum of keys below 2^63 (signed compare).
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn min_max(a: __m256i, b: __m256i) -> (__m256i, __m256i) {
+        let greater = _mm256_cmpgt_epi64(a, b);
+        (
+            _mm256_blendv_epi8(a, b, greater),
+            _mm256_blendv_epi8(b, a, greater),
+        )
+    }
+
+    /// One comparator stage inside a register: each lane is compared with
+    /// the lane `IMM` picks for it, and keeps the minimum where `upper` is
+    /// clear, the maximum where it is all ones.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn in_register_stage(x: __m256i, partner: __m256i, upper: __m256i) -> __m256i {
+        // Take the partner where it is the wanted one: smaller in a lower
+        // lane (x > partner), not smaller in an upper lane.
+        let take = _mm256_xor_si256(_mm256_cmpgt_epi64(x, partner), upper);
+        _mm256_blendv_epi8(x, partner, take)
+    }
+
+    /// The last two stages of a bitonic merge, inside each register: lanes
+    /// two apart, then neighbours.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn finish_in_register(x: __m256i) -> __m256i {
+        let upper_half = _mm256_set_epi64x(-1, -1, 0, 0);
+        let odd = _mm256_set_epi64x(-1, 0, -1, 0);
+        let x = in_register_stage(x, _mm256_permute4x64_epi64::<0b01_00_11_10>(x), upper_half);
+        in_register_stage(x, _mm256_shuffle_epi32::<0b01_00_11_10>(x), odd)
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn reversed(x: __m256i) -> __m256i {
+        _mm256_permute4x64_epi64::<0b00_01_10_11>(x)
+    }
+
+    /// Leaves the `kept` smallest of `keys` (at most 32, more than `kept`)
+    /// ascending at its front, branch-free: a sorting network in eight
+    /// registers (std's sort mispredicts about ten branches on each of the
+    /// ~20–32 values a point keeps). Keys must be below 2^63 (the bits of
+    /// non-negative `f32`/`f64` values are).
+    ///
+    /// The 8-input network of 19 comparators sorts the four columns of the
+    /// 8 × 4 array of registers at once; a transpose makes each column two
+    /// registers; bitonic merges join the columns into runs of 16, then 32.
+    ///
+    /// # Safety
+    /// The CPU has AVX2, `keys.len() <= 32` and `kept <= keys.len()`.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn sort_up_to_32(keys: &mut [u64], kept: usize) {
+        #[allow(clippy::cast_possible_wrap)]
+        let (count, kept) = (
+            _mm256_set1_epi64x(keys.len() as i64),
+            _mm256_set1_epi64x(kept as i64),
+        );
+        let pad = _mm256_set1_epi64x(i64::MAX);
+        let lanes = _mm256_set_epi64x(3, 2, 1, 0);
+        let base = keys.as_mut_ptr().cast::<i64>();
+        // Slot `4·i + lane`: the key there, or the pad past the end.
+        let load = |i: i64| {
+            let slot = _mm256_add_epi64(lanes, _mm256_set1_epi64x(4 * i));
+            let inside = _mm256_cmpgt_epi64(count, slot);
+            // SAFETY: only slots below the length are read (masked load).
+            let loaded = unsafe { _mm256_maskload_epi64(base.add(4 * i as usize), inside) };
+            _mm256_blendv_epi8(pad, loaded, inside)
+        };
+        let (mut r0, mut r1, mut r2, mut r3) = (load(0), load(1), load(2), load(3));
+        let (mut r4, mut r5, mut r6, mut r7) = (load(4), load(5), load(6), load(7));
+        macro_rules! cmp {
+            ($a:ident, $b:ident) => {
+                ($a, $b) = min_max($a, $b);
+            };
+        }
+        // The columns: Batcher-style optimal network for 8 inputs.
+        cmp!(r0, r2);
+        cmp!(r1, r3);
+        cmp!(r4, r6);
+        cmp!(r5, r7);
+        cmp!(r0, r4);
+        cmp!(r1, r5);
+        cmp!(r2, r6);
+        cmp!(r3, r7);
+        cmp!(r0, r1);
+        cmp!(r2, r3);
+        cmp!(r4, r5);
+        cmp!(r6, r7);
+        cmp!(r2, r4);
+        cmp!(r3, r5);
+        cmp!(r1, r4);
+        cmp!(r3, r6);
+        cmp!(r1, r2);
+        cmp!(r3, r4);
+        cmp!(r5, r6);
+        // Transpose each 4 × 4 half: column c of rows 0–3, of rows 4–7.
+        let (l0, l1, l2, l3) = transpose(r0, r1, r2, r3);
+        let (h0, h1, h2, h3) = transpose(r4, r5, r6, r7);
+        // Runs of 8 are (l_c, h_c); merge columns 0 + 1 and 2 + 3.
+        let (mut a0, mut a1, mut a2, mut a3) = (l0, h0, reversed(h1), reversed(l1));
+        let (mut b0, mut b1, mut b2, mut b3) = (l2, h2, reversed(h3), reversed(l3));
+        cmp!(a0, a2);
+        cmp!(a1, a3);
+        cmp!(a0, a1);
+        cmp!(a2, a3);
+        cmp!(b0, b2);
+        cmp!(b1, b3);
+        cmp!(b0, b1);
+        cmp!(b2, b3);
+        let (a0, a1, a2, a3) = (
+            finish_in_register(a0),
+            finish_in_register(a1),
+            finish_in_register(a2),
+            finish_in_register(a3),
+        );
+        let (b0, b1, b2, b3) = (
+            finish_in_register(b0),
+            finish_in_register(b1),
+            finish_in_register(b2),
+            finish_in_register(b3),
+        );
+        // The two runs of 16 into 32.
+        let (mut s0, mut s1, mut s2, mut s3) = (a0, a1, a2, a3);
+        let (mut s4, mut s5, mut s6, mut s7) =
+            (reversed(b3), reversed(b2), reversed(b1), reversed(b0));
+        cmp!(s0, s4);
+        cmp!(s1, s5);
+        cmp!(s2, s6);
+        cmp!(s3, s7);
+        cmp!(s0, s2);
+        cmp!(s1, s3);
+        cmp!(s4, s6);
+        cmp!(s5, s7);
+        cmp!(s0, s1);
+        cmp!(s2, s3);
+        cmp!(s4, s5);
+        cmp!(s6, s7);
+        let store = |i: i64, x: __m256i| {
+            let slot = _mm256_add_epi64(lanes, _mm256_set1_epi64x(4 * i));
+            let wanted = _mm256_cmpgt_epi64(kept, slot);
+            // SAFETY: only slots below `kept <= len` are written.
+            unsafe {
+                _mm256_maskstore_epi64(base.add(4 * i as usize), wanted, finish_in_register(x));
+            };
+        };
+        store(0, s0);
+        store(1, s1);
+        store(2, s2);
+        store(3, s3);
+        store(4, s4);
+        store(5, s5);
+        store(6, s6);
+        store(7, s7);
+    }
+
+    /// Transposes a 4 × 4 block of 64-bit lanes held in four registers.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn transpose(
+        q0: __m256i,
+        q1: __m256i,
+        q2: __m256i,
+        q3: __m256i,
+    ) -> (__m256i, __m256i, __m256i, __m256i) {
+        let t0 = _mm256_unpacklo_epi64(q0, q1);
+        let t1 = _mm256_unpackhi_epi64(q0, q1);
+        let t2 = _mm256_unpacklo_epi64(q2, q3);
+        let t3 = _mm256_unpackhi_epi64(q2, q3);
+        (
+            _mm256_permute2x128_si256::<0x20>(t0, t2),
+            _mm256_permute2x128_si256::<0x20>(t1, t3),
+            _mm256_permute2x128_si256::<0x31>(t0, t2),
+            _mm256_permute2x128_si256::<0x31>(t1, t3),
+        )
     }
 
     /// As [`super::scan_within`] for `f64`: the squared distances in the
@@ -1466,6 +1647,12 @@ fn select_k_smallest<S: Real>(
 fn sort_k_smallest(chosen: &mut [u64], k: usize) -> usize {
     let count = chosen.len();
     let kept = count.min(k);
+    #[cfg(target_arch = "x86_64")]
+    if count > 16 && count <= 32 && std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 is present; at most 32 keys, `kept <= count`.
+        unsafe { avx2::sort_up_to_32(chosen, kept) };
+        return kept;
+    }
     if count <= k || (count <= 2 * k && count <= SORT_ALL) {
         // A few more than k (the usual case, the radius being counted):
         // sorting them all costs less than partitioning first.
@@ -1856,6 +2043,44 @@ mod tests {
                     assert_eq!(out[..kept], want32[..], "f32 len {len} k {k} hint {hint:?}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn sorting_network_sorts_like_std() {
+        // Every length the network takes, every k, with ties, zeros, the
+        // largest finite and infinite values, and f32 keys (tiny as f64).
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(41);
+        let specials = [0u64, 1, f64::MAX.to_bits(), f64::INFINITY.to_bits()];
+        for round in 0..3000 {
+            let len = 17 + round % 16;
+            let keys: Vec<u64> = (0..len)
+                .map(|_| match rng.random_range(0u32..10) {
+                    0 => specials[rng.random_range(0..specials.len())],
+                    1..=4 => (f64::from(rng.random_range(0u32..12)) * 0.25).to_bits(),
+                    5..=6 => rng.random_range(0f32..1e3).to_key(),
+                    _ => rng.random_range(0f64..1e6).to_bits(),
+                })
+                .collect();
+            let mut want = keys.clone();
+            want.sort_unstable();
+            for k in [1usize, 16, 20, 21, 32, 50] {
+                let mut got = keys.clone();
+                let kept = sort_k_smallest(&mut got, k);
+                assert_eq!(kept, k.min(len));
+                assert_eq!(got[..kept], want[..kept], "len {len} k {k}: {keys:?}");
+            }
+        }
+        // The 0-1 principle: a network sorts every input if it sorts every
+        // input of zeros and ones; a sample of those, all 32 slots in play.
+        for _ in 0..200_000 {
+            let pattern: u32 = rng.random();
+            let keys: Vec<u64> = (0..32).map(|i| u64::from(pattern >> i & 1)).collect();
+            let mut got = keys.clone();
+            sort_k_smallest(&mut got, 32);
+            let zeros = 32 - pattern.count_ones() as usize;
+            assert!(got[..zeros].iter().all(|&v| v == 0), "{pattern:#x}");
+            assert!(got[zeros..].iter().all(|&v| v == 1), "{pattern:#x}");
         }
     }
 
