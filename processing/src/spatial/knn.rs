@@ -19,16 +19,19 @@
 //!    by the sibling leaves after it), a leaf much wider is split by the
 //!    cells of a finer level, each group with its own smaller block. The
 //!    runs of the block's 26 neighbouring cells are found by galloping
-//!    search from the group's position (or taken from the previous block,
-//!    which mostly overlaps), and their points are copied once into a small
+//!    search from the leaf's entry in a table of the leaves' key ranges
+//!    ([`LeafTable`], a thirtieth the size of the keys, so it stays in
+//!    cache), or taken from the previous block, which mostly overlaps; their
+//!    points are copied once into a small
 //!    contiguous buffer. Every point of the leaf scans that buffer in one
 //!    vectorised pass that computes each distance and keeps (branch-free)
 //!    only those within a little more than the previous point's k-th
 //!    distance (its neighbour on the curve, so of similar density); the
 //!    distances themselves are not stored. When fewer than k are kept, all
 //!    distances are computed and the radius is widened by counting until k
-//!    fall inside. The k smallest are sorted in fixed scratch buffers: no
-//!    allocation per point.
+//!    fall inside. The k smallest are sorted in fixed scratch buffers (up to
+//!    32 kept values by a branch-free AVX2 sorting network): no allocation
+//!    per point.
 //! 3. The result is exact when the k-th distance is within the point's
 //!    clearance to the edge of the 3×3×3 block of cells (triangle
 //!    inequality). Points that fail (isolated outliers, dust, the sparse
@@ -350,13 +353,15 @@ impl<'a, S: Real> NeighbourSearch<'a, S> {
         let started = std::time::Instant::now();
         let (keys, order) = frame.sorted_keys(points);
         let sort_s = started.elapsed().as_secs_f64();
-        let gather = |axis: usize| -> Vec<S> {
-            order
-                .par_iter()
-                .map(|&i| points[i as usize][axis])
-                .collect()
-        };
-        let (x, (y, z)) = rayon::join(|| gather(0), || rayon::join(|| gather(1), || gather(2)));
+        // One pass reading each point once (three passes, one per axis,
+        // read every point's cache line three times).
+        let (x, (y, z)): (Vec<S>, (Vec<S>, Vec<S>)) = order
+            .par_iter()
+            .map(|&i| {
+                let p = points[i as usize];
+                (p[0], (p[1], p[2]))
+            })
+            .unzip();
         let build = BuildStats {
             sort_s,
             reorder_s: started.elapsed().as_secs_f64() - sort_s,

@@ -102,9 +102,7 @@ impl MortonFrame {
             })
             .collect();
         keyed.par_sort_unstable();
-        let keys = keyed.par_iter().map(|k| k.0).collect();
-        let order = keyed.par_iter().map(|k| k.1).collect();
-        (keys, order)
+        keyed.into_par_iter().unzip()
     }
 
     /// The box of an octree cell, in coordinate units, widened by one
