@@ -1268,9 +1268,9 @@ mod avx2 {
         )
     }
 
-    /// One comparator stage inside a register: each lane is compared with
-    /// the lane `IMM` picks for it, and keeps the minimum where `upper` is
-    /// clear, the maximum where it is all ones.
+    /// One comparator stage inside a register: each lane of `x` is compared
+    /// with the same lane of `partner` (a lane permutation of `x`), and keeps
+    /// the minimum where `upper` is clear, the maximum where it is all ones.
     #[inline]
     #[target_feature(enable = "avx2")]
     fn in_register_stage(x: __m256i, partner: __m256i, upper: __m256i) -> __m256i {
