@@ -20,8 +20,9 @@
 //!    cells of a finer level, each group with its own smaller block. The
 //!    runs of the block's 26 neighbouring cells are found by galloping
 //!    search from the leaf's entry in a table of the leaves' key ranges
-//!    ([`LeafTable`], a thirtieth the size of the keys, so it stays in
-//!    cache), or taken from the previous block, which mostly overlaps; their
+//!    ([`LeafTable`], one entry per leaf of up to 1.5·k points: its
+//!    galloping steps land on far fewer cache lines than the keys'), or
+//!    taken from the previous block, which mostly overlaps; their
 //!    points are copied once into a small
 //!    contiguous buffer. Every point of the leaf scans that buffer in one
 //!    vectorised pass that computes each distance and keeps (branch-free)
@@ -29,9 +30,9 @@
 //!    distance (its neighbour on the curve, so of similar density); the
 //!    distances themselves are not stored. When fewer than k are kept, all
 //!    distances are computed and the radius is widened by counting until k
-//!    fall inside. The k smallest are sorted in fixed scratch buffers (up to
-//!    32 kept values by a branch-free AVX2 sorting network): no allocation
-//!    per point.
+//!    fall inside. The k smallest are sorted in fixed scratch buffers (17 to
+//!    32 values by a branch-free AVX2 sorting network): no allocation per
+//!    point.
 //! 3. The result is exact when the k-th distance is within the point's
 //!    clearance to the edge of the 3×3×3 block of cells (triangle
 //!    inequality). Points that fail (isolated outliers, dust, the sparse
@@ -1042,8 +1043,9 @@ impl<S: Real> SortedIndex<S> {
                 continue;
             }
             // Split into children, nearest popped first. The children's
-            // boundaries are found in the leaf table (cells this large hold
-            // whole leaves), each search starting where the last ended.
+            // boundaries are found in the leaf table (finished in a leaf's
+            // keys when a child boundary falls inside one), each search
+            // starting where the last ended.
             let level = cell.level + 1;
             let mut child_start = cell.start;
             let mut leaf = table
@@ -1297,7 +1299,7 @@ mod avx2 {
         _mm256_permute4x64_epi64::<0b00_01_10_11>(x)
     }
 
-    /// Leaves the `kept` smallest of `keys` (at most 32, more than `kept`)
+    /// Leaves the `kept` smallest of `keys` (at most 32, at least `kept`)
     /// ascending at its front, branch-free: a sorting network in eight
     /// registers (std's sort mispredicts about ten branches on each of the
     /// ~20–32 values a point keeps). Keys must be below 2^63 (the bits of
@@ -1323,8 +1325,12 @@ mod avx2 {
         let load = |i: i64| {
             let slot = _mm256_add_epi64(lanes, _mm256_set1_epi64x(4 * i));
             let inside = _mm256_cmpgt_epi64(count, slot);
-            // SAFETY: only slots below the length are read (masked load).
-            let loaded = unsafe { _mm256_maskload_epi64(base.add(4 * i as usize), inside) };
+            // `wrapping_add`: past the length the address is never read, but
+            // `add` would already be out of bounds there.
+            let address = base.wrapping_add(4 * i as usize);
+            // SAFETY: the masked load reads only the lanes of slots below
+            // the length, all inside `keys`.
+            let loaded = unsafe { _mm256_maskload_epi64(address, inside) };
             _mm256_blendv_epi8(pad, loaded, inside)
         };
         let (mut r0, mut r1, mut r2, mut r3) = (load(0), load(1), load(2), load(3));
@@ -1399,10 +1405,10 @@ mod avx2 {
         let store = |i: i64, x: __m256i| {
             let slot = _mm256_add_epi64(lanes, _mm256_set1_epi64x(4 * i));
             let wanted = _mm256_cmpgt_epi64(kept, slot);
-            // SAFETY: only slots below `kept <= len` are written.
-            unsafe {
-                _mm256_maskstore_epi64(base.add(4 * i as usize), wanted, finish_in_register(x));
-            };
+            let address = base.wrapping_add(4 * i as usize);
+            // SAFETY: the masked store writes only the lanes of slots below
+            // `kept <= len`, all inside `keys`.
+            unsafe { _mm256_maskstore_epi64(address, wanted, finish_in_register(x)) };
         };
         store(0, s0);
         store(1, s1);
@@ -1647,9 +1653,12 @@ fn select_k_smallest<S: Real>(
 }
 
 /// Leaves the `min(k, len)` smallest of `chosen` ascending at its front and
-/// returns how many.
+/// returns how many (what follows them is left unspecified). Keys must be
+/// below 2^63, as those of non-negative `f32`/`f64` values are: the vector
+/// network compares them as signed integers.
 #[inline]
 fn sort_k_smallest(chosen: &mut [u64], k: usize) -> usize {
+    debug_assert!(chosen.iter().all(|&key| key >> 63 == 0));
     let count = chosen.len();
     let kept = count.min(k);
     #[cfg(target_arch = "x86_64")]
@@ -2074,6 +2083,26 @@ mod tests {
                 let kept = sort_k_smallest(&mut got, k);
                 assert_eq!(kept, k.min(len));
                 assert_eq!(got[..kept], want[..kept], "len {len} k {k}: {keys:?}");
+            }
+        }
+        // The network itself (not just whatever path the dispatch takes),
+        // on a slice of a larger buffer: nothing past `kept` may change.
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            const SENTINEL: u64 = 0x5555;
+            for len in 0..=32usize {
+                for kept in 0..=len {
+                    let keys: Vec<u64> = (0..len).map(|_| rng.random_range(0u64..20)).collect();
+                    let mut want = keys.clone();
+                    want.sort_unstable();
+                    let mut buffer = keys.clone();
+                    buffer.extend([SENTINEL; 8]);
+                    // SAFETY: AVX2 is present; `kept <= len <= 32`.
+                    unsafe { avx2::sort_up_to_32(&mut buffer[..len], kept) };
+                    assert_eq!(buffer[..kept], want[..kept], "len {len} kept {kept}");
+                    assert_eq!(buffer[kept..len], keys[kept..], "len {len} kept {kept}");
+                    assert!(buffer[len..].iter().all(|&v| v == SENTINEL));
+                }
             }
         }
         // The 0-1 principle: a network sorts every input if it sorts every

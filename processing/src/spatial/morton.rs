@@ -260,11 +260,11 @@ fn partition_point_near(keys: &[u64], near: usize, pred: impl Fn(u64) -> bool) -
 /// The leaves of [`octree_leaves`] as a compact search table: each leaf's
 /// key range and first sorted position, in key order.
 ///
-/// A run of the sorted keys is found here in about one key per leaf
-/// instead of one per point (a leaf holds tens of points): the table of a
-/// million points fits in the CPU's second-level cache where the keys do
-/// not, so the galloping searches of the neighbour lookups stop missing the
-/// cache at every step. Only a run boundary inside a leaf (a cell finer
+/// A run of the sorted keys is found here in about one entry per leaf
+/// instead of one key per point (a leaf holds up to tens of points): at a
+/// million points the table is 61 k entries (1.5 MB) against 8 MB of keys,
+/// so the galloping searches of the neighbour lookups touch far fewer cache
+/// lines and mostly hit the cache. Only a run boundary inside a leaf (a cell finer
 /// than the leaf holding it) is finished in the keys themselves, within
 /// that one leaf.
 ///
