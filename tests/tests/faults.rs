@@ -129,7 +129,23 @@ fn can_error_frames_are_counted_and_the_mission_completes() {
         "{p}"
     );
     let l = assert_recorded(&rt, &log);
-    assert!(n(&l, "robot_states") > 10, "{l}");
+    // The telemetry thread samples robot states at a wall-clock rate, so how
+    // many a lockstep mission records depends on how fast the machine ran it
+    // (10 once in CI beside the other fault tests): that they are recorded,
+    // and that the log holds every message the recorder took, does not.
+    assert!(n(&l, "robot_states") >= 1, "{l}");
+    let in_log: u64 = [
+        "frames",
+        "tracker_poses",
+        "lidar_scans",
+        "events",
+        "robot_states",
+    ]
+    .iter()
+    .map(|kind| n(&l, kind))
+    .sum();
+    let stats = &rt["recording"]["stats"];
+    assert_eq!(in_log, n(stats, "messages"), "{l} vs {stats}");
 }
 
 #[test]
