@@ -674,7 +674,7 @@ impl<S: Real> SortedIndex<S> {
     #[allow(clippy::too_many_arguments)]
     fn solve_leaf<V, F>(
         &self,
-        leaf: LeafRef<'_>,
+        leaf_ref: LeafRef<'_>,
         table: &LeafTable,
         candidate_cap: usize,
         k: usize,
@@ -685,7 +685,7 @@ impl<S: Real> SortedIndex<S> {
         V: Copy,
         F: Fn(&[S]) -> V,
     {
-        let LeafRef { cell: leaf, number } = leaf;
+        let leaf = leaf_ref.cell;
         if leaf.level == BITS_PER_AXIS
             && leaf.len() >= DUPLICATE_LEAF
             && k <= leaf.len()
@@ -733,7 +733,7 @@ impl<S: Real> SortedIndex<S> {
             self.solve_group(
                 level,
                 coords,
-                LeafRef { cell: leaf, number },
+                leaf_ref,
                 table,
                 leaf.start,
                 leaf.end,
@@ -756,7 +756,7 @@ impl<S: Real> SortedIndex<S> {
             self.solve_group(
                 level,
                 coords,
-                LeafRef { cell: leaf, number },
+                leaf_ref,
                 table,
                 start,
                 end,

@@ -208,20 +208,10 @@ pub fn cell_run(keys: &[u64], level: u32, coords: [u64; 3]) -> (usize, usize) {
     (start, end)
 }
 
-/// As [`cell_run`], but searching outwards from position `near` (galloping):
-/// `O(log d)` steps for a run `d` positions away, all of them close to
-/// `near` in memory, instead of `O(log n)` steps across the whole array.
-/// Neighbouring cells of the same level are mostly close in Morton order.
-#[inline]
-pub fn cell_run_near(keys: &[u64], level: u32, coords: [u64; 3], near: usize) -> (usize, usize) {
-    let (low, high) = key_range(level, coords);
-    let start = partition_point_near(keys, near, |k| k < low);
-    let end = partition_point_near(keys, start, |k| k < high);
-    (start, end)
-}
-
 /// `keys.partition_point(pred)` for a predicate true on a prefix of `keys`,
-/// found by exponential search outwards from `near`.
+/// found by exponential search outwards from `near` (galloping): `O(log d)`
+/// steps for an answer `d` positions away, all of them close to `near` in
+/// memory, instead of `O(log n)` steps across the whole array.
 fn partition_point_near(keys: &[u64], near: usize, pred: impl Fn(u64) -> bool) -> usize {
     let n = keys.len();
     let near = near.min(n);
@@ -264,9 +254,9 @@ fn partition_point_near(keys: &[u64], near: usize, pred: impl Fn(u64) -> bool) -
 /// instead of one key per point (a leaf holds up to tens of points): at a
 /// million points the table is 61 k entries (1.5 MB) against 8 MB of keys,
 /// so the galloping searches of the neighbour lookups touch far fewer cache
-/// lines and mostly hit the cache. Only a run boundary inside a leaf (a cell finer
-/// than the leaf holding it) is finished in the keys themselves, within
-/// that one leaf.
+/// lines and mostly hit the cache. Only a run boundary inside a leaf (a cell
+/// finer than the leaf holding it) is finished in the keys themselves,
+/// within that one leaf.
 ///
 /// ```
 /// use mobiscan_processing::spatial::morton::{LeafTable, MortonFrame, cell_run, octree_leaves};
@@ -335,8 +325,9 @@ impl LeafTable {
         (self.start[leaf], leaf)
     }
 
-    /// As [`cell_run_near`], searching this table from leaf `near`; also
-    /// returns the leaf holding the run's first position.
+    /// As [`cell_run`], searching this table outwards from leaf `near`
+    /// (neighbouring cells are mostly close in Morton order); also returns
+    /// the leaf holding the run's first position.
     #[inline]
     pub fn cell_run_near(
         &self,
@@ -444,14 +435,20 @@ mod tests {
         assert_eq!(next, 2000);
     }
 
-    #[test]
-    fn galloping_search_finds_the_same_runs_from_anywhere() {
-        let points: Vec<[f32; 3]> = (0..3000)
+    /// A slowly widening spiral: density varies along it, and it leaves
+    /// empty cells beside full ones at every level.
+    fn widening_spiral(n: usize) -> Vec<[f32; 3]> {
+        (0..n)
             .map(|i| {
                 let t = i as f32 * 0.11;
                 [t.sin() * (1.0 + t * 0.01), t.cos(), (t * 0.07).sin()]
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn galloping_search_finds_the_same_runs_from_anywhere() {
+        let points = widening_spiral(3000);
         let frame = MortonFrame::fit(&points).unwrap();
         let (keys, _) = frame.sorted_keys(&points);
         for level in [0, 1, 3, 6, 9, BITS_PER_AXIS] {
@@ -465,9 +462,12 @@ mod tests {
                         continue; // beyond the cube: never asked for
                     }
                     let want = cell_run(&keys, level, coords);
+                    let (low, high) = key_range(level, coords);
                     for near in [0, pos, want.0, want.1, 1500, 2999, 3000, 5000] {
+                        let start = partition_point_near(&keys, near, |k| k < low);
+                        let end = partition_point_near(&keys, start, |k| k < high);
                         assert_eq!(
-                            cell_run_near(&keys, level, coords, near),
+                            (start, end),
                             want,
                             "level {level} cell {coords:?} from {near}"
                         );
@@ -476,18 +476,13 @@ mod tests {
             }
         }
         let empty: [u64; 0] = [];
-        assert_eq!(cell_run_near(&empty, 3, [1, 2, 3], 0), (0, 0));
+        assert_eq!(partition_point_near(&empty, 0, |k| k < 5), 0);
     }
 
     #[test]
     fn leaf_table_finds_the_same_runs_from_any_leaf() {
-        let points: Vec<[f32; 3]> = (0..3000)
-            .map(|i| {
-                let t = i as f32 * 0.11;
-                [t.sin() * (1.0 + t * 0.01), t.cos(), (t * 0.07).sin()]
-            })
-            .chain(std::iter::repeat_n([0.25, 0.5, 0.0], 40))
-            .collect();
+        let mut points = widening_spiral(3000);
+        points.extend(std::iter::repeat_n([0.25, 0.5, 0.0], 40));
         let frame = MortonFrame::fit(&points).unwrap();
         let (keys, _) = frame.sorted_keys(&points);
         for max_points in [1, 8, 30, 5000] {
