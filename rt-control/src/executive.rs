@@ -3,7 +3,11 @@
 //! start a period or more late; missed deadlines are skipped, not
 //! replayed in a burst), keeps wake-up latency and execution-time
 //! histograms, accounts allocations inside the cycle, records the trace
-//! and hands events to a logger thread through a bounded channel.
+//! and hands events, each with its cycle's time, to a logger thread
+//! through a bounded channel. A step change retags the scanner frames in
+//! the cycle itself ([`ExecutiveBuilder::frame_tags`]), not later on the
+//! logger thread, so every frame carries the step of the cycle it was
+//! received after, in real time and in lockstep alike.
 //!
 //! ```
 //! use mobiscan_rt_control::arm::MemoryLink;
@@ -33,6 +37,9 @@ use crate::controller::{
     RxCan,
 };
 use crate::report::Event;
+
+/// A controller event and the cycle time it happened at.
+pub type TimedEvent = (u64, Event);
 use crate::stats::{Histogram, Summary};
 use crate::trace::TraceWriter;
 use heapless::Vec as HVec;
@@ -134,6 +141,14 @@ impl<B: CanBus, L: ArmLink, C: Clock> ExecutiveBuilder<B, L, C> {
         self
     }
 
+    /// Tags scanner frames with the mission step through these counters
+    /// (a relaxed atomic store per step change; see
+    /// [`crate::telemetry::tag_frames`]).
+    pub fn frame_tags(mut self, counters: std::sync::Arc<crate::sensors::SensorCounters>) -> Self {
+        self.exec.frame_tags = Some(counters);
+        self
+    }
+
     /// Hands each cycle's state and newest LiDAR scan to this telemetry
     /// slot (non-blocking; see [`crate::telemetry`]).
     pub fn telemetry(mut self, t: std::sync::Arc<crate::telemetry::Telemetry>) -> Self {
@@ -173,6 +188,7 @@ pub struct Executive<B, L, C> {
     ctl: Option<UnixDatagram>,
     trace: Option<TraceWriter>,
     telemetry: Option<std::sync::Arc<crate::telemetry::Telemetry>>,
+    frame_tags: Option<std::sync::Arc<crate::sensors::SensorCounters>>,
     cfg: ExecutiveConfig,
     operator: Option<std::sync::Arc<crate::operator::OperatorLink>>,
     progress: Option<std::sync::Arc<std::sync::atomic::AtomicU64>>,
@@ -199,6 +215,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 ctl: None,
                 trace: None,
                 telemetry: None,
+                frame_tags: None,
                 cfg: ExecutiveConfig::default(),
                 operator: None,
                 progress: None,
@@ -225,7 +242,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
     ///
     /// # Errors
     /// [`RunError`] when the clock fails.
-    pub fn run(&mut self, events: &SyncSender<Event>) -> Result<RunSummary, RunError> {
+    pub fn run(&mut self, events: &SyncSender<TimedEvent>) -> Result<RunSummary, RunError> {
         let period = self.cfg.period_ns.max(1);
         let mut wake = Histogram::new();
         let mut exec = Histogram::new();
@@ -371,7 +388,10 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
             }
             exec.record(wall.now().saturating_sub(wall_start));
             for e in self.controller.take_events() {
-                if events.try_send(e).is_err() {
+                if let Some(c) = &self.frame_tags {
+                    crate::telemetry::tag_frames(c, &e);
+                }
+                if events.try_send((woke, e)).is_err() {
                     dropped += 1;
                 }
             }

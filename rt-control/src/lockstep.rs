@@ -2,8 +2,12 @@
 //! simulator to advance its world to the deadline (see
 //! `mobiscan_shared::lockstep`), and an [`ArmLink`] wrapper that counts
 //! bytes so that both ends see every pty byte of a tick before going on.
-//! Test mode only: here the read phase may wait (bounded) for bytes the
-//! simulator has already written.
+//! With the sensors on, the clock also holds the next cycle until the
+//! tracker and scanner receivers have taken in the tick's datagrams and
+//! decided its frames ([`crate::sensors::gate`]). The clock starts at the
+//! simulator's time (a `Hello` at start-up), so one simulator serves
+//! several runs in a row. Simulation only: here the read phase may wait
+//! (bounded) for bytes the simulator has already written.
 //!
 //! ```no_run
 //! use mobiscan_rt_control::lockstep::{LockstepClock, LockstepCounters};
@@ -14,6 +18,7 @@
 
 use crate::arm::{ArmLink, LinkError};
 use crate::clock::{Clock, SleepError};
+use crate::sensors::gate::SensorGate;
 use mobiscan_shared::lockstep::{LEN, LockstepMsg};
 use std::os::unix::net::UnixDatagram;
 use std::path::PathBuf;
@@ -35,7 +40,12 @@ pub struct LockstepClockBuilder {
     peer: PathBuf,
     counters: Arc<LockstepCounters>,
     timeout: Duration,
+    sensors: Option<Arc<SensorGate>>,
 }
+
+/// How long a tick may wait for the receivers (longer than the frames
+/// publisher's lockstep backpressure wait).
+pub const SENSOR_TICK_TIMEOUT: Duration = Duration::from_secs(60);
 
 impl LockstepClockBuilder {
     /// How long to wait for the simulator per tick (default 10 s).
@@ -44,17 +54,25 @@ impl LockstepClockBuilder {
         self
     }
 
-    /// Binds the local socket.
+    /// Ticks also wait for the sensor receivers behind `gate`.
+    pub fn sensors(mut self, gate: Arc<SensorGate>) -> Self {
+        self.sensors = Some(gate);
+        self
+    }
+
+    /// Binds the local socket and asks the simulator for its time.
     ///
     /// # Errors
-    /// Socket errors.
-    pub fn create(self) -> std::io::Result<LockstepClock> {
+    /// Socket errors, or no answer from the simulator within the timeout.
+    pub fn create(self) -> Result<LockstepClock, SleepError> {
+        let io = |e: std::io::Error| SleepError::Lockstep(e.to_string());
         if self.local.exists() {
-            std::fs::remove_file(&self.local)?;
+            std::fs::remove_file(&self.local).map_err(io)?;
         }
-        let sock = UnixDatagram::bind(&self.local)?;
-        sock.set_read_timeout(Some(Duration::from_millis(100)))?;
-        Ok(LockstepClock {
+        let sock = UnixDatagram::bind(&self.local).map_err(io)?;
+        sock.set_read_timeout(Some(Duration::from_millis(100)))
+            .map_err(io)?;
+        let mut clock = LockstepClock {
             sock,
             local: self.local,
             peer: self.peer,
@@ -62,7 +80,24 @@ impl LockstepClockBuilder {
             now: 0,
             cycle: 0,
             timeout: self.timeout,
-        })
+            sensors: self.sensors,
+        };
+        let LockstepMsg::Now {
+            now_ns,
+            tracker_sent,
+            scanner_sent,
+            ..
+        } = clock.exchange(&LockstepMsg::Hello, |m| {
+            matches!(m, LockstepMsg::Now { .. })
+        })?
+        else {
+            return Err(SleepError::Lockstep("no time from the simulator".into()));
+        };
+        clock.now = now_ns;
+        if let Some(g) = &clock.sensors {
+            g.start(now_ns, tracker_sent, scanner_sent);
+        }
+        Ok(clock)
     }
 }
 
@@ -76,6 +111,7 @@ pub struct LockstepClock {
     now: u64,
     cycle: u64,
     timeout: Duration,
+    sensors: Option<Arc<SensorGate>>,
 }
 
 impl LockstepClock {
@@ -90,6 +126,50 @@ impl LockstepClock {
             peer: peer.into(),
             counters,
             timeout: Duration::from_secs(10),
+            sensors: None,
+        }
+    }
+
+    /// Sends `msg` (retrying while the simulator's socket is not there
+    /// yet) and waits for the answer `want` accepts.
+    fn exchange(
+        &self,
+        msg: &LockstepMsg,
+        want: impl Fn(&LockstepMsg) -> bool,
+    ) -> Result<LockstepMsg, SleepError> {
+        let start = Instant::now();
+        loop {
+            match self.sock.send_to(&msg.encode(), &self.peer) {
+                Ok(_) => break,
+                Err(_) if start.elapsed() < self.timeout => {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                Err(e) => return Err(SleepError::Lockstep(format!("cannot reach simulator: {e}"))),
+            }
+        }
+        let mut buf = [0u8; LEN + 1];
+        loop {
+            if start.elapsed() > self.timeout {
+                return Err(SleepError::Lockstep(format!(
+                    "no answer to {msg:?} within {:?}",
+                    self.timeout
+                )));
+            }
+            match self.sock.recv(&mut buf) {
+                Ok(n) => {
+                    if let Some(m) = LockstepMsg::decode(&buf[..n])
+                        && want(&m)
+                    {
+                        return Ok(m);
+                    }
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
+                Err(e) => return Err(SleepError::Lockstep(e.to_string())),
+            }
         }
     }
 
@@ -117,43 +197,25 @@ impl Clock for LockstepClock {
             now_ns: target,
             host_arm_tx: self.counters.host_tx.load(Ordering::Relaxed),
         };
-        let start = Instant::now();
-        let mut sent = false;
-        while !sent {
-            match self.sock.send_to(&tick.encode(), &self.peer) {
-                Ok(_) => sent = true,
-                Err(e) if start.elapsed() < self.timeout => {
-                    let _ = e;
-                    std::thread::sleep(Duration::from_millis(5));
-                }
-                Err(e) => return Err(SleepError::Lockstep(format!("cannot reach simulator: {e}"))),
-            }
+        if let Some(g) = &self.sensors {
+            g.begin_tick(target);
         }
-        let mut buf = [0u8; LEN + 1];
-        loop {
-            if start.elapsed() > self.timeout {
-                return Err(SleepError::Lockstep(format!(
-                    "no answer to tick {} within {:?}",
-                    self.cycle, self.timeout
-                )));
-            }
-            match self.sock.recv(&mut buf) {
-                Ok(n) => {
-                    if let Some(LockstepMsg::TickDone {
-                        cycle, sim_arm_tx, ..
-                    }) = LockstepMsg::decode(&buf[..n])
-                        && cycle == self.cycle
-                    {
-                        self.counters.sim_tx.store(sim_arm_tx, Ordering::Relaxed);
-                        break;
-                    }
-                }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    ) => {}
-                Err(e) => return Err(SleepError::Lockstep(e.to_string())),
+        let cycle = self.cycle;
+        let done = self.exchange(
+            &tick,
+            |m| matches!(m, LockstepMsg::TickDone { cycle: c, .. } if *c == cycle),
+        )?;
+        if let LockstepMsg::TickDone {
+            sim_arm_tx,
+            tracker_sent,
+            scanner_sent,
+            ..
+        } = done
+        {
+            self.counters.sim_tx.store(sim_arm_tx, Ordering::Relaxed);
+            if let Some(g) = &self.sensors {
+                g.end_tick(target, tracker_sent, scanner_sent, SENSOR_TICK_TIMEOUT)
+                    .map_err(|e| SleepError::Lockstep(e.to_string()))?;
             }
         }
         self.cycle += 1;

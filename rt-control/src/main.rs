@@ -25,11 +25,12 @@ use mobiscan_rt_control::can::sim_bus::SimBus;
 use mobiscan_rt_control::can::socketcan_bus::SocketCanBus;
 use mobiscan_rt_control::clock::{Clock, MonotonicClock, SimClock};
 use mobiscan_rt_control::controller::{Controller, CycleOutput, RunOptions, Step};
-use mobiscan_rt_control::executive::{Executive, ExecutiveConfig, RunSummary};
+use mobiscan_rt_control::executive::{Executive, ExecutiveConfig, RunSummary, TimedEvent};
 use mobiscan_rt_control::lockstep::{LockstepClock, LockstepCounters, LockstepLink};
 use mobiscan_rt_control::recorder::{Recorder, RecorderTx};
 use mobiscan_rt_control::report::Event;
 use mobiscan_rt_control::rt::{self, RtReport, RtRequest};
+use mobiscan_rt_control::sensors::gate::{ReceiveClock, SensorGate};
 use mobiscan_rt_control::sensors::history::PoseHistory;
 use mobiscan_rt_control::sensors::janitor::Janitor;
 use mobiscan_rt_control::sensors::scanner::ScannerReceiver;
@@ -477,29 +478,28 @@ fn ctl(socket: &Path, command: &str) -> Result<()> {
 struct EventOut {
     publish: bool,
     recorder: Option<RecorderTx>,
-    counters: Option<Arc<SensorCounters>>,
 }
 
 fn spawn_logger(
     out: EventOut,
 ) -> (
-    std::sync::mpsc::SyncSender<Event>,
+    std::sync::mpsc::SyncSender<TimedEvent>,
     std::thread::JoinHandle<()>,
 ) {
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Event>(4096);
+    let (tx, rx) = std::sync::mpsc::sync_channel::<TimedEvent>(4096);
     let h = std::thread::Builder::new()
         .name("rt-log".into())
         .spawn(move || {
-            let mut sink = match EventSink::new(out.publish, out.recorder, out.counters) {
+            let mut sink = match EventSink::new(out.publish, out.recorder) {
                 Ok(s) => Some(s),
                 Err(e) => {
                     tracing::warn!("mission events are not published: {e:#}");
                     None
                 }
             };
-            for e in rx {
+            for (host_time_ns, e) in rx {
                 if let Some(s) = &mut sink {
-                    s.handle(&e, MonotonicClock.now());
+                    s.handle(&e, host_time_ns);
                 }
                 match e {
                     Event::FaultLatched(_) | Event::ResetRefused(_) => tracing::warn!("{e}"),
@@ -600,6 +600,7 @@ struct Parts {
     operator: Option<Arc<mobiscan_rt_control::operator::OperatorLink>>,
     trace: Option<TraceWriter>,
     telemetry: Option<Arc<Telemetry>>,
+    frame_tags: Option<Arc<SensorCounters>>,
     ecfg: ExecutiveConfig,
     progress: Arc<AtomicU64>,
 }
@@ -609,7 +610,7 @@ fn execute<B: CanBus, L: ArmLink, C: Clock>(
     bus: B,
     link: L,
     clock: C,
-    events: &std::sync::mpsc::SyncSender<Event>,
+    events: &std::sync::mpsc::SyncSender<TimedEvent>,
     rt_report: &RtReport,
     on_end: impl FnOnce(&C),
 ) -> Result<(RunSummary, serde_json::Value, Option<TraceWriter>)> {
@@ -629,6 +630,9 @@ fn execute<B: CanBus, L: ArmLink, C: Clock>(
     }
     if let Some(t) = parts.telemetry {
         b = b.telemetry(t);
+    }
+    if let Some(c) = parts.frame_tags {
+        b = b.frame_tags(c);
     }
     let mut exec = b.create();
     let result = exec.run(events);
@@ -773,7 +777,14 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             cfg.cycle.rt_priority
         );
     }
-    let mut streams = start_streams(&cfg, args, raise_receivers)?;
+    // In lockstep the receivers run on the tick's time, and each tick waits
+    // for them (sensors/gate.rs): the same plan gives the same frames.
+    let sensor_gate = (args.lockstep && args.sensors).then(|| Arc::new(SensorGate::default()));
+    let receive_clock = match &sensor_gate {
+        Some(g) => ReceiveClock::Lockstep(g.clone()),
+        None => ReceiveClock::Monotonic,
+    };
+    let mut streams = start_streams(&cfg, args, raise_receivers, &receive_clock)?;
     if let (Some(p), Some(c)) = (&program, &streams.counters) {
         // Before the first cycle: frames are tagged by station, and not
         // published while the scanner is off between sweeps.
@@ -782,7 +793,6 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
     let (events, logger) = spawn_logger(EventOut {
         publish: streams.publish,
         recorder: streams.recorder_tx.clone(),
-        counters: streams.counters.clone(),
     });
     streams.recorder_tx = None;
     mobiscan_rt_control::executive::install_signal_handlers();
@@ -822,12 +832,15 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             .as_deref()
             .context("--lockstep needs --sim-dir")?;
         let counters = Arc::new(LockstepCounters::default());
-        let clock = LockstepClock::builder(
+        let mut builder = LockstepClock::builder(
             dir.join("lockstep-rt.sock"),
             dir.join("lockstep-sim.sock"),
             counters.clone(),
-        )
-        .create()?;
+        );
+        if let Some(g) = &sensor_gate {
+            builder = builder.sensors(g.clone());
+        }
+        let clock = builder.create()?;
         let link = LockstepLink::new(backends.link, counters);
         let parts = Parts {
             controller,
@@ -836,6 +849,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             operator,
             trace,
             telemetry: streams.telemetry.clone(),
+            frame_tags: streams.counters.clone(),
             ecfg,
             progress,
         };
@@ -850,6 +864,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             operator,
             trace,
             telemetry: streams.telemetry.clone(),
+            frame_tags: streams.counters.clone(),
             ecfg,
             progress,
         };
@@ -870,6 +885,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             operator,
             trace,
             telemetry: streams.telemetry.clone(),
+            frame_tags: streams.counters.clone(),
             ecfg,
             progress,
         };
@@ -937,11 +953,12 @@ struct Streams {
     threads: Vec<std::thread::JoinHandle<()>>,
 }
 
-fn mono_now() -> u64 {
-    MonotonicClock.now()
-}
-
-fn start_streams(cfg: &RobotConfig, args: &RunArgs, raise_receivers: bool) -> Result<Streams> {
+fn start_streams(
+    cfg: &RobotConfig,
+    args: &RunArgs,
+    raise_receivers: bool,
+    clock: &ReceiveClock,
+) -> Result<Streams> {
     let counters = Arc::new(SensorCounters::new());
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let mut s = Streams {
@@ -978,13 +995,12 @@ fn start_streams(cfg: &RobotConfig, args: &RunArgs, raise_receivers: bool) -> Re
     if !args.sensors && args.record.is_none() {
         return Ok(s);
     }
-    let telemetry = Arc::new(Telemetry::default());
-    s.threads.push(telemetry.clone().spawn(
-        cfg.pipeline.state_rate_hz,
-        s.publish,
-        s.recorder_tx.clone(),
-        stop.clone(),
-    )?);
+    let telemetry = Arc::new(Telemetry::new(cfg.pipeline.state_rate_hz, args.lockstep));
+    s.threads.push(
+        telemetry
+            .clone()
+            .spawn(s.publish, s.recorder_tx.clone(), stop.clone())?,
+    );
     s.telemetry = Some(telemetry);
     if !args.sensors {
         return Ok(s);
@@ -1016,11 +1032,11 @@ fn start_streams(cfg: &RobotConfig, args: &RunArgs, raise_receivers: bool) -> Re
         s.recorder_tx.clone(),
     );
     s.threads
-        .push(tracker.spawn(tsock, stop.clone(), mono_now, setup.receiver_priority)?);
+        .push(tracker.spawn(tsock, stop.clone(), clock.clone(), setup.receiver_priority)?);
     let publishing = setup.publish;
     let scanner = ScannerReceiver::new(setup, history, counters.clone(), s.recorder_tx.clone());
     s.threads
-        .push(scanner.spawn(ssock, stop.clone(), mono_now)?);
+        .push(scanner.spawn(ssock, stop.clone(), clock.clone())?);
     if publishing {
         // A kill -9ed subscriber's port is removed within a second.
         s.threads

@@ -2,13 +2,15 @@
 //! published over iceoryx2 and recorded, from threads other than the
 //! control cycle.
 //!
-//! The cycle hands its state to [`Telemetry::update`], which only
-//! `try_lock`s a preallocated snapshot (never waits: if the telemetry
-//! thread holds the lock, that cycle's update is skipped) and copies the
-//! newest LiDAR datagram into a fixed buffer: no allocation, no blocking.
-//! The telemetry thread ([`Telemetry::spawn`]) publishes `RobotState` at
-//! `pipeline.state_rate_hz` and every new LiDAR scan as `LidarScanMsg`.
-//! Mission events come from the logger thread through [`EventSink`].
+//! The cycle hands its state to [`Telemetry::update`], which queues a
+//! `RobotState` every `1 / pipeline.state_rate_hz` of *cycle* time and
+//! every LiDAR datagram it read, into fixed-capacity lock-free queues (no
+//! allocation; a full queue drops and counts, except in lockstep, where the
+//! cycle waits for room so that the recording is the same in every run).
+//! The telemetry thread ([`Telemetry::spawn`]) publishes them as
+//! `RobotState` and `LidarScanMsg` and records them. Mission events come
+//! from the logger thread through [`EventSink`]; the frames' step tag is
+//! set in the cycle ([`tag_frames`]).
 //!
 //! ```
 //! use mobiscan_rt_control::report::Event;
@@ -23,31 +25,39 @@ use crate::controller::{Controller, LidarBuf, Phase};
 use crate::recorder::{RecMsg, RecorderTx};
 use crate::report::Event;
 use crate::sensors::SensorCounters;
+use crossbeam::queue::ArrayQueue;
 use iceoryx2::port::publisher::Publisher;
 use mobiscan_shared::frame::{LidarScanMsg, MissionEvent, NO_STEP, RobotState, event_kind};
 use mobiscan_shared::ipc::{self, Ipc};
 use mobiscan_shared::lidar::LidarScan;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-#[derive(Debug, Default)]
-struct Snapshot {
-    state: RobotState,
-    state_seq: u64,
-    lidar: LidarBuf,
-    lidar_seq: u64,
-    /// The cycle time at which the cycle read `lidar`: on the same clock
-    /// as `state.host_time_ns`, so a subscriber can place the scan at the
-    /// base pose of its time (in lockstep that clock is the simulated one,
-    /// not the host's).
-    lidar_host_ns: u64,
+/// Robot states the cycle has queued and the telemetry thread not yet sent.
+pub const STATE_QUEUE: usize = 256;
+/// LiDAR scans likewise.
+pub const SCAN_QUEUE: usize = 32;
+
+/// The hand-over point between the cycle and the telemetry thread: two
+/// fixed-capacity lock-free queues, filled by the cycle at
+/// `pipeline.state_rate_hz` *of the cycle's clock* (so a lockstep run,
+/// faster or slower than real time, records the same states at the same
+/// simulated instants) and drained by the telemetry thread.
+#[derive(Debug)]
+pub struct Telemetry {
+    period_ns: u64,
+    next_state_ns: AtomicU64,
+    states: ArrayQueue<RobotState>,
+    scans: ArrayQueue<(u64, LidarBuf)>,
+    wait_when_full: bool,
+    dropped: AtomicU64,
 }
 
-/// The hand-over point between the cycle and the telemetry thread.
-#[derive(Debug, Default)]
-pub struct Telemetry {
-    slot: Mutex<Snapshot>,
+impl Default for Telemetry {
+    fn default() -> Self {
+        Self::new(50.0, false)
+    }
 }
 
 fn phase_code(p: Phase) -> u32 {
@@ -62,44 +72,86 @@ fn phase_code(p: Phase) -> u32 {
 }
 
 impl Telemetry {
-    /// Called by the cycle after its update: never blocks, never allocates.
-    pub fn update(&self, cycle: u64, now_ns: u64, c: &Controller, lidar: &[LidarBuf]) {
-        let Ok(mut s) = self.slot.try_lock() else {
-            return;
-        };
-        let p = c.pose();
-        s.state = RobotState {
-            host_time_ns: now_ns,
-            cycle,
-            world_from_base: [p.x, p.y, p.theta],
-            arm_joints: c.arm_joints().unwrap_or([f64::NAN; 6]),
-            phase: phase_code(c.phase()),
-            steps_done: c.steps_done() as u32,
-        };
-        s.state_seq += 1;
-        if let Some(d) = lidar.iter().rev().find(|d| !d.is_empty()) {
-            s.lidar.clear();
-            let _ = s.lidar.extend_from_slice(d);
-            s.lidar_seq += 1;
-            s.lidar_host_ns = now_ns;
+    /// States at `rate_hz` of cycle time. `wait_when_full`: in lockstep the
+    /// cycle waits (at most a second) for room instead of dropping, so the
+    /// recorded log is the same in every run; on the robot a full queue
+    /// drops (counted) and the cycle never waits.
+    pub fn new(rate_hz: f64, wait_when_full: bool) -> Self {
+        Self {
+            period_ns: (1e9 / rate_hz.clamp(0.1, 1000.0)) as u64,
+            next_state_ns: AtomicU64::new(0),
+            states: ArrayQueue::new(STATE_QUEUE),
+            scans: ArrayQueue::new(SCAN_QUEUE),
+            wait_when_full,
+            dropped: AtomicU64::new(0),
         }
     }
 
-    /// Starts the telemetry thread: state at `rate_hz`, each new LiDAR
-    /// scan, to iceoryx2 (when `publish`) and the recorder.
+    /// States and scans the queues refused (telemetry thread behind).
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    fn push<T>(&self, q: &ArrayQueue<T>, mut v: T) {
+        let start = std::time::Instant::now();
+        loop {
+            match q.push(v) {
+                Ok(()) => return,
+                Err(back) if self.wait_when_full && start.elapsed() < Duration::from_secs(1) => {
+                    v = back;
+                    std::thread::yield_now();
+                }
+                Err(_) => {
+                    self.dropped.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Called by the cycle after its update: never allocates; waits only
+    /// in lockstep (see [`Self::new`]).
+    pub fn update(&self, cycle: u64, now_ns: u64, c: &Controller, lidar: &[LidarBuf]) {
+        for d in lidar.iter().filter(|d| !d.is_empty()) {
+            // The cycle time at which the cycle read the scan: on the same
+            // clock as the states' `host_time_ns`, so a subscriber can place
+            // the scan at the base pose of its time (in lockstep that clock
+            // is the simulated one, not the host's).
+            self.push(&self.scans, (now_ns, d.clone()));
+        }
+        if now_ns < self.next_state_ns.load(Ordering::Relaxed) {
+            return;
+        }
+        // Due on the period's grid; a late cycle takes the next slot.
+        let next = (now_ns / self.period_ns + 1) * self.period_ns;
+        self.next_state_ns.store(next, Ordering::Relaxed);
+        let p = c.pose();
+        self.push(
+            &self.states,
+            RobotState {
+                host_time_ns: now_ns,
+                cycle,
+                world_from_base: [p.x, p.y, p.theta],
+                arm_joints: c.arm_joints().unwrap_or([f64::NAN; 6]),
+                phase: phase_code(c.phase()),
+                steps_done: c.steps_done() as u32,
+            },
+        );
+    }
+
+    /// Starts the telemetry thread: every queued state and LiDAR scan, to
+    /// iceoryx2 (when `publish`) and the recorder.
     ///
     /// # Errors
     /// The node, services or publishers could not be created, or the
     /// thread not spawned.
     pub fn spawn(
         self: Arc<Self>,
-        rate_hz: f64,
         publish: bool,
         recorder: Option<RecorderTx>,
         stop: Arc<AtomicBool>,
     ) -> anyhow::Result<std::thread::JoinHandle<()>> {
         let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel::<Result<(), String>>(1);
-        let period = Duration::from_secs_f64(1.0 / rate_hz.clamp(0.1, 1000.0));
         let h = std::thread::Builder::new()
             .name("rt-telemetry".into())
             .spawn(move || {
@@ -114,27 +166,11 @@ impl Telemetry {
                     }
                 };
                 let mut rec = recorder;
-                let (mut state_seen, mut lidar_seen) = (0u64, 0u64);
-                let mut lidar = LidarBuf::new();
-                let mut lidar_host_ns = 0u64;
-                while !stop.load(Ordering::Relaxed) {
-                    std::thread::sleep(period);
-                    let (state, new_state, new_lidar) = match self.slot.lock() {
-                        Ok(s) => {
-                            let new_lidar = s.lidar_seq != lidar_seen;
-                            if new_lidar {
-                                lidar.clear();
-                                let _ = lidar.extend_from_slice(&s.lidar);
-                                lidar_seen = s.lidar_seq;
-                                lidar_host_ns = s.lidar_host_ns;
-                            }
-                            let new_state = s.state_seq != state_seen;
-                            state_seen = s.state_seq;
-                            (s.state, new_state, new_lidar)
-                        }
-                        Err(_) => break,
-                    };
-                    if new_state {
+                loop {
+                    let stopping = stop.load(Ordering::Relaxed);
+                    let mut idle = true;
+                    while let Some(state) = self.states.pop() {
+                        idle = false;
                         if let Some((_, sp, _)) = &pubs {
                             let _ = sp.send_copy(state);
                         }
@@ -142,9 +178,13 @@ impl Telemetry {
                             r.send(RecMsg::State(state));
                         }
                     }
-                    if new_lidar && let Ok(scan) = LidarScan::decode(&lidar) {
+                    while let Some((host_ns, raw)) = self.scans.pop() {
+                        idle = false;
+                        let Ok(scan) = LidarScan::decode(&raw) else {
+                            continue;
+                        };
                         let mut m = LidarScanMsg {
-                            host_time_ns: lidar_host_ns,
+                            host_time_ns: host_ns,
                             stamp_ns: scan.stamp_ns,
                             seq: scan.seq,
                             count: u32::from(scan.count),
@@ -162,6 +202,13 @@ impl Telemetry {
                             r.send(RecMsg::Lidar(Box::new(m)));
                         }
                     }
+                    if stopping {
+                        // Drained after the stop: the run's last states are out.
+                        break;
+                    }
+                    if idle {
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
                 }
             })?;
         match ready_rx.recv_timeout(Duration::from_secs(30)) {
@@ -169,6 +216,30 @@ impl Telemetry {
             Ok(Err(e)) => anyhow::bail!("telemetry publishers: {e}"),
             Err(_) => anyhow::bail!("telemetry publishers did not start"),
         }
+    }
+}
+
+/// Tags the scanner frames received from now on with the mission step an
+/// event starts (a plan's station id, or "scanner off" between sweeps) and
+/// marks the mission over. Called by the cycle for each event it raises:
+/// relaxed atomic stores, nothing else.
+pub fn tag_frames(c: &SensorCounters, e: &Event) {
+    match *e {
+        Event::StepStarted(i) => {
+            // A plan tags frames with the station (or switches the
+            // scanner off); plain steps tag them with the step.
+            let tag = c.plan_tags.get().map_or(u32::from(i), |tags| {
+                tags.get(usize::from(i)).copied().unwrap_or(NO_STEP)
+            });
+            c.step.store(tag, Ordering::Relaxed);
+        }
+        Event::StepDone(_) => c.step.store(NO_STEP, Ordering::Relaxed),
+        // Before the event is published: no frame accepted from now on
+        // belongs to the mission that is complete.
+        Event::Milestone("mission complete", _) => {
+            c.mission_over.store(true, Ordering::Release);
+        }
+        _ => {}
     }
 }
 
@@ -211,13 +282,12 @@ pub fn mission_event(e: &Event, host_time_ns: u64) -> Option<MissionEvent> {
     })
 }
 
-/// Where the logger thread sends mission events: iceoryx2, the recorder,
-/// and the step index frames are tagged with.
+/// Where the logger thread sends mission events: iceoryx2 and the
+/// recorder (the frames' step tag is set by the cycle, [`tag_frames`]).
 #[derive(Debug)]
 pub struct EventSink {
     publisher: Option<(iceoryx2::node::Node<Ipc>, Publisher<Ipc, MissionEvent, ()>)>,
     recorder: Option<RecorderTx>,
-    counters: Option<Arc<SensorCounters>>,
     /// Events published.
     pub published: u64,
 }
@@ -228,11 +298,7 @@ impl EventSink {
     ///
     /// # Errors
     /// The node, service or publisher could not be created.
-    pub fn new(
-        publish: bool,
-        recorder: Option<RecorderTx>,
-        counters: Option<Arc<SensorCounters>>,
-    ) -> anyhow::Result<Self> {
+    pub fn new(publish: bool, recorder: Option<RecorderTx>) -> anyhow::Result<Self> {
         let publisher = if publish {
             let node = ipc::node("rt-control-events")?;
             let p = ipc::events_service(&node)?
@@ -246,32 +312,12 @@ impl EventSink {
         Ok(Self {
             publisher,
             recorder,
-            counters,
             published: 0,
         })
     }
 
     /// Handles one controller event.
     pub fn handle(&mut self, e: &Event, host_time_ns: u64) {
-        if let Some(c) = &self.counters {
-            match *e {
-                Event::StepStarted(i) => {
-                    // A plan tags frames with the station (or switches the
-                    // scanner off); plain steps tag them with the step.
-                    let tag = c.plan_tags.get().map_or(u32::from(i), |tags| {
-                        tags.get(usize::from(i)).copied().unwrap_or(NO_STEP)
-                    });
-                    c.step.store(tag, Ordering::Relaxed);
-                }
-                Event::StepDone(_) => c.step.store(NO_STEP, Ordering::Relaxed),
-                // Before the event is published: no frame accepted from
-                // now on belongs to the mission that is complete.
-                Event::Milestone("mission complete", _) => {
-                    c.mission_over.store(true, Ordering::Release);
-                }
-                _ => {}
-            }
-        }
         let Some(m) = mission_event(e, host_time_ns) else {
             return;
         };

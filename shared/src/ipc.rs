@@ -34,6 +34,65 @@ use crate::frame::{
 };
 use iceoryx2::node::CleanupState;
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::{EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use std::time::{Duration, Instant};
+
+/// How long opening a service waits while its last user is tearing it
+/// down (a process that just exited: its service is "marked for
+/// destruction" for a moment, and opening it then fails).
+pub const SERVICE_SETTLE_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Opening failures that pass by themselves.
+trait Transient {
+    fn is_transient(&self) -> bool;
+}
+
+impl Transient for PublishSubscribeOpenOrCreateError {
+    fn is_transient(&self) -> bool {
+        matches!(
+            self,
+            Self::SystemInFlux
+                | Self::PublishSubscribeOpenError(
+                    PublishSubscribeOpenError::IsMarkedForDestruction
+                )
+        )
+    }
+}
+
+impl Transient for EventOpenOrCreateError {
+    fn is_transient(&self) -> bool {
+        matches!(
+            self,
+            Self::SystemInFlux | Self::EventOpenError(EventOpenError::IsMarkedForDestruction)
+        )
+    }
+}
+
+/// Runs `open` until it succeeds, fails for good, or the service stayed
+/// in transition for [`SERVICE_SETTLE_TIMEOUT`].
+fn open_settled<T, E: Transient + std::fmt::Display>(
+    name: &str,
+    mut open: impl FnMut() -> Result<T, E>,
+) -> Result<T, IpcOpenError> {
+    let start = Instant::now();
+    loop {
+        match open() {
+            Ok(v) => return Ok(v),
+            Err(e) if e.is_transient() && start.elapsed() < SERVICE_SETTLE_TIMEOUT => {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            Err(e) => {
+                return Err(IpcOpenError::Service {
+                    name: name.to_string(),
+                    msg: e.to_string(),
+                });
+            }
+        }
+    }
+}
 
 /// The iceoryx2 service flavour used (inter-process, one thread per port).
 pub type Ipc = ipc::Service;
@@ -164,21 +223,20 @@ pub fn frames_service<S: Service>(
     node: &Node<S>,
     name: &str,
 ) -> Result<FramesService<S>, IpcOpenError> {
-    node.service_builder(&service_name(name)?)
-        .publish_subscribe::<[ScanPoint]>()
-        .user_header::<FrameHeader>()
-        .enable_safe_overflow(service::SAFE_OVERFLOW)
-        .subscriber_max_buffer_size(service::FRAMES_SUBSCRIBER_BUFFER)
-        .subscriber_max_borrowed_samples(service::FRAMES_MAX_BORROWED)
-        .history_size(service::FRAMES_HISTORY)
-        .max_subscribers(service::FRAMES_MAX_SUBSCRIBERS)
-        .max_publishers(service::MAX_PUBLISHERS)
-        .max_nodes(service::MAX_NODES)
-        .open_or_create()
-        .map_err(|e| IpcOpenError::Service {
-            name: name.to_string(),
-            msg: e.to_string(),
-        })
+    let service_name = service_name(name)?;
+    open_settled(name, || {
+        node.service_builder(&service_name)
+            .publish_subscribe::<[ScanPoint]>()
+            .user_header::<FrameHeader>()
+            .enable_safe_overflow(service::SAFE_OVERFLOW)
+            .subscriber_max_buffer_size(service::FRAMES_SUBSCRIBER_BUFFER)
+            .subscriber_max_borrowed_samples(service::FRAMES_MAX_BORROWED)
+            .history_size(service::FRAMES_HISTORY)
+            .max_subscribers(service::FRAMES_MAX_SUBSCRIBERS)
+            .max_publishers(service::MAX_PUBLISHERS)
+            .max_nodes(service::MAX_NODES)
+            .open_or_create()
+    })
 }
 
 /// Opens or creates the event service that signals new frames on the
@@ -192,35 +250,33 @@ pub fn frames_event_service<S: Service>(
     node: &Node<S>,
     name: &str,
 ) -> Result<EventService<S>, IpcOpenError> {
-    node.service_builder(&service_name(name)?)
-        .event()
-        .max_notifiers(service::MAX_PUBLISHERS)
-        .max_listeners(service::MAX_SUBSCRIBERS)
-        .max_nodes(service::MAX_NODES)
-        .open_or_create()
-        .map_err(|e| IpcOpenError::Service {
-            name: name.to_string(),
-            msg: e.to_string(),
-        })
+    let service_name = service_name(name)?;
+    open_settled(name, || {
+        node.service_builder(&service_name)
+            .event()
+            .max_notifiers(service::MAX_PUBLISHERS)
+            .max_listeners(service::MAX_SUBSCRIBERS)
+            .max_nodes(service::MAX_NODES)
+            .open_or_create()
+    })
 }
 
 fn value_service<T: std::fmt::Debug + ZeroCopySend + 'static, S: Service>(
     node: &Node<S>,
     name: &str,
 ) -> Result<ValueService<T, S>, IpcOpenError> {
-    node.service_builder(&service_name(name)?)
-        .publish_subscribe::<T>()
-        .enable_safe_overflow(service::SAFE_OVERFLOW)
-        .subscriber_max_buffer_size(service::SMALL_SUBSCRIBER_BUFFER)
-        .history_size(0)
-        .max_subscribers(service::MAX_SUBSCRIBERS)
-        .max_publishers(service::MAX_PUBLISHERS)
-        .max_nodes(service::MAX_NODES)
-        .open_or_create()
-        .map_err(|e| IpcOpenError::Service {
-            name: name.to_string(),
-            msg: e.to_string(),
-        })
+    let service_name = service_name(name)?;
+    open_settled(name, || {
+        node.service_builder(&service_name)
+            .publish_subscribe::<T>()
+            .enable_safe_overflow(service::SAFE_OVERFLOW)
+            .subscriber_max_buffer_size(service::SMALL_SUBSCRIBER_BUFFER)
+            .history_size(0)
+            .max_subscribers(service::MAX_SUBSCRIBERS)
+            .max_publishers(service::MAX_PUBLISHERS)
+            .max_nodes(service::MAX_NODES)
+            .open_or_create()
+    })
 }
 
 /// Opens or creates the LiDAR service ([`service::LIDAR`], [`scoped`]).

@@ -48,6 +48,10 @@ impl SerialLinkBuilder {
                 path: self.path.clone(),
                 cause,
             })?;
+        // Bytes a previous user of the port left unread are not ours: the
+        // protocol starts with our Hello. (Best effort: a port that cannot
+        // be flushed is still usable, and the framing resynchronises.)
+        let _ = SerialPort::clear(&port, serialport::ClearBuffer::Input);
         Ok(SerialLink { port })
     }
 }

@@ -13,6 +13,8 @@
 //! - [`stamp`]: interpolation / extrapolation / loss decisions (pure).
 //! - [`tracker`], [`scanner`]: the receiver threads.
 //! - [`janitor`]: removes dead iceoryx2 peers' ports, off the scanner thread.
+//! - [`gate`]: the receivers' time (host monotonic, or the lockstep tick's)
+//!   and the lockstep handshake that makes a simulated run deterministic.
 //!
 //! Counters are atomics in [`SensorCounters`], read for the JSON summary.
 //!
@@ -26,6 +28,7 @@
 //! assert_eq!(c.to_json()["frames_published"], 0);
 //! ```
 
+pub mod gate;
 pub mod history;
 pub mod janitor;
 pub mod scanner;
@@ -156,6 +159,9 @@ counters! {
     frames_published,
     /// Frame deliveries a subscriber's full queue refused (counted per subscriber).
     frames_dropped_at_source,
+    /// Frames that waited for a subscriber's full queue (lockstep only:
+    /// on the robot a full queue drops at once).
+    frames_waited_for_subscriber,
     /// Frames that could not be loaned (all samples in use).
     frames_loan_failed,
     /// Frames sent while no subscriber was connected.

@@ -62,6 +62,7 @@
 //! assert!(header.flags & flags::POSE_LOST != 0 && !header.fusable());
 //! ```
 
+use super::gate::{ReceiveClock, SensorGate};
 use super::history::PoseHistory;
 use super::stamp::{Stamp, stamp};
 use super::{SensorCounters, SensorSetup};
@@ -118,6 +119,12 @@ type FrameSample = SampleMut<Ipc, [ScanPoint], FrameHeader>;
 type FramePublisher = Publisher<Ipc, [ScanPoint], FrameHeader>;
 type Publishing<'a> = Option<&'a FramesOut>;
 
+/// How long, in lockstep, a frame waits for a subscriber's full queue
+/// before it is dropped at the source after all (the simulated world waits
+/// with it: a slow `processing serve` slows the simulation instead of
+/// losing frames).
+pub const LOCKSTEP_BACKPRESSURE_WAIT: Duration = Duration::from_secs(30);
+
 /// The shared-memory side of the scanner thread: the frames publisher and
 /// the notifier that wakes subscribers waiting on the frames event
 /// service (a subscriber then sleeps in the kernel instead of polling).
@@ -134,6 +141,9 @@ struct Held {
     sample: Option<FrameSample>,
     rec: Option<Box<FrameBuf>>,
 }
+
+/// Frames waiting for their later tracker sample (fixed capacity).
+type HeldFrames = heapless::Deque<Held, { service::FRAMES_MAX_LOANED }>;
 
 impl ScannerReceiver {
     /// A receiver stamping from `history`.
@@ -284,7 +294,7 @@ impl ScannerReceiver {
         self,
         sock: UdpSocket,
         stop: Arc<AtomicBool>,
-        now: fn() -> u64,
+        clock: ReceiveClock,
     ) -> anyhow::Result<std::thread::JoinHandle<()>> {
         let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel::<Result<(), String>>(1);
         let h = std::thread::Builder::new()
@@ -294,7 +304,7 @@ impl ScannerReceiver {
                     tracing::warn!("scanner: {w}");
                 }
                 let mut me = self;
-                let publishing = match me.publisher_parts() {
+                let publishing = match me.publisher_parts(clock.gate().is_some()) {
                     Ok(p) => {
                         let _ = ready_tx.send(Ok(()));
                         p
@@ -304,7 +314,13 @@ impl ScannerReceiver {
                         return;
                     }
                 };
-                me.run(&sock, &stop, now, publishing.as_ref());
+                match clock.gate() {
+                    Some(gate) => {
+                        gate.register_scanner();
+                        me.run_lockstep(&sock, &stop, &clock, gate, publishing.as_ref());
+                    }
+                    None => me.run(&sock, &stop, &clock, publishing.as_ref()),
+                }
             })?;
         match ready_rx.recv_timeout(Duration::from_secs(30)) {
             Ok(Ok(())) => Ok(h),
@@ -313,7 +329,11 @@ impl ScannerReceiver {
         }
     }
 
-    fn publisher_parts(&self) -> anyhow::Result<Option<FramesOut>> {
+    /// The frames publisher: a full subscriber queue drops the frame for
+    /// that subscriber at once on the robot (the scanner thread never
+    /// blocks on processing), and waits up to
+    /// [`LOCKSTEP_BACKPRESSURE_WAIT`] in lockstep.
+    fn publisher_parts(&self, lockstep: bool) -> anyhow::Result<Option<FramesOut>> {
         if !self.setup.publish {
             return Ok(None);
         }
@@ -330,7 +350,14 @@ impl ScannerReceiver {
             .initial_max_slice_len(MAX_POINTS)
             .max_loaned_samples(service::FRAMES_MAX_LOANED + 1)
             .backpressure_strategy(BackpressureStrategy::DiscardData)
-            .set_backpressure_handler(move |_info: &iceoryx2::port::BackpressureInfo| {
+            .set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {
+                if lockstep && info.elapsed_time < LOCKSTEP_BACKPRESSURE_WAIT {
+                    if info.retries == 0 {
+                        SensorCounters::inc(&counters.frames_waited_for_subscriber);
+                    }
+                    std::thread::sleep(Duration::from_micros(200));
+                    return BackpressureAction::Retry;
+                }
                 SensorCounters::inc(&counters.frames_dropped_at_source);
                 BackpressureAction::DiscardData
             })
@@ -347,12 +374,11 @@ impl ScannerReceiver {
         &mut self,
         sock: &UdpSocket,
         stop: &AtomicBool,
-        now: fn() -> u64,
+        clock: &ReceiveClock,
         publishing: Publishing<'_>,
     ) {
         let mut buf = vec![0u8; PROFILE_MAX_LEN + 1];
-        let mut held: heapless::Deque<Held, { service::FRAMES_MAX_LOANED }> =
-            heapless::Deque::new();
+        let mut held: HeldFrames = heapless::Deque::new();
         let mut timeout_short = false;
         let _ = sock.set_read_timeout(Some(Duration::from_millis(50)));
         // Allocations are counted once the first frame is out: the first
@@ -369,35 +395,97 @@ impl ScannerReceiver {
                 timeout_short = want_short;
             }
             if let Ok(n) = sock.recv(&mut buf) {
-                let t = now();
-                if held.is_full() {
-                    // Never block and never grow: decide the oldest now.
-                    if let Some(h) = held.pop_front() {
-                        SensorCounters::inc(&self.counters.frames_forced);
-                        self.force(h, now, publishing);
-                    }
-                }
-                if let Some(h) = self.take(&buf[..n], t, publishing.map(|p| &p.publisher)) {
-                    let _ = held.push_back(h);
-                }
+                self.receive(&buf[..n], clock, &mut held, publishing);
             }
-            let t = now();
-            while let Some(front) = held.front_mut() {
-                if !self.decide(&mut front.header, t) {
-                    front.waited = true;
-                    break;
-                }
-                if let Some(h) = held.pop_front() {
-                    if h.waited {
-                        SensorCounters::inc(&self.counters.frames_waited);
-                    }
-                    self.send(h, now, publishing);
-                }
+            self.decide_ready(&mut held, clock.decision_ns(), clock, publishing);
+        }
+        drop(scope);
+        while let Some(h) = held.pop_front() {
+            self.force(h, clock, publishing);
+        }
+    }
+
+    /// The lockstep loop: takes in the tick's profiles as they come, and
+    /// decides held frames only in the one pass per tick the gate releases
+    /// (at the tick's time, after the tick's tracker samples are in), so
+    /// every run decides the same frames at the same instants.
+    fn run_lockstep(
+        &mut self,
+        sock: &UdpSocket,
+        stop: &AtomicBool,
+        clock: &ReceiveClock,
+        gate: &SensorGate,
+        publishing: Publishing<'_>,
+    ) {
+        let mut buf = vec![0u8; PROFILE_MAX_LEN + 1];
+        let mut held: HeldFrames = heapless::Deque::new();
+        let _ = sock.set_nonblocking(true);
+        let mut scope = None;
+        while !stop.load(Ordering::Relaxed) {
+            if scope.is_none() && SensorCounters::get(&self.counters.frames) > 0 {
+                scope = Some(ReceiverScope::enter());
+            }
+            let mut idle = true;
+            while let Ok(n) = sock.recv(&mut buf) {
+                idle = false;
+                self.receive(&buf[..n], clock, &mut held, publishing);
+                gate.scanner_taken();
+            }
+            if let Some(t) = gate.scanner_pass_due() {
+                self.decide_ready(&mut held, t, clock, publishing);
+                gate.scanner_pass_done(t);
+            } else if idle {
+                // The clock unparks us when it releases the next pass.
+                std::thread::park_timeout(Duration::from_millis(2));
             }
         }
         drop(scope);
         while let Some(h) = held.pop_front() {
-            self.force(h, now, publishing);
+            self.force(h, clock, publishing);
+        }
+    }
+
+    /// Takes one datagram in: a held frame (the oldest decided at once if
+    /// the hold queue is full: never block and never grow).
+    fn receive(
+        &mut self,
+        b: &[u8],
+        clock: &ReceiveClock,
+        held: &mut HeldFrames,
+        publishing: Publishing<'_>,
+    ) {
+        let t = clock.received_ns();
+        if held.is_full()
+            && let Some(h) = held.pop_front()
+        {
+            SensorCounters::inc(&self.counters.frames_forced);
+            self.force(h, clock, publishing);
+        }
+        if let Some(h) = self.take(b, t, publishing.map(|p| &p.publisher)) {
+            let _ = held.push_back(h);
+        }
+    }
+
+    /// Decides, in order, the held frames that can be decided at `t`, and
+    /// sends them.
+    fn decide_ready(
+        &mut self,
+        held: &mut HeldFrames,
+        t: u64,
+        clock: &ReceiveClock,
+        publishing: Publishing<'_>,
+    ) {
+        while let Some(front) = held.front_mut() {
+            if !self.decide(&mut front.header, t) {
+                front.waited = true;
+                break;
+            }
+            if let Some(h) = held.pop_front() {
+                if h.waited {
+                    SensorCounters::inc(&self.counters.frames_waited);
+                }
+                self.send(h, clock, publishing);
+            }
         }
     }
 
@@ -437,13 +525,13 @@ impl ScannerReceiver {
 
     /// Decides a held frame without waiting any longer (deciding "at the
     /// end of time" yields extrapolated or lost) and sends it.
-    fn force(&mut self, mut h: Held, now: fn() -> u64, publishing: Publishing<'_>) {
+    fn force(&mut self, mut h: Held, clock: &ReceiveClock, publishing: Publishing<'_>) {
         let _ = self.decide(&mut h.header, u64::MAX);
-        self.send(h, now, publishing);
+        self.send(h, clock, publishing);
     }
 
-    fn send(&mut self, mut h: Held, now: fn() -> u64, publishing: Publishing<'_>) {
-        h.header.published_ns = now();
+    fn send(&mut self, mut h: Held, clock: &ReceiveClock, publishing: Publishing<'_>) {
+        h.header.published_ns = clock.decision_ns();
         if let Some(mut s) = h.sample.take() {
             *s.user_header_mut() = h.header;
             match s.send() {

@@ -25,6 +25,7 @@
 //! ```
 
 use super::SensorCounters;
+use super::gate::ReceiveClock;
 use super::history::{PoseHistory, TrackerSample};
 use crate::alloc_count::ReceiverScope;
 use crate::recorder::{RecMsg, RecorderTx};
@@ -118,7 +119,8 @@ impl TrackerReceiver {
         }
     }
 
-    /// Runs the receiver on its own thread over `sock` until `stop`, at
+    /// Runs the receiver on its own thread over `sock` until `stop`, taking
+    /// receive times from `clock`, at
     /// `SCHED_FIFO` `priority` when it is above 0 and permitted (a warning
     /// otherwise; see [`crate::rt::raise_receiver`]).
     ///
@@ -128,7 +130,7 @@ impl TrackerReceiver {
         mut self,
         sock: UdpSocket,
         stop: Arc<AtomicBool>,
-        now: fn() -> u64,
+        clock: ReceiveClock,
         priority: i32,
     ) -> std::io::Result<std::thread::JoinHandle<()>> {
         sock.set_read_timeout(Some(Duration::from_millis(50)))?;
@@ -146,7 +148,10 @@ impl TrackerReceiver {
                 let mut scope = None;
                 while !stop.load(Ordering::Relaxed) {
                     if let Ok(n) = sock.recv(&mut buf) {
-                        self.handle(&buf[..n], now());
+                        self.handle(&buf[..n], clock.received_ns());
+                        if let Some(g) = clock.gate() {
+                            g.tracker_taken();
+                        }
                         if scope.is_none() {
                             scope = Some(ReceiverScope::enter());
                         }

@@ -38,6 +38,7 @@ use serde_json::{Value, json};
 
 use mobiscan_processing::mesh::shapes::{BladeSpec, turbine_blade};
 use mobiscan_processing::mesh::{TriangleMesh, write_stl};
+use mobiscan_shared::ipc::PREFIX_ENV;
 use mobiscan_shared::mission::{BuiltinPart, Mission, ModelSource};
 
 #[derive(Parser, Debug)]
@@ -51,8 +52,9 @@ struct Args {
     /// The mission (default: the built-in blade mission shipped in config/missions).
     #[arg(long)]
     mission: Option<PathBuf>,
-    /// Give up on a phase after this many seconds.
-    #[arg(long, default_value_t = 600.0)]
+    /// Give up on a phase after this many seconds (wall clock; simulated
+    /// time runs slower than real time on a loaded machine).
+    #[arg(long, default_value_t = 1800.0)]
     phase_timeout: f64,
 }
 
@@ -63,8 +65,18 @@ fn workspace_root() -> PathBuf {
         .map_or_else(|| PathBuf::from("."), Path::to_path_buf)
 }
 
-fn main() -> Result<()> {
-    let args = Args::parse();
+fn main() -> std::process::ExitCode {
+    // One line for a failed phase (the logs hold the rest), never a backtrace.
+    match run(&Args::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("demo: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: &Args) -> Result<()> {
     let started = Instant::now();
     let root = workspace_root();
     let mission_path = args
@@ -106,6 +118,11 @@ fn main() -> Result<()> {
         path_arg(&robot_config),
         "--dir".into(),
         path_arg(&run_dir),
+        // Simulated time: the world, its sensors and rt-control advance
+        // together, tick by tick, so the result does not depend on how
+        // fast or how loaded this machine is.
+        "--lockstep".into(),
+        "--keep-running".into(),
         "--sensors".into(),
         // 200 profiles/s of 2000 points (0.1 mm along the line, 0.75 mm
         // between profiles at the plan's sweep speed): dense enough for the
@@ -131,9 +148,9 @@ fn main() -> Result<()> {
     }
     let mut processes = Processes::default();
     eprintln!("[demo] simulator: drives, arm, LiDAR, tracker, line scanner");
-    // The simulator stands in for hardware with its own CPUs: real-time
-    // priority below rt-control's, so neither starves on two cores.
-    processes.spawn_with("sim", &bins.sim, &sim_args, &logs, Some(70))?;
+    // In lockstep the simulator and rt-control take turns: normal
+    // scheduling for both, and `processing serve` gets the other core.
+    processes.spawn("sim", &bins.sim, &sim_args, &logs)?;
     wait_for_file(
         &run_dir.join("sim-ready"),
         Duration::from_secs(30),
@@ -150,6 +167,7 @@ fn main() -> Result<()> {
         path_arg(&robot_config),
         "--sim-dir".into(),
         path_arg(&run_dir),
+        "--lockstep".into(),
         "--initial-pose".into(),
         csv(&mission.cell.start),
         "--record".into(),
@@ -239,6 +257,7 @@ fn main() -> Result<()> {
             path_arg(&robot_config),
             "--sim-dir".into(),
             path_arg(&run_dir),
+            "--lockstep".into(),
             "--plan".into(),
             path_arg(&plan_path),
             "--sensors".into(),
@@ -316,23 +335,14 @@ fn main() -> Result<()> {
     Ok(())
 }
 
-/// The robot configuration with the communication watchdogs widened for a
-/// simulator sharing a virtual machine (its scheduler stalls processes by
-/// tens of milliseconds, which a real robot's dedicated hardware does
-/// not): arm serial and drive heartbeat timeouts at least 250 / 500 ms,
-/// feedback extrapolation at least 100 cycles. Everything else as given.
+/// The robot configuration for the simulated run: the mission's own, as
+/// it is. In lockstep every watchdog (arm serial, drive heartbeats, late
+/// cycles, feedback extrapolation) keeps the value the robot uses: the
+/// simulated world cannot stall behind rt-control's back.
 fn write_simulation_config(source: &Path, target: &Path) -> Result<()> {
     let text =
         fs::read_to_string(source).with_context(|| format!("cannot read {}", source.display()))?;
-    let widened = mobiscan_shared::config::raise_to_floors(
-        &text,
-        &[
-            ("timeout_ms", 250.0),
-            ("heartbeat_timeout_ms", 500.0),
-            ("max_extrapolation_cycles", 100.0),
-        ],
-    );
-    fs::write(target, widened).with_context(|| format!("cannot write {}", target.display()))
+    fs::write(target, text).with_context(|| format!("cannot write {}", target.display()))
 }
 
 /// rt-control ends a run with `phase: done` when its mission finished; a
@@ -512,17 +522,9 @@ impl Binaries {
             eprintln!("[demo] building rt-control, processing and sim ...");
             let status = Command::new(cargo)
                 .current_dir(workspace_root())
-                .args([
-                    "build",
-                    "--release",
-                    "-p",
-                    "mobiscan-rt-control",
-                    "-p",
-                    "mobiscan-processing",
-                    "-p",
-                    "mobiscan-tools",
-                    "--bins",
-                ])
+                // The README's build command: the same feature set as the
+                // tests' build, so nothing is compiled twice.
+                .args(["build", "--release", "--workspace", "--bins"])
                 .status()
                 .context("cannot run cargo to build the other binaries")?;
             if !status.success() {
@@ -560,6 +562,7 @@ impl Processes {
         let stdout = fs::File::create(logs.join(format!("{name}.json")))?;
         let mut command = Command::new(bin);
         command
+            .env(PREFIX_ENV, ipc_prefix())
             .args(args)
             .stdin(Stdio::null())
             .stdout(stdout)
@@ -674,9 +677,21 @@ fn wait_for_file(path: &Path, timeout: Duration, processes: &mut Processes) -> R
 }
 
 /// Runs a command to the end; its stdout is one JSON object.
+/// The iceoryx2 service prefix of this demo's processes: the caller's
+/// [`PREFIX_ENV`] if set, else one of this run's own, so that a run never
+/// meets the services another run (or one that was killed) left behind.
+fn ipc_prefix() -> &'static str {
+    static PREFIX: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    PREFIX.get_or_init(|| match std::env::var(PREFIX_ENV) {
+        Ok(p) if !p.is_empty() => p,
+        _ => format!("demo-{}", std::process::id()),
+    })
+}
+
 fn run_json(bin: &Path, args: &[String], log: &Path, timeout: Duration) -> Result<Value> {
     let stderr = fs::File::create(log)?;
     let mut child = Command::new(bin)
+        .env(PREFIX_ENV, ipc_prefix())
         .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())

@@ -1,7 +1,7 @@
 //! `sim`: mobiscan's hardware simulator (a separate process).
 //!
 //! ```text
-//! sim run --config config/robot.yaml --dir DIR [--lockstep] [--lidar-port P]
+//! sim run --config config/robot.yaml --dir DIR [--lockstep [--keep-running]] [--lidar-port P]
 //!         [--fault-at SECONDS:COMMAND]... [--obstacle X,Y,R]... [--start X,Y,THETA]
 //!         [--arm-start Q1,..,Q6] [--max-seconds S] [--candump FILE]
 //!         [--sensors [--tracker-addr A] [--scanner-addr A] [--points N] [--scanner-hz HZ]
@@ -50,6 +50,11 @@ enum Cmd {
         /// Advance only on rt-control's lockstep ticks.
         #[arg(long)]
         lockstep: bool,
+        /// In lockstep, serve one rt-control run after another (a
+        /// controller's quit ends its run, not the simulator; `sim ctl DIR
+        /// quit` does).
+        #[arg(long, requires = "lockstep")]
+        keep_running: bool,
         /// UDP port for LiDAR scans (default: the config's lidar.udp_bind port).
         #[arg(long)]
         lidar_port: Option<u16>,
@@ -170,6 +175,7 @@ fn real_main() -> Result<()> {
             config,
             dir,
             lockstep,
+            keep_running,
             lidar_port,
             faults,
             obstacles,
@@ -241,6 +247,7 @@ fn real_main() -> Result<()> {
             let opts = SimOptions {
                 dir: dir.clone(),
                 lockstep,
+                keep_running,
                 lidar_port: port,
                 faults,
                 obstacles,

@@ -14,6 +14,7 @@
 //! assert_eq!(parse_fault_at("1.5:drive-fault 2").unwrap(), (1_500_000_000, FaultCommand::DriveFault(2)));
 //! assert_eq!(FaultCommand::parse("can-bus-off 300").unwrap(), FaultCommand::CanBusOff(300.0));
 //! assert_eq!(FaultCommand::parse("scanner-reorder 4").unwrap(), FaultCommand::ScannerReorder(4));
+//! assert_eq!(FaultCommand::parse("tracker-pose-offset 800 3").unwrap(), FaultCommand::TrackerPoseOffset(800.0, 3.0));
 //! assert!(FaultCommand::parse("warp 9").is_err());
 //! ```
 
@@ -68,6 +69,10 @@ pub enum FaultCommand {
     TrackerSilent(f64),
     /// The tracker's device clock jumps by this many ms.
     TrackerClockJump(f64),
+    /// For this many ms the tracker's poses read this many mm off along the
+    /// scanner's optical axis (a mis-posed sweep: the frames land a few
+    /// millimetres off the surface their neighbours agree on).
+    TrackerPoseOffset(f64, f64),
     /// The scanner's device clock jumps by this many ms.
     ScannerClockJump(f64),
     /// The next N sensor datagrams are sent twice.
@@ -95,7 +100,8 @@ impl FaultCommand {
     /// Parses `drive-fault N`, `heartbeat-loss N`, `heartbeat-restore N`,
     /// `serial-unplug`, `serial-replug`, `serial-garbage`, `obstacle X Y R`,
     /// `estop-press`, `estop-release`, `tracker-occlude MS`,
-    /// `tracker-silent MS`, `tracker-clock-jump MS`, `scanner-clock-jump MS`,
+    /// `tracker-silent MS`, `tracker-clock-jump MS`, `tracker-pose-offset MS MM`,
+    /// `scanner-clock-jump MS`,
     /// `udp-duplicate N`, `udp-truncate N`, `can-error N`, `can-bus-off MS`,
     /// `scanner-drop N`, `scanner-reorder N`, `scanner-duplicate N`, `quit`.
     ///
@@ -138,6 +144,7 @@ impl FaultCommand {
             Some("tracker-occlude") => Self::TrackerOcclude(num(1)?.abs()),
             Some("tracker-silent") => Self::TrackerSilent(num(1)?.abs()),
             Some("tracker-clock-jump") => Self::TrackerClockJump(num(1)?),
+            Some("tracker-pose-offset") => Self::TrackerPoseOffset(num(1)?.abs(), num(2)?),
             Some("scanner-clock-jump") => Self::ScannerClockJump(num(1)?),
             Some("udp-duplicate") => Self::UdpDuplicate(num(1)?.abs() as u32),
             Some("udp-truncate") => Self::UdpTruncate(num(1)?.abs() as u32),
@@ -204,6 +211,9 @@ pub struct SimOptions {
     pub dir: PathBuf,
     /// Lockstep with rt-control.
     pub lockstep: bool,
+    /// Lockstep: serve several rt-control runs in a row (a controller's
+    /// `Quit` ends its run only).
+    pub keep_running: bool,
     /// UDP port rt-control listens on for LiDAR scans.
     pub lidar_port: u16,
     /// Scheduled faults (sim time ns).
@@ -222,7 +232,8 @@ pub struct SimOptions {
     pub lidar_period_ns: u64,
     /// Seed for noise.
     pub seed: u64,
-    /// Simulate the tracker and line scanner (free-running mode only).
+    /// Simulate the tracker and line scanner (on simulated time in lockstep,
+    /// on their own threads when free-running).
     pub sensors: Option<sensors::SensorOptions>,
 }
 
@@ -400,6 +411,8 @@ pub struct Sim {
     host_epoch_ns: u64,
     sensor_faults: Arc<Mutex<sensors::SensorFaults>>,
     sensor_stats: Arc<Mutex<sensors::SensorStats>>,
+    /// The sensors on simulated time (lockstep runs).
+    sensor_stepper: Option<sensors::SensorStepper>,
 }
 
 impl std::fmt::Debug for Sim {
@@ -506,6 +519,7 @@ impl Sim {
             host_epoch_ns: 0,
             sensor_faults: Arc::new(Mutex::new(sensors::SensorFaults::default())),
             sensor_stats: Arc::new(Mutex::new(sensors::SensorStats::default())),
+            sensor_stepper: None,
             kin: cfg.base_kinematics(),
             counts_per_rad,
             pose: opts.start,
@@ -717,11 +731,12 @@ impl Sim {
             FaultCommand::TrackerOcclude(_)
             | FaultCommand::TrackerSilent(_)
             | FaultCommand::TrackerClockJump(_)
+            | FaultCommand::TrackerPoseOffset(..)
             | FaultCommand::ScannerClockJump(_)
             | FaultCommand::UdpDuplicate(_)
             | FaultCommand::UdpTruncate(_) => {
                 is_fault = false;
-                let now = sensors::mono_ns();
+                let now = self.sensor_time_ns();
                 if let Ok(mut f) = self.sensor_faults.lock() {
                     match cmd {
                         FaultCommand::TrackerOcclude(ms) => {
@@ -732,6 +747,9 @@ impl Sim {
                         }
                         FaultCommand::TrackerClockJump(ms) => {
                             f.tracker_jump_ns += (ms * 1e6) as i64;
+                        }
+                        FaultCommand::TrackerPoseOffset(ms, mm) => {
+                            f.pose_offset = Some((now + (ms * 1e6) as u64, mm * 1e-3));
                         }
                         FaultCommand::ScannerClockJump(ms) => {
                             f.scanner_jump_ns += (ms * 1e6) as i64;
@@ -839,20 +857,46 @@ impl Sim {
         }
     }
 
+    /// The robot's true state now, with its rates, labelled `host_ns`.
+    fn truth_state(&self, host_ns: u64) -> sensors::TruthState {
+        let tw = self.kin.twist(&self.wheel_speeds());
+        sensors::TruthState {
+            host_ns,
+            base: [self.pose.x, self.pose.y, self.pose.theta],
+            base_twist: [tw.vx, tw.vy, tw.wz],
+            q: self.arm.q,
+            qd: self.arm.qd,
+        }
+    }
+
     /// The state the sensor threads sample, with its host time and rates
     /// (they carry it to their exposure instants, see
     /// [`sensors::TruthState`]).
     fn publish_sensor_truth(&self) {
-        let tw = self.kin.twist(&self.wheel_speeds());
+        let state = self.truth_state(self.host_epoch_ns + self.now_ns);
         if let Ok(mut t) = self.sensor_truth.lock() {
-            *t = sensors::TruthState {
-                host_ns: self.host_epoch_ns + self.now_ns,
-                base: [self.pose.x, self.pose.y, self.pose.theta],
-                base_twist: [tw.vx, tw.vy, tw.wz],
-                q: self.arm.q,
-                qd: self.arm.qd,
-            };
+            *t = state;
         }
+    }
+
+    /// The time the sensors run on: simulated time in lockstep, the host's
+    /// `CLOCK_MONOTONIC` when free-running.
+    fn sensor_time_ns(&self) -> u64 {
+        if self.opts.lockstep {
+            self.now_ns
+        } else {
+            sensors::mono_ns()
+        }
+    }
+
+    /// Running totals of sensor datagrams sent: LiDAR, tracker, scanner.
+    fn datagrams_sent(&self) -> (u64, u64, u64) {
+        let st = self.sensor_stats.lock().map(|s| *s).unwrap_or_default();
+        (
+            self.truth.lidar_scans,
+            st.tracker_datagrams,
+            st.scanner_datagrams,
+        )
     }
 
     fn send_scan(&mut self) {
@@ -896,6 +940,12 @@ impl Sim {
         self.process_can();
         self.physics(to_ns);
         self.due_faults();
+        if self.sensor_stepper.is_some() {
+            let state = self.truth_state(self.now_ns);
+            if let Some(st) = &mut self.sensor_stepper {
+                st.advance(self.now_ns, &state, &self.sensor_faults, &self.sensor_stats);
+            }
+        }
         if let Some(p) = self.fault_pose {
             self.truth.moved_after_fault_m = (self.pose.x - p.x).hypot(self.pose.y - p.y);
         }
@@ -934,7 +984,12 @@ impl Sim {
         let mut sensor_thread = None;
         if let (Some((rig, part)), Some(so)) = (&self.sensor_rig, &self.opts.sensors) {
             if self.opts.lockstep {
-                eprintln!("sim: sensors run only in free-running mode; ignored in lockstep");
+                self.sensor_stepper = Some(sensors::SensorStepper::create(
+                    rig.clone(),
+                    part.clone(),
+                    so.clone(),
+                    self.now_ns,
+                )?);
             } else {
                 self.host_epoch_ns = sensors::mono_ns();
                 self.publish_sensor_truth();
@@ -960,6 +1015,9 @@ impl Sim {
         for h in sensor_thread.into_iter().flatten() {
             let _ = h.join();
         }
+        if let Some(st) = &mut self.sensor_stepper {
+            st.flush();
+        }
         if let Some(w) = &mut self.candump {
             let _ = w.flush();
         }
@@ -980,14 +1038,46 @@ impl Sim {
                         last = Instant::now();
                         self.truth.ticks += 1;
                         self.tick(now_ns.max(self.now_ns), host_arm_tx);
+                        let (lidar_sent, tracker_sent, scanner_sent) = self.datagrams_sent();
                         let done = LockstepMsg::TickDone {
                             cycle,
                             sim_arm_tx: self.arm_tx_total,
-                            lidar_sent: self.truth.lidar_scans,
+                            lidar_sent,
+                            tracker_sent,
+                            scanner_sent,
                         };
                         let _ = self.lockstep.send_to(&done.encode(), &self.lockstep_peer);
                     }
-                    Some(LockstepMsg::Quit) => self.quit = true,
+                    Some(LockstepMsg::Hello) => {
+                        // A controller starts (the demo runs several in a
+                        // row): its clock starts at ours, and the arm
+                        // link's byte accounting starts afresh with its
+                        // serial port (what the last one left unread is
+                        // gone with it).
+                        last = Instant::now();
+                        let mut scratch = [0u8; 4096];
+                        while self.pty.read(&mut scratch) > 0 {}
+                        self.arm_rx_total = 0;
+                        self.arm_tx_total = 0;
+                        let (lidar_sent, tracker_sent, scanner_sent) = self.datagrams_sent();
+                        let now = LockstepMsg::Now {
+                            now_ns: self.now_ns,
+                            lidar_sent,
+                            tracker_sent,
+                            scanner_sent,
+                        };
+                        let _ = self.lockstep.send_to(&now.encode(), &self.lockstep_peer);
+                    }
+                    Some(LockstepMsg::Quit) => {
+                        if self.opts.keep_running {
+                            eprintln!(
+                                "sim: controller run ended at {:.3} s; waiting for the next",
+                                self.now_ns as f64 * 1e-9
+                            );
+                        } else {
+                            self.quit = true;
+                        }
+                    }
                     _ => {}
                 },
                 Err(_) => {

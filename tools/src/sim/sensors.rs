@@ -602,6 +602,9 @@ pub struct SensorFaults {
     pub scanner_reorder: u32,
     /// Send the next N profile datagrams twice.
     pub scanner_duplicate: u32,
+    /// Tracker poses read displaced along the scanner's optical axis until
+    /// this time, by this many metres (`tracker-pose-offset`).
+    pub pose_offset: Option<(u64, f64)>,
 }
 
 /// Sensor simulation settings.
@@ -674,6 +677,10 @@ pub struct SensorStats {
     pub profiles_dropped: u64,
     /// Profile datagrams delivered after their successor (`scanner-reorder`).
     pub profiles_reordered: u64,
+    /// Tracker datagrams that went out (duplicates included, silent ones not).
+    pub tracker_datagrams: u64,
+    /// Profile datagrams that went out (duplicates included, dropped ones not).
+    pub scanner_datagrams: u64,
     /// Largest time a profile took to ray-cast, µs.
     pub max_cast_us: u64,
     /// Total ray-casting time, µs.
@@ -716,6 +723,7 @@ impl Rig {
     }
 }
 
+#[derive(Debug)]
 struct Pending {
     due: u64,
     bytes: Vec<u8>,
@@ -741,7 +749,377 @@ pub struct SensorShared {
     pub stop: Arc<AtomicBool>,
 }
 
-/// Starts the tracker and scanner threads (they run until `shared.stop`).
+/// Sends the queued datagrams due by `now` (in due order), each twice
+/// while `dup` lasts; returns how many datagrams went out.
+fn send_due(
+    sock: &UdpSocket,
+    addr: &str,
+    now: u64,
+    queue: &mut VecDeque<Pending>,
+    dup: &mut u32,
+    stats: &Mutex<SensorStats>,
+) -> u64 {
+    let mut sent = 0;
+    queue.make_contiguous().sort_by_key(|p| p.due);
+    while queue.front().is_some_and(|p| p.due <= now) {
+        let Some(p) = queue.pop_front() else { break };
+        let _ = sock.send_to(&p.bytes, addr);
+        sent += 1;
+        if *dup > 0 {
+            *dup -= 1;
+            let _ = sock.send_to(&p.bytes, addr);
+            sent += 1;
+            if let Ok(mut s) = stats.lock() {
+                s.duplicated += 1;
+            }
+        }
+    }
+    sent
+}
+
+/// The simulated optical tracker: its device clock, noise, occlusions,
+/// pose faults and transport latency. Time is whatever the caller runs on
+/// (host `CLOCK_MONOTONIC` when free-running, simulated time in lockstep):
+/// the same code gives the same datagrams for the same instants.
+#[derive(Debug)]
+pub struct TrackerDevice {
+    clock: DeviceClock,
+    rng: Rng,
+    period: u64,
+    next: u64,
+    seq: u32,
+    queue: VecDeque<Pending>,
+    occluded_until: u64,
+    silent_until: u64,
+    dup: u32,
+    offset_until: u64,
+    offset_m: f64,
+    occlusion_rate: f64,
+    latency_ns: u64,
+}
+
+impl TrackerDevice {
+    /// A tracker whose clock starts at `t0`, first sample one period later.
+    pub fn new(opts: &SensorOptions, t0: u64) -> Self {
+        let period = (1e9 / opts.tracker_hz) as u64;
+        Self {
+            clock: DeviceClock {
+                t0,
+                offset_ns: 7_000_000_000,
+                drift: 50e-6,
+                jump_ns: 0,
+            },
+            rng: Rng::new(opts.seed),
+            period,
+            next: t0 + period,
+            seq: 0,
+            queue: VecDeque::new(),
+            occluded_until: 0,
+            silent_until: 0,
+            dup: 0,
+            offset_until: 0,
+            offset_m: 0.0,
+            occlusion_rate: opts.occlusion_rate,
+            latency_ns: opts.tracker_latency_ns,
+        }
+    }
+
+    /// When the next sample is due.
+    pub fn next_due(&self) -> u64 {
+        self.next
+    }
+
+    /// The earliest queued datagram's due time.
+    fn first_due(&self) -> Option<u64> {
+        self.queue.iter().map(|p| p.due).min()
+    }
+
+    /// Takes the faults aimed at the tracker.
+    fn take_faults(&mut self, f: &mut SensorFaults) {
+        self.occluded_until = self
+            .occluded_until
+            .max(std::mem::take(&mut f.occluded_until));
+        self.silent_until = self
+            .silent_until
+            .max(std::mem::take(&mut f.tracker_silent_until));
+        self.clock.jump_ns += std::mem::take(&mut f.tracker_jump_ns);
+        self.dup += std::mem::take(&mut f.duplicate);
+        if let Some((until, m)) = f.pose_offset.take() {
+            self.offset_until = until;
+            self.offset_m = m;
+        }
+    }
+
+    /// Samples the marker at `t` (the truth already carried to `t`) and
+    /// queues the datagram for `t` + latency + jitter.
+    fn sample(&mut self, t: u64, truth: &TruthState, rig: &Rig, stats: &Mutex<SensorStats>) {
+        self.next = (self.next + self.period).max(t);
+        let rng = &mut self.rng;
+        if self.occlusion_rate > 0.0
+            && rng.uniform() < self.occlusion_rate * self.period as f64 * 1e-9
+        {
+            self.occluded_until = t + (20e6 + 130e6 * rng.uniform()) as u64;
+        }
+        let true_pose = rig.tracker_from_marker(truth);
+        let visible = t >= self.occluded_until;
+        let mut translation = true_pose.translation.vector
+            + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 20e-6;
+        if t < self.offset_until {
+            // A mis-posed stretch (`tracker-pose-offset`): the pose reads
+            // displaced along the scanner's optical axis, which moves the
+            // measured surface off the true one by the same amount.
+            let tracker_from_scanner = true_pose * rig.marker_from_scanner;
+            translation += tracker_from_scanner.rotation * Vector3::z() * self.offset_m;
+        }
+        let noisy = Isometry3::from_parts(
+            Translation3::from(translation),
+            UnitQuaternion::from_scaled_axis(
+                Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 20e-6,
+            ) * true_pose.rotation,
+        );
+        let p = TrackerPacket {
+            seq: self.seq,
+            device_time_ns: self.clock.at(t),
+            visible,
+            quality: if visible {
+                0.9 + 0.1 * rng.uniform() as f32
+            } else {
+                0.0
+            },
+            tracker_from_marker: Pose3::from_isometry(&noisy),
+        };
+        self.seq = self.seq.wrapping_add(1);
+        let mut b = [0u8; TRACKER_LEN];
+        p.encode(&mut b);
+        if let Ok(mut st) = stats.lock() {
+            st.tracker_sent += 1;
+            st.tracker_occluded += u64::from(!visible);
+        }
+        if self.silent_until <= t {
+            let jitter = (-(rng.uniform().max(1e-12)).ln() * 200e3) as u64;
+            self.queue.push_back(Pending {
+                due: t + self.latency_ns + jitter,
+                bytes: b.to_vec(),
+            });
+        }
+    }
+
+    /// Sends what is due by `now`; returns the datagrams sent.
+    fn send_due(
+        &mut self,
+        sock: &UdpSocket,
+        addr: &str,
+        now: u64,
+        stats: &Mutex<SensorStats>,
+    ) -> u64 {
+        let n = send_due(sock, addr, now, &mut self.queue, &mut self.dup, stats);
+        if let Ok(mut st) = stats.lock() {
+            st.tracker_datagrams += n;
+        }
+        n
+    }
+}
+
+/// The simulated line scanner: its device clock, ray casting against the
+/// part, noise and dust, datagram faults, latency, and the ground-truth
+/// file. Time as for [`TrackerDevice`].
+#[derive(Debug)]
+pub struct ScannerDevice {
+    clock: DeviceClock,
+    rng: Rng,
+    model: ScannerModel,
+    period: u64,
+    next: u64,
+    seq: u32,
+    queue: VecDeque<Pending>,
+    pts: Vec<ProfilePoint>,
+    dust: Vec<u32>,
+    buf: Vec<u8>,
+    dup: u32,
+    trunc: u32,
+    drop_n: u32,
+    reorder: u32,
+    swapped: bool,
+    latency_ns: u64,
+    truth_out: Option<std::io::BufWriter<std::fs::File>>,
+}
+
+impl ScannerDevice {
+    /// A scanner whose clock starts at `t0`, first profile one period later.
+    ///
+    /// # Errors
+    /// The ground-truth file cannot be created.
+    pub fn new(opts: &SensorOptions, t0: u64) -> Result<Self> {
+        let truth_out = match &opts.truth_out {
+            Some(p) => Some(std::io::BufWriter::new(
+                std::fs::File::create(p)
+                    .with_context(|| format!("cannot create {}", p.display()))?,
+            )),
+            None => None,
+        };
+        let period = (1e9 / opts.scanner_hz) as u64;
+        Ok(Self {
+            clock: DeviceClock {
+                t0,
+                offset_ns: 123_000_000_000,
+                drift: -30e-6,
+                jump_ns: 0,
+            },
+            rng: Rng::new(opts.seed ^ 0xABCD),
+            model: ScannerModel {
+                points: opts.points,
+                dust_rate: opts.dust_rate,
+                ..ScannerModel::default()
+            },
+            period,
+            next: t0 + period,
+            seq: 0,
+            queue: VecDeque::new(),
+            pts: Vec::new(),
+            dust: Vec::new(),
+            buf: vec![0u8; PROFILE_MAX_LEN],
+            dup: 0,
+            trunc: 0,
+            drop_n: 0,
+            reorder: 0,
+            swapped: false,
+            latency_ns: opts.scanner_latency_ns,
+            truth_out,
+        })
+    }
+
+    /// When the next profile is due.
+    pub fn next_due(&self) -> u64 {
+        self.next
+    }
+
+    fn first_due(&self) -> Option<u64> {
+        self.queue.iter().map(|p| p.due).min()
+    }
+
+    /// Takes the faults aimed at the scanner.
+    fn take_faults(&mut self, f: &mut SensorFaults) {
+        self.clock.jump_ns += std::mem::take(&mut f.scanner_jump_ns);
+        self.trunc += std::mem::take(&mut f.truncate);
+        self.drop_n += std::mem::take(&mut f.scanner_drop);
+        self.reorder += std::mem::take(&mut f.scanner_reorder);
+        self.dup += std::mem::take(&mut f.scanner_duplicate);
+    }
+
+    /// Measures a profile exposed at `t` from `world_from_scanner` and
+    /// queues its datagram. `cast_done` is when the ray casting finished on
+    /// the caller's clock (free-running: a slow cast delays the datagram
+    /// further, never the exposure stamp; lockstep: `t`).
+    fn measure(
+        &mut self,
+        t: u64,
+        world_from_scanner: &Isometry3<f64>,
+        part: &Part,
+        stats: &Mutex<SensorStats>,
+        cast_done: impl FnOnce() -> u64,
+    ) {
+        self.next = (self.next + self.period).max(t);
+        let c0 = mono_ns();
+        self.model.measure(
+            part,
+            world_from_scanner,
+            &mut self.rng,
+            &mut self.pts,
+            &mut self.dust,
+        );
+        let cast_us = (mono_ns() - c0) / 1000;
+        let done = cast_done();
+        let header = ProfileHeader {
+            seq: self.seq,
+            device_time_ns: self.clock.at(t),
+            exposure_ns: 200_000,
+            count: self.pts.len() as u16,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        if let Ok(mut n) = encode_profile(&header, &self.pts, &mut self.buf) {
+            let mut st = stats.lock().map(|s| *s).unwrap_or_default();
+            if self.trunc > 0 {
+                self.trunc -= 1;
+                n = n.saturating_sub(7);
+                st.truncated += 1;
+            }
+            let jitter = (-(self.rng.uniform().max(1e-12)).ln() * 100e3) as u64;
+            let mut due = (t + self.latency_ns).max(done) + jitter;
+            if self.reorder > 0 && !self.swapped {
+                // Held back one and a half periods: it leaves after the
+                // next profile, which itself goes out on time (a swapped pair).
+                self.reorder -= 1;
+                due += self.period + self.period / 2;
+                st.profiles_reordered += 1;
+                self.swapped = true;
+            } else {
+                self.swapped = false;
+            }
+            if self.drop_n > 0 {
+                // Lost on the wire: measured (and in the truth file), never sent.
+                self.drop_n -= 1;
+                st.profiles_dropped += 1;
+            } else {
+                self.queue.push_back(Pending {
+                    due,
+                    bytes: self.buf[..n].to_vec(),
+                });
+            }
+            st.profiles_sent += 1;
+            st.points_sent += self.pts.len() as u64;
+            st.dust_sent += self.dust.len() as u64;
+            st.max_cast_us = st.max_cast_us.max(cast_us);
+            st.cast_us_total += cast_us;
+            if let Ok(mut g) = stats.lock() {
+                // The tracker's counters move on their own thread.
+                *g = SensorStats {
+                    tracker_sent: g.tracker_sent,
+                    tracker_occluded: g.tracker_occluded,
+                    tracker_datagrams: g.tracker_datagrams,
+                    duplicated: g.duplicated,
+                    ..st
+                };
+            }
+        }
+        if let Some(wr) = &mut self.truth_out {
+            let p = Pose3::from_isometry(world_from_scanner);
+            let _ = writeln!(
+                wr,
+                "{{\"seq\":{},\"host_time_ns\":{},\"world_from_scanner\":{{\"translation\":{:?},\"rotation\":{:?}}},\"points\":{},\"dust\":{:?}}}",
+                header.seq,
+                t,
+                p.translation,
+                p.rotation,
+                self.pts.len(),
+                self.dust
+            );
+        }
+    }
+
+    /// Sends what is due by `now`; returns the datagrams sent.
+    fn send_due(
+        &mut self,
+        sock: &UdpSocket,
+        addr: &str,
+        now: u64,
+        stats: &Mutex<SensorStats>,
+    ) -> u64 {
+        let n = send_due(sock, addr, now, &mut self.queue, &mut self.dup, stats);
+        if let Ok(mut st) = stats.lock() {
+            st.scanner_datagrams += n;
+        }
+        n
+    }
+
+    fn flush(&mut self) {
+        if let Some(w) = &mut self.truth_out {
+            let _ = w.flush();
+        }
+    }
+}
+
+/// Starts the tracker and scanner threads (they run until `shared.stop`),
+/// free-running on the host's `CLOCK_MONOTONIC`.
 ///
 /// # Errors
 /// Socket or file errors at start.
@@ -752,253 +1130,131 @@ pub fn spawn(
     shared: SensorShared,
 ) -> Result<Vec<std::thread::JoinHandle<()>>> {
     let t0 = mono_ns();
-    let tracker_clock = DeviceClock {
-        t0,
-        offset_ns: 7_000_000_000,
-        drift: 50e-6,
-        jump_ns: 0,
-    };
-    let scanner_clock = DeviceClock {
-        t0,
-        offset_ns: 123_000_000_000,
-        drift: -30e-6,
-        jump_ns: 0,
-    };
-    let mut truth_out = match &opts.truth_out {
-        Some(p) => Some(std::io::BufWriter::new(
-            std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?,
-        )),
-        None => None,
-    };
+    let mut tracker = TrackerDevice::new(&opts, t0);
+    let mut scanner = ScannerDevice::new(&opts, t0)?;
     let tsock = UdpSocket::bind("127.0.0.1:0")?;
     let ssock = UdpSocket::bind("127.0.0.1:0")?;
     let mut handles = Vec::new();
     {
         let (rig, opts, sh) = (rig.clone(), opts.clone(), shared.clone());
-        let mut clock = tracker_clock;
         handles.push(
             std::thread::Builder::new()
                 .name("sim-tracker".into())
                 .spawn(move || {
-                    let mut rng = Rng::new(opts.seed);
-                    let period = (1e9 / opts.tracker_hz) as u64;
-                    let mut next = t0 + period;
-                    let mut seq = 0u32;
-                    let mut queue: VecDeque<Pending> = VecDeque::new();
-                    let mut occluded_until = 0u64;
-                    let mut silent_until = 0u64;
-                    let mut dup = 0u32;
                     while !sh.stop.load(Ordering::Relaxed) {
                         let now = mono_ns();
                         if let Ok(mut f) = sh.faults.lock() {
-                            occluded_until =
-                                occluded_until.max(std::mem::take(&mut f.occluded_until));
-                            silent_until =
-                                silent_until.max(std::mem::take(&mut f.tracker_silent_until));
-                            clock.jump_ns += std::mem::take(&mut f.tracker_jump_ns);
-                            dup += std::mem::take(&mut f.duplicate);
+                            tracker.take_faults(&mut f);
                         }
-                        if now >= next {
+                        if now >= tracker.next_due() {
                             // Stamp the sample when the truth is read (a late
                             // wake-up must not label a later pose with the
                             // scheduled time).
-                            let t = now;
-                            next = (next + period).max(now);
-                            if opts.occlusion_rate > 0.0
-                                && rng.uniform() < opts.occlusion_rate * period as f64 * 1e-9
-                            {
-                                occluded_until = t + (20e6 + 130e6 * rng.uniform()) as u64;
-                            }
-                            let s = sh.truth.lock().map(|s| s.at(t)).unwrap_or_default();
-                            let true_pose = rig.tracker_from_marker(&s);
-                            let visible = t >= occluded_until;
-                            let noisy = Isometry3::from_parts(
-                                Translation3::from(
-                                    true_pose.translation.vector
-                                        + Vector3::new(rng.normal(), rng.normal(), rng.normal())
-                                            * 20e-6,
-                                ),
-                                UnitQuaternion::from_scaled_axis(
-                                    Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 20e-6,
-                                ) * true_pose.rotation,
-                            );
-                            let p = TrackerPacket {
-                                seq,
-                                device_time_ns: clock.at(t),
-                                visible,
-                                quality: if visible {
-                                    0.9 + 0.1 * rng.uniform() as f32
-                                } else {
-                                    0.0
-                                },
-                                tracker_from_marker: Pose3::from_isometry(&noisy),
-                            };
-                            seq = seq.wrapping_add(1);
-                            let mut b = [0u8; TRACKER_LEN];
-                            p.encode(&mut b);
-                            if let Ok(mut st) = sh.stats.lock() {
-                                st.tracker_sent += 1;
-                                st.tracker_occluded += u64::from(!visible);
-                            }
-                            if silent_until <= t {
-                                let jitter = (-(rng.uniform().max(1e-12)).ln() * 200e3) as u64;
-                                queue.push_back(Pending {
-                                    due: t + opts.tracker_latency_ns + jitter,
-                                    bytes: b.to_vec(),
-                                });
-                            }
+                            let s = sh.truth.lock().map(|s| s.at(now)).unwrap_or_default();
+                            tracker.sample(now, &s, &rig, &sh.stats);
                         }
-                        send_due(&tsock, &opts.tracker_addr, &mut queue, &mut dup, &sh.stats);
-                        sleep_until(
-                            queue
-                                .iter()
-                                .map(|p| p.due)
-                                .chain([next])
-                                .min()
-                                .unwrap_or(next),
-                        );
+                        tracker.send_due(&tsock, &opts.tracker_addr, mono_ns(), &sh.stats);
+                        let next = tracker.next_due();
+                        sleep_until(tracker.first_due().map_or(next, |d| d.min(next)));
                     }
                 })?,
         );
     }
     {
         let sh = shared;
-        let mut clock = scanner_clock;
         handles.push(
             std::thread::Builder::new()
                 .name("sim-scanner".into())
                 .spawn(move || {
-                    let mut rng = Rng::new(opts.seed ^ 0xABCD);
-                    let mut model = ScannerModel {
-                        points: opts.points,
-                        dust_rate: opts.dust_rate,
-                        ..ScannerModel::default()
-                    };
-                    let period = (1e9 / opts.scanner_hz) as u64;
-                    let mut next = t0 + period;
-                    let mut seq = 0u32;
-                    let mut queue: VecDeque<Pending> = VecDeque::new();
-                    let mut pts = Vec::new();
-                    let mut dust = Vec::new();
-                    let mut buf = vec![0u8; PROFILE_MAX_LEN];
-                    let mut dup = 0u32;
-                    let mut trunc = 0u32;
-                    let mut drop_n = 0u32;
-                    let mut reorder = 0u32;
-                    let mut swapped = false;
                     while !sh.stop.load(Ordering::Relaxed) {
                         let now = mono_ns();
                         if let Ok(mut f) = sh.faults.lock() {
-                            clock.jump_ns += std::mem::take(&mut f.scanner_jump_ns);
-                            trunc += std::mem::take(&mut f.truncate);
-                            drop_n += std::mem::take(&mut f.scanner_drop);
-                            reorder += std::mem::take(&mut f.scanner_reorder);
-                            dup += std::mem::take(&mut f.scanner_duplicate);
+                            scanner.take_faults(&mut f);
                         }
-                        if now >= next {
-                            let t = now;
-                            next = (next + period).max(now);
-                            let s = sh.truth.lock().map(|s| s.at(t)).unwrap_or_default();
+                        if now >= scanner.next_due() {
+                            let s = sh.truth.lock().map(|s| s.at(now)).unwrap_or_default();
                             let w = rig.world_from_scanner(&s);
-                            let c0 = mono_ns();
-                            model.measure(&part, &w, &mut rng, &mut pts, &mut dust);
-                            let cast_us = (mono_ns() - c0) / 1000;
-                            let header = ProfileHeader {
-                                seq,
-                                device_time_ns: clock.at(t),
-                                exposure_ns: 200_000,
-                                count: pts.len() as u16,
-                            };
-                            seq = seq.wrapping_add(1);
-                            if let Ok(mut n) = encode_profile(&header, &pts, &mut buf) {
-                                let mut st = sh.stats.lock().map(|s| *s).unwrap_or_default();
-                                if trunc > 0 {
-                                    trunc -= 1;
-                                    n = n.saturating_sub(7);
-                                    st.truncated += 1;
-                                }
-                                let jitter = (-(rng.uniform().max(1e-12)).ln() * 100e3) as u64;
-                                // The fixed latency runs from the exposure; a
-                                // ray cast slower than it delays the datagram
-                                // further (positive latency noise, as on a
-                                // busy device), never the exposure stamp.
-                                let mut due =
-                                    (t + opts.scanner_latency_ns).max(mono_ns()) + jitter;
-                                if reorder > 0 && !swapped {
-                                    // Held back one and a half periods: it
-                                    // leaves after the next profile, which
-                                    // itself goes out on time (a swapped pair).
-                                    reorder -= 1;
-                                    due += period + period / 2;
-                                    st.profiles_reordered += 1;
-                                    swapped = true;
-                                } else {
-                                    swapped = false;
-                                }
-                                if drop_n > 0 {
-                                    // Lost on the wire: measured (and in the
-                                    // truth file), never sent.
-                                    drop_n -= 1;
-                                    st.profiles_dropped += 1;
-                                } else {
-                                    queue.push_back(Pending {
-                                        due,
-                                        bytes: buf[..n].to_vec(),
-                                    });
-                                }
-                                st.profiles_sent += 1;
-                                st.points_sent += pts.len() as u64;
-                                st.dust_sent += dust.len() as u64;
-                                st.max_cast_us = st.max_cast_us.max(cast_us);
-                                st.cast_us_total += cast_us;
-                                if let Ok(mut g) = sh.stats.lock() {
-                                    *g = SensorStats {
-                                        tracker_sent: g.tracker_sent,
-                                        tracker_occluded: g.tracker_occluded,
-                                        duplicated: g.duplicated,
-                                        ..st
-                                    };
-                                }
-                            }
-                            if let Some(wr) = &mut truth_out {
-                                let p = Pose3::from_isometry(&w);
-                                let _ = writeln!(
-                                    wr,
-                                    "{{\"seq\":{},\"host_time_ns\":{},\"world_from_scanner\":{{\"translation\":{:?},\"rotation\":{:?}}},\"points\":{},\"dust\":{:?}}}",
-                                    header.seq, t, p.translation, p.rotation, pts.len(), dust
-                                );
-                            }
+                            scanner.measure(now, &w, &part, &sh.stats, mono_ns);
                         }
-                        send_due(&ssock, &opts.scanner_addr, &mut queue, &mut dup, &sh.stats);
-                        sleep_until(queue.iter().map(|p| p.due).chain([next]).min().unwrap_or(next));
+                        scanner.send_due(&ssock, &opts.scanner_addr, mono_ns(), &sh.stats);
+                        let next = scanner.next_due();
+                        sleep_until(scanner.first_due().map_or(next, |d| d.min(next)));
                     }
-                    if let Some(w) = &mut truth_out {
-                        let _ = w.flush();
-                    }
+                    scanner.flush();
                 })?,
         );
     }
     Ok(handles)
 }
 
-fn send_due(
-    sock: &UdpSocket,
-    addr: &str,
-    queue: &mut VecDeque<Pending>,
-    dup: &mut u32,
-    stats: &Mutex<SensorStats>,
-) {
-    let now = mono_ns();
-    queue.make_contiguous().sort_by_key(|p| p.due);
-    while queue.front().is_some_and(|p| p.due <= now) {
-        let Some(p) = queue.pop_front() else { break };
-        let _ = sock.send_to(&p.bytes, addr);
-        if *dup > 0 {
-            *dup -= 1;
-            let _ = sock.send_to(&p.bytes, addr);
-            if let Ok(mut s) = stats.lock() {
-                s.duplicated += 1;
+/// Both sensors stepped on simulated time, inside the simulator's lockstep
+/// tick: each tracker sample and each profile at its exact instant, the
+/// truth carried to it from the end of the tick, every datagram due by the
+/// end of the tick sent before the tick is answered. Nothing depends on
+/// how fast the host runs.
+#[derive(Debug)]
+pub struct SensorStepper {
+    rig: Rig,
+    part: Arc<Part>,
+    opts: SensorOptions,
+    tracker: TrackerDevice,
+    scanner: ScannerDevice,
+    tsock: UdpSocket,
+    ssock: UdpSocket,
+}
+
+impl SensorStepper {
+    /// Sensors whose clocks start at simulated time `t0`.
+    ///
+    /// # Errors
+    /// Socket or file errors.
+    pub fn create(rig: Rig, part: Arc<Part>, opts: SensorOptions, t0: u64) -> Result<Self> {
+        Ok(Self {
+            tracker: TrackerDevice::new(&opts, t0),
+            scanner: ScannerDevice::new(&opts, t0)?,
+            tsock: UdpSocket::bind("127.0.0.1:0")?,
+            ssock: UdpSocket::bind("127.0.0.1:0")?,
+            rig,
+            part,
+            opts,
+        })
+    }
+
+    /// Samples both sensors at every instant up to `to_ns` (the truth given
+    /// for `to_ns`, with its rates) and sends what is due by then.
+    pub fn advance(
+        &mut self,
+        to_ns: u64,
+        truth: &TruthState,
+        faults: &Mutex<SensorFaults>,
+        stats: &Mutex<SensorStats>,
+    ) {
+        if let Ok(mut f) = faults.lock() {
+            self.tracker.take_faults(&mut f);
+            self.scanner.take_faults(&mut f);
+        }
+        // Interleaved in time order, so a datagram of one never waits for
+        // the other's later instants.
+        loop {
+            let (tn, sn) = (self.tracker.next_due(), self.scanner.next_due());
+            if tn.min(sn) > to_ns {
+                break;
+            }
+            if tn <= sn {
+                self.tracker.sample(tn, &truth.at(tn), &self.rig, stats);
+            } else {
+                let w = self.rig.world_from_scanner(&truth.at(sn));
+                self.scanner.measure(sn, &w, &self.part, stats, || sn);
             }
         }
+        self.tracker
+            .send_due(&self.tsock, &self.opts.tracker_addr, to_ns, stats);
+        self.scanner
+            .send_due(&self.ssock, &self.opts.scanner_addr, to_ns, stats);
+    }
+
+    /// Flushes the ground-truth file.
+    pub fn flush(&mut self) {
+        self.scanner.flush();
     }
 }
