@@ -102,6 +102,8 @@ sensors:
     udp_bind: 127.0.0.1:7502  # tracker pose datagrams (MST1, ~1 kHz)
     latency_ms: 2.0           # fixed transport latency (datasheet)
     world_from_tracker: [3.0, -2.0, 2.5, 0.0, 0.0, 2.0]
+    localise_base: true       # at each station, take the tracker's base pose into odometry
+    localise_max_correction_m: 0.25  # ... unless it is further than this from odometry
   scanner:
     udp_bind: 127.0.0.1:7503  # profile datagrams (MSP1, ~300 Hz x ~4000 points)
     latency_ms: 6.0           # exposure midpoint -> datagram, fixed part (profile processing)

@@ -140,6 +140,21 @@ pub struct CycleInput<'a> {
     pub lidar: &'a [LidarBuf],
     /// Operator commands.
     pub commands: &'a [Command],
+    /// The newest tracker pose of the scanner, when a new one came in
+    /// since the last cycle (see [`TrackerFix`]).
+    pub tracker: Option<TrackerFix>,
+}
+
+/// The scanner's pose in the world as the tracker measured it
+/// (`world_from_tracker · tracker_from_marker · marker_from_scanner`), at
+/// `host_ns` on the controller's clock: the base localises itself from it
+/// at each station (`sensors.tracker.localise_base`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TrackerFix {
+    /// When the tracker measured it, ns (the cycle's clock).
+    pub host_ns: u64,
+    /// `world_from_scanner`.
+    pub world_from_scanner: mobiscan_shared::pose::Pose3,
 }
 
 impl CycleInput<'static> {
@@ -154,6 +169,7 @@ impl CycleInput<'static> {
         can_send_errors: 0,
         lidar: &[],
         commands: &[],
+        tracker: None,
     };
 }
 
@@ -264,6 +280,10 @@ pub struct Metrics {
     pub max_wheel_cmd_rad_s: f64,
     /// Cycles that arrived late by more than a period.
     pub late_cycles: u64,
+    /// Stations where odometry took the tracker's base pose.
+    pub base_localisations: u32,
+    /// Largest such correction, m.
+    pub base_localisation_max_m: f64,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -297,6 +317,28 @@ struct Derived {
     cart_w: f64,
     estop_node: u8,
     stop_bound: u64,
+    /// Base localisation at stations: the largest correction taken, m
+    /// (`None`: off).
+    localise_max_m: Option<f64>,
+    /// `base_from_arm · … · flange_from_scanner` ends, for localisation.
+    base_from_arm: Isometry3<f64>,
+    flange_from_scanner: Isometry3<f64>,
+}
+
+/// A fix must be taken this long after the base came to rest (the wheels
+/// settle, the tracker's latency passes), ns.
+const LOCALISE_SETTLE_NS: u64 = 150_000_000;
+/// Without a fix this long after coming to rest, the station goes on
+/// without one (marker hidden), ns.
+const LOCALISE_WAIT_NS: u64 = 1_000_000_000;
+/// Fixes taken per station at most (each may move the base again).
+const LOCALISE_ATTEMPTS: u8 = 3;
+
+/// Where the localisation of a base step stands.
+#[derive(Debug, Clone, Copy, Default)]
+struct Localising {
+    rest_since: Option<u64>,
+    attempts: u8,
 }
 
 /// The controller.
@@ -325,6 +367,8 @@ pub struct Controller {
     v_cmd: Joints,
     q_meas: Option<Joints>,
     motion: ArmMotion,
+    last_fix: Option<TrackerFix>,
+    localising: Localising,
     steps: HVec<Step, MAX_STEPS>,
     step_idx: usize,
     step_started: bool,
@@ -429,6 +473,13 @@ impl Controller {
             cart_w: cfg.arm.cartesian.max_angular_speed,
             estop_node: cfg.can.estop_node,
             stop_bound,
+            localise_max_m: cfg
+                .sensors
+                .tracker
+                .localise_base
+                .then_some(cfg.sensors.tracker.localise_max_correction_m),
+            base_from_arm: cfg.base_from_arm().to_isometry(),
+            flange_from_scanner: cfg.flange_from_scanner().to_isometry(),
         };
         let pose_ctl = PoseController::new(
             PoseControllerConfig {
@@ -485,6 +536,8 @@ impl Controller {
             v_cmd: [0.0; DOF],
             q_meas: None,
             motion: ArmMotion::Hold,
+            last_fix: None,
+            localising: Localising::default(),
             steps: opts.steps,
             step_idx: 0,
             step_started: false,
@@ -686,6 +739,9 @@ impl Controller {
             }
         }
         self.master.poll(now, cycle, &mut tx, &mut self.report);
+        if let Some(f) = inp.tracker {
+            self.last_fix = Some(f);
+        }
         // ---- update
         self.monitor(now, cycle);
         self.update_odometry(now);
@@ -1067,8 +1123,9 @@ impl Controller {
         let (twist, done) = match step {
             Step::Base(goal) => {
                 let (tw, at_goal) = self.pose_ctl.command(&self.odo.pose(), &goal);
-                let done = at_goal && self.shaper.at_rest();
+                let done = at_goal && self.shaper.at_rest() && self.localised(now);
                 if done {
+                    self.localising = Localising::default();
                     let p = self.odo.pose();
                     self.metrics.base_goal_error_m = (p.x - goal.x).hypot(p.y - goal.y);
                     self.metrics.base_goals_done += 1;
@@ -1098,6 +1155,71 @@ impl Controller {
             scale * self.d.max_angular,
             self.kin.holonomic(),
         )
+    }
+
+    /// At a base goal, standing still: whether odometry agrees with the
+    /// tracker (or no fix can be had), so the step may finish. Otherwise
+    /// odometry takes the tracker's base pose and the pose controller
+    /// finishes the approach from there (at most [`LOCALISE_ATTEMPTS`]
+    /// times per station).
+    fn localised(&mut self, now: u64) -> bool {
+        let Some(max_m) = self.d.localise_max_m else {
+            return true;
+        };
+        let l = &mut self.localising;
+        if l.attempts >= LOCALISE_ATTEMPTS {
+            return true;
+        }
+        let rest_since = *l.rest_since.get_or_insert(now);
+        let fix = self
+            .last_fix
+            .filter(|f| f.host_ns >= rest_since + LOCALISE_SETTLE_NS);
+        let (Some(fix), Some(q)) = (fix, self.q_meas) else {
+            // Keep waiting for a fix taken at rest, but not for ever.
+            return now.saturating_sub(rest_since) > LOCALISE_WAIT_NS;
+        };
+        if !matches!(self.motion, ArmMotion::Hold) {
+            return true;
+        }
+        let base_from_scanner = self.d.base_from_arm
+            * self.arm_model.base_from_flange(&q)
+            * self.d.flange_from_scanner;
+        let world_from_base = fix.world_from_scanner.to_isometry() * base_from_scanner.inverse();
+        let x_axis = world_from_base.rotation * Vector3::x();
+        let measured = Pose2 {
+            x: world_from_base.translation.x,
+            y: world_from_base.translation.y,
+            theta: x_axis.y.atan2(x_axis.x),
+        };
+        let odo = self.odo.pose();
+        let (dx, dy) = (measured.x - odo.x, measured.y - odo.y);
+        let dtheta = mobiscan_shared::mobile::wrap_angle(measured.theta - odo.theta);
+        let distance = dx.hypot(dy);
+        let step = self.step_idx as u8;
+        l.attempts += 1;
+        l.rest_since = None;
+        if distance > max_m {
+            l.attempts = LOCALISE_ATTEMPTS;
+            self.report.event(Event::BaseLocalisationRejected {
+                step,
+                distance_mm: (distance * 1e3).round() as i32,
+            });
+            return true;
+        }
+        // Sub-millimetre agreement: nothing to correct.
+        if distance < 5e-4 && dtheta.abs() < 5e-4 {
+            return true;
+        }
+        self.odo.set_pose(measured);
+        self.metrics.base_localisations += 1;
+        self.metrics.base_localisation_max_m = self.metrics.base_localisation_max_m.max(distance);
+        self.report.event(Event::BaseLocalised {
+            step,
+            dx_mm: (dx * 1e3).round() as i32,
+            dy_mm: (dy * 1e3).round() as i32,
+            dtheta_mrad: (dtheta * 1e3).round() as i32,
+        });
+        false
     }
 
     fn arm_motion_done(&mut self) -> bool {
@@ -1390,6 +1512,7 @@ mod tests {
                 can_send_errors: 0,
                 lidar: &lidar,
                 commands: &cmds,
+                tracker: None,
             };
             c.step(&inp, &mut out);
             // No RPDO (0x200..0x27F) is ever sent before bring-up.

@@ -40,6 +40,51 @@ use crate::report::Event;
 
 /// A controller event and the cycle time it happened at.
 pub type TimedEvent = (u64, Event);
+
+/// The tracker receiver's pose history as a cycle input: each cycle, the
+/// newest visible sample of a settled clock that the controller has not
+/// seen yet, as `world_from_scanner`. A lock-free read of a fixed ring and
+/// two `f64` pose products: no allocation, no waiting.
+#[derive(Debug)]
+pub struct TrackerSource {
+    history: std::sync::Arc<crate::sensors::history::PoseHistory>,
+    world_from_tracker: nalgebra::Isometry3<f64>,
+    marker_from_scanner: nalgebra::Isometry3<f64>,
+    last_ns: u64,
+}
+
+impl TrackerSource {
+    /// Reads `history` through the cell's `world_from_tracker` and the
+    /// hand-eye `marker_from_scanner`.
+    pub fn new(
+        history: std::sync::Arc<crate::sensors::history::PoseHistory>,
+        world_from_tracker: &mobiscan_shared::pose::Pose3,
+        marker_from_scanner: &mobiscan_shared::pose::Pose3,
+    ) -> Self {
+        Self {
+            history,
+            world_from_tracker: world_from_tracker.to_isometry(),
+            marker_from_scanner: marker_from_scanner.to_isometry(),
+            last_ns: 0,
+        }
+    }
+
+    /// The newest fix not handed out yet.
+    pub fn poll(&mut self) -> Option<crate::controller::TrackerFix> {
+        let s = self.history.latest()?;
+        if !(s.visible && s.settled) || s.host_ns <= self.last_ns {
+            return None;
+        }
+        self.last_ns = s.host_ns;
+        let world_from_scanner = self.world_from_tracker
+            * s.tracker_from_marker.to_isometry()
+            * self.marker_from_scanner;
+        Some(crate::controller::TrackerFix {
+            host_ns: s.host_ns,
+            world_from_scanner: mobiscan_shared::pose::Pose3::from_isometry(&world_from_scanner),
+        })
+    }
+}
 use crate::stats::{Histogram, Summary};
 use crate::trace::TraceWriter;
 use heapless::Vec as HVec;
@@ -141,6 +186,14 @@ impl<B: CanBus, L: ArmLink, C: Clock> ExecutiveBuilder<B, L, C> {
         self
     }
 
+    /// Reads the newest tracker sample each cycle (lock-free) and hands it
+    /// to the controller as a [`crate::controller::TrackerFix`], for base
+    /// localisation at stations.
+    pub fn tracker(mut self, source: TrackerSource) -> Self {
+        self.exec.tracker = Some(source);
+        self
+    }
+
     /// Tags scanner frames with the mission step through these counters
     /// (a relaxed atomic store per step change; see
     /// [`crate::telemetry::tag_frames`]).
@@ -189,6 +242,7 @@ pub struct Executive<B, L, C> {
     trace: Option<TraceWriter>,
     telemetry: Option<std::sync::Arc<crate::telemetry::Telemetry>>,
     frame_tags: Option<std::sync::Arc<crate::sensors::SensorCounters>>,
+    tracker: Option<TrackerSource>,
     cfg: ExecutiveConfig,
     operator: Option<std::sync::Arc<crate::operator::OperatorLink>>,
     progress: Option<std::sync::Arc<std::sync::atomic::AtomicU64>>,
@@ -216,6 +270,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 trace: None,
                 telemetry: None,
                 frame_tags: None,
+                tracker: None,
                 cfg: ExecutiveConfig::default(),
                 operator: None,
                 progress: None,
@@ -360,6 +415,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                     can_send_errors: core::mem::take(&mut send_errors),
                     lidar: &lidar_rx,
                     commands: &cmds,
+                    tracker: self.tracker.as_mut().and_then(TrackerSource::poll),
                 };
                 // ---- update
                 self.controller.step(&input, &mut out);

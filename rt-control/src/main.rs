@@ -25,7 +25,9 @@ use mobiscan_rt_control::can::sim_bus::SimBus;
 use mobiscan_rt_control::can::socketcan_bus::SocketCanBus;
 use mobiscan_rt_control::clock::{Clock, MonotonicClock, SimClock};
 use mobiscan_rt_control::controller::{Controller, CycleOutput, RunOptions, Step};
-use mobiscan_rt_control::executive::{Executive, ExecutiveConfig, RunSummary, TimedEvent};
+use mobiscan_rt_control::executive::{
+    Executive, ExecutiveConfig, RunSummary, TimedEvent, TrackerSource,
+};
 use mobiscan_rt_control::lockstep::{LockstepClock, LockstepCounters, LockstepLink};
 use mobiscan_rt_control::recorder::{Recorder, RecorderTx};
 use mobiscan_rt_control::report::Event;
@@ -601,6 +603,7 @@ struct Parts {
     trace: Option<TraceWriter>,
     telemetry: Option<Arc<Telemetry>>,
     frame_tags: Option<Arc<SensorCounters>>,
+    tracker: Option<TrackerSource>,
     ecfg: ExecutiveConfig,
     progress: Arc<AtomicU64>,
 }
@@ -633,6 +636,9 @@ fn execute<B: CanBus, L: ArmLink, C: Clock>(
     }
     if let Some(c) = parts.frame_tags {
         b = b.frame_tags(c);
+    }
+    if let Some(t) = parts.tracker {
+        b = b.tracker(t);
     }
     let mut exec = b.create();
     let result = exec.run(events);
@@ -850,6 +856,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             trace,
             telemetry: streams.telemetry.clone(),
             frame_tags: streams.counters.clone(),
+            tracker: streams.tracker.take(),
             ecfg,
             progress,
         };
@@ -865,6 +872,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             trace,
             telemetry: streams.telemetry.clone(),
             frame_tags: streams.counters.clone(),
+            tracker: streams.tracker.take(),
             ecfg,
             progress,
         };
@@ -886,6 +894,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             trace,
             telemetry: streams.telemetry.clone(),
             frame_tags: streams.counters.clone(),
+            tracker: streams.tracker.take(),
             ecfg,
             progress,
         };
@@ -947,6 +956,8 @@ struct Streams {
     publish: bool,
     counters: Option<Arc<SensorCounters>>,
     telemetry: Option<Arc<Telemetry>>,
+    /// The tracker's pose history as the cycle's input (base localisation).
+    tracker: Option<TrackerSource>,
     recorder: Option<Recorder>,
     recorder_tx: Option<RecorderTx>,
     stop: Arc<std::sync::atomic::AtomicBool>,
@@ -965,6 +976,7 @@ fn start_streams(
         publish: args.sensors && cfg.pipeline.publish,
         counters: None,
         telemetry: None,
+        tracker: None,
         recorder: None,
         recorder_tx: None,
         stop: stop.clone(),
@@ -1024,6 +1036,11 @@ fn start_streams(
     // Profiles are ~40 kB each: a deep receive buffer absorbs scheduling hiccups.
     set_rcvbuf(&ssock, 8 << 20);
     let history = Arc::new(PoseHistory::new(4096));
+    s.tracker = Some(TrackerSource::new(
+        history.clone(),
+        &setup.world_from_tracker,
+        &setup.marker_from_scanner,
+    ));
     let tracker = TrackerReceiver::new(
         history.clone(),
         counters.clone(),

@@ -232,6 +232,27 @@ pub enum Event {
     StepStarted(u8),
     /// A mission step finished.
     StepDone(u8),
+    /// At a station the tracker put the base this far from odometry
+    /// (mm, mm, mrad) and odometry took the tracker's pose.
+    BaseLocalised {
+        /// Step.
+        step: u8,
+        /// Correction along world x, mm.
+        dx_mm: i32,
+        /// Correction along world y, mm.
+        dy_mm: i32,
+        /// Heading correction, mrad.
+        dtheta_mrad: i32,
+    },
+    /// The tracker's base pose was further from odometry than
+    /// `sensors.tracker.localise_max_correction_m`: not taken (a wrong
+    /// hand-eye or tracker placement must not teleport the base).
+    BaseLocalisationRejected {
+        /// Step.
+        step: u8,
+        /// The distance, mm.
+        distance_mm: i32,
+    },
 }
 
 impl core::fmt::Display for Event {
@@ -247,6 +268,19 @@ impl core::fmt::Display for Event {
                 "bad input {k:?} (0x{d:x}); further ones are only counted"
             ),
             Self::Milestone(m, d) => write!(f, "{m} ({d})"),
+            Self::BaseLocalised {
+                step,
+                dx_mm,
+                dy_mm,
+                dtheta_mrad,
+            } => write!(
+                f,
+                "step {step}: base localised from the tracker, odometry corrected by ({dx_mm} mm, {dy_mm} mm, {dtheta_mrad} mrad)"
+            ),
+            Self::BaseLocalisationRejected { step, distance_mm } => write!(
+                f,
+                "step {step}: the tracker puts the base {distance_mm} mm from odometry, beyond the limit: not taken"
+            ),
             Self::DeviceName { node, name, len } => {
                 write!(
                     f,

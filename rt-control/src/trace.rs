@@ -4,11 +4,13 @@
 //!
 //! File layout (little-endian): `"MSTRACE1"`, `u32` length + robot config
 //! YAML, `u32` length + run options, then one record per cycle: `"CYC1"`,
-//! cycle `u64`, now `u64`, late `u64`, flags `u8` (bit 0 arm error), CAN
+//! cycle `u64`, now `u64`, late `u64`, flags `u8` (bit 0 arm error, bit 1
+//! a tracker fix follows the commands: host time `u64`, translation 3 ×
+//! `f64`, quaternion x y z w 4 × `f64`), CAN
 //! send errors `u32`, `u16` CAN count and items (tag `u8`: 0 frame then a
 //! 16-byte can_frame, 1 malformed, 2 receive error), `u16` arm byte count
 //! and bytes, `u8` LiDAR count and (`u16` length, bytes) each, `u8` command
-//! count and codes, output hash `u64`.
+//! count and codes, [the tracker fix,] output hash `u64`.
 //!
 //! ```
 //! use mobiscan_rt_control::trace::{TraceWriter, TraceReader};
@@ -20,11 +22,14 @@
 //! assert_eq!((cycles[0].now_ns, cycles[0].out_hash), (5, 42));
 //! ```
 
-use crate::controller::{Command, CycleInput, LidarBuf, RunOptions, RxCan, Step};
+use crate::controller::{Command, CycleInput, LidarBuf, RunOptions, RxCan, Step, TrackerFix};
 use mobiscan_shared::canopen::CanFrame;
 use mobiscan_shared::mobile::Pose2;
 
-const MAGIC: &[u8; 8] = b"MSTRACE1";
+const MAGIC: &[u8; 8] = b"MSTRACE2";
+const FLAG_ARM_ERROR: u8 = 1;
+const FLAG_TRACKER: u8 = 2;
+const FIX_LEN: usize = 8 + 7 * 8;
 const CYCLE_MAGIC: &[u8; 4] = b"CYC1";
 
 /// Records cycles into a pre-reserved buffer.
@@ -104,6 +109,7 @@ impl TraceWriter {
             + inp.lidar.iter().map(|d| 2 + d.len()).sum::<usize>()
             + 1
             + inp.commands.len()
+            + inp.tracker.map_or(0, |_| FIX_LEN)
             + 8;
         if self.buf.capacity() - self.buf.len() < need {
             self.truncated = true;
@@ -114,7 +120,10 @@ impl TraceWriter {
         b.extend_from_slice(&inp.cycle.to_le_bytes());
         b.extend_from_slice(&inp.now_ns.to_le_bytes());
         b.extend_from_slice(&inp.late_ns.to_le_bytes());
-        b.push(u8::from(inp.arm_error));
+        b.push(
+            u8::from(inp.arm_error) * FLAG_ARM_ERROR
+                | u8::from(inp.tracker.is_some()) * FLAG_TRACKER,
+        );
         b.extend_from_slice(&inp.can_send_errors.to_le_bytes());
         b.extend_from_slice(&(inp.can.len() as u16).to_le_bytes());
         for rx in inp.can {
@@ -141,6 +150,13 @@ impl TraceWriter {
         b.push(inp.commands.len() as u8);
         for c in inp.commands {
             b.push(c.code());
+        }
+        if let Some(f) = &inp.tracker {
+            b.extend_from_slice(&f.host_ns.to_le_bytes());
+            let p = &f.world_from_scanner;
+            for v in p.translation.iter().chain(&p.rotation) {
+                b.extend_from_slice(&v.to_le_bytes());
+            }
         }
         b.extend_from_slice(&out_hash.to_le_bytes());
     }
@@ -178,6 +194,8 @@ pub struct RecordedCycle {
     pub lidar: Vec<LidarBuf>,
     /// Commands.
     pub commands: Vec<Command>,
+    /// The tracker fix.
+    pub tracker: Option<TrackerFix>,
     /// Hash of the recorded outputs.
     pub out_hash: u64,
 }
@@ -195,6 +213,7 @@ impl RecordedCycle {
             can_send_errors: self.can_send_errors,
             lidar: &self.lidar,
             commands: &self.commands,
+            tracker: self.tracker,
         }
     }
 }
@@ -341,7 +360,8 @@ impl TraceReader {
         let cycle = c.u64()?;
         let now_ns = c.u64()?;
         let late_ns = c.u64()?;
-        let arm_error = c.u8()? & 1 != 0;
+        let flags = c.u8()?;
+        let arm_error = flags & FLAG_ARM_ERROR != 0;
         let can_send_errors = c.u32()?;
         let n = c.u16()?;
         let mut can = Vec::with_capacity(usize::from(n));
@@ -369,6 +389,22 @@ impl TraceReader {
         for _ in 0..cn {
             commands.push(Command::from_code(c.u8()?));
         }
+        let tracker = if flags & FLAG_TRACKER != 0 {
+            let host_ns = c.u64()?;
+            let mut v = [0.0f64; 7];
+            for x in &mut v {
+                *x = f64::from_le_bytes(c.take(8)?.try_into().ok()?);
+            }
+            Some(TrackerFix {
+                host_ns,
+                world_from_scanner: mobiscan_shared::pose::Pose3 {
+                    translation: [v[0], v[1], v[2]],
+                    rotation: [v[3], v[4], v[5], v[6]],
+                },
+            })
+        } else {
+            None
+        };
         let out_hash = c.u64()?;
         Some(RecordedCycle {
             cycle,
@@ -380,6 +416,7 @@ impl TraceReader {
             arm,
             lidar,
             commands,
+            tracker,
             out_hash,
         })
     }
@@ -420,6 +457,12 @@ mod tests {
             can_send_errors: 3,
             lidar: &lidar,
             commands: &[Command::Reset],
+            tracker: Some(TrackerFix {
+                host_ns: 11,
+                world_from_scanner: mobiscan_shared::pose::Pose3::from_xyz_rpy([
+                    1.0, 2.0, 3.0, 0.1, 0.2, 0.3,
+                ]),
+            }),
         };
         w.record(&inp, 99);
         let r = TraceReader::parse(w.bytes().to_vec()).unwrap();
@@ -432,6 +475,7 @@ mod tests {
         assert_eq!(c[0].arm, vec![1, 0, 2]);
         assert!(c[0].arm_error && c[0].can_send_errors == 3);
         assert_eq!(c[0].commands, vec![Command::Reset]);
+        assert_eq!(c[0].tracker, inp.tracker);
         // A cut-off trace reports the bad record instead of panicking.
         let cut = w.bytes()[..w.bytes().len() - 3].to_vec();
         let r = TraceReader::parse(cut).unwrap();

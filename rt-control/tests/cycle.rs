@@ -247,6 +247,7 @@ fn run(cycles: u64, late: Option<(u64, u64)>, drop_from: Option<u64>) -> Outcome
             can_send_errors: 0,
             lidar,
             commands: &[],
+            tracker: None,
         };
         let before = cycle_allocations();
         {

@@ -203,6 +203,14 @@ pub struct TrackerConfig {
     pub latency_ms: f64,
     /// The tracker in the cell (`world_from_tracker`).
     pub world_from_tracker: PoseXyzRpy,
+    /// At each station, once the base stands still, take the base pose the
+    /// tracker measures (the scanner's pose through the arm's forward
+    /// kinematics, projected to the floor) into odometry and finish the
+    /// approach from there, so the sweeps start where the plan put them
+    /// however far the wheels have drifted.
+    pub localise_base: bool,
+    /// A tracker base pose further than this from odometry is not taken, m.
+    pub localise_max_correction_m: f64,
 }
 
 impl Default for TrackerConfig {
@@ -211,6 +219,8 @@ impl Default for TrackerConfig {
             udp_bind: "127.0.0.1:7502".into(),
             latency_ms: 2.0,
             world_from_tracker: [3.0, -2.0, 2.5, 0.0, 0.0, 2.0],
+            localise_base: true,
+            localise_max_correction_m: 0.25,
         }
     }
 }
@@ -1046,6 +1056,10 @@ impl RobotConfig {
             }
         }
         non_negative("sensors.tracker.latency_ms", se.tracker.latency_ms)?;
+        positive(
+            "sensors.tracker.localise_max_correction_m",
+            se.tracker.localise_max_correction_m,
+        )?;
         non_negative("sensors.scanner.latency_ms", se.scanner.latency_ms)?;
         positive(
             "sensors.scanner.max_pose_gap_ms",
@@ -1151,6 +1165,16 @@ impl RobotConfig {
     /// `marker_from_scanner` (hand-eye).
     pub fn marker_from_scanner(&self) -> crate::pose::Pose3 {
         crate::pose::Pose3::from_xyz_rpy(self.sensors.marker_from_scanner)
+    }
+
+    /// `base_from_arm` (the arm's mount on the base).
+    pub fn base_from_arm(&self) -> crate::pose::Pose3 {
+        crate::pose::Pose3::from_xyz_rpy(self.sensors.base_from_arm)
+    }
+
+    /// `flange_from_scanner` (the scanner's mount on the flange).
+    pub fn flange_from_scanner(&self) -> crate::pose::Pose3 {
+        crate::pose::Pose3::from_xyz_rpy(self.sensors.flange_from_scanner)
     }
 
     /// Cycle period in nanoseconds.

@@ -206,6 +206,12 @@ impl Odometry {
         self.pose
     }
 
+    /// Replaces the estimate with an absolute fix (e.g. the base pose a
+    /// tracker measured); later wheel increments add to it.
+    pub fn set_pose(&mut self, pose: Pose2) {
+        self.pose = pose;
+    }
+
     /// Adds wheel angle increments (rad per role) measured over one step.
     pub fn update(&mut self, wheel_delta: &[f64; 4]) {
         // The increment twist over a unit "time" is the displacement.
