@@ -126,6 +126,8 @@ pipeline:
   workers: 2
   queue_depth: 64
   out_dir: fused
+  map_check: true            # judge each frame against the sweeps before it; reject mis-posed ones
+  map_check_max_offset_m: 0.0003  # median distance to that surface above which a frame is mis-posed
 
 # MCAP recording (`rt-control run --record LOG.mcap`).
 recording:

@@ -1181,9 +1181,8 @@ impl Controller {
         if !matches!(self.motion, ArmMotion::Hold) {
             return true;
         }
-        let base_from_scanner = self.d.base_from_arm
-            * self.arm_model.base_from_flange(&q)
-            * self.d.flange_from_scanner;
+        let base_from_scanner =
+            self.d.base_from_arm * self.arm_model.base_from_flange(&q) * self.d.flange_from_scanner;
         let world_from_base = fix.world_from_scanner.to_isometry() * base_from_scanner.inverse();
         let x_axis = world_from_base.rotation * Vector3::x();
         let measured = Pose2 {

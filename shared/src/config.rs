@@ -275,6 +275,12 @@ pub struct PipelineConfig {
     pub queue_depth: usize,
     /// Where `processing serve` writes the fused cloud.
     pub out_dir: String,
+    /// Judge every frame against the surface the sweeps before it measured
+    /// and reject the mis-posed ones (tracker glitches, clock steps).
+    pub map_check: bool,
+    /// A frame whose median distance to that surface exceeds this is
+    /// rejected, m (the simulated scanner's noise is 0.03 mm).
+    pub map_check_max_offset_m: f64,
 }
 
 impl Default for PipelineConfig {
@@ -289,6 +295,8 @@ impl Default for PipelineConfig {
             workers: 2,
             queue_depth: 64,
             out_dir: "fused".into(),
+            map_check: true,
+            map_check_max_offset_m: 3e-4,
         }
     }
 }
@@ -1072,6 +1080,7 @@ impl RobotConfig {
         )?;
         positive("sensors.clock_window_ms", se.clock_window_ms)?;
         let p = &self.pipeline;
+        positive("pipeline.map_check_max_offset_m", p.map_check_max_offset_m)?;
         positive("pipeline.state_rate_hz", p.state_rate_hz)?;
         positive("pipeline.voxel_m", p.voxel_m)?;
         non_negative("pipeline.min_range_m", p.min_range_m)?;

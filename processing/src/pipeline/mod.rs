@@ -52,6 +52,7 @@
 
 pub mod filter;
 pub mod ipc;
+pub mod map_check;
 pub mod output;
 pub mod stats;
 pub mod validate;
@@ -69,6 +70,7 @@ use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, NO_STEP, ScanPoint, flags,
 use nalgebra::Point3;
 
 use filter::{FilterParams, KeepMask, filter_profile};
+use map_check::{MapCheck, MapCheckParams, Verdict as MapVerdict};
 use stats::PipelineStats;
 use validate::{Validator, Verdict};
 use voxel::{VoxelMap, VoxelPoint};
@@ -133,6 +135,8 @@ pub struct PipelineParams {
     /// Record exposure-to-accumulated latency (off for replay, where the
     /// exposure happened long ago).
     pub latency: bool,
+    /// The frame-to-map check ([`map_check`]).
+    pub map_check: MapCheckParams,
 }
 
 impl Default for PipelineParams {
@@ -162,6 +166,11 @@ impl PipelineParams {
             stations: true,
             id_window: 8192,
             latency: true,
+            map_check: MapCheckParams {
+                enabled: c.map_check,
+                max_offset_m: c.map_check_max_offset_m,
+                ..MapCheckParams::default()
+            },
         }
     }
 
@@ -224,19 +233,25 @@ impl Fusion {
     }
 }
 
+/// `seq`: the frame's place among the validated frames (0, 1, 2, …), by
+/// which the accumulate stage restores their order after the parallel
+/// stages.
 struct Validated<F> {
     frame: F,
+    seq: u64,
     station: u32,
 }
 
 struct Filtered<F> {
     frame: F,
+    seq: u64,
     station: u32,
     keep: Box<KeepMask>,
 }
 
 struct Transformed {
     frame_id: u64,
+    seq: u64,
     station: u32,
     host_time_ns: u64,
     points: Vec<VoxelPoint>,
@@ -266,6 +281,100 @@ struct Accumulated {
     map: VoxelMap,
     stations: BTreeMap<u32, VoxelMap>,
     fused_ids: Vec<u64>,
+}
+
+/// The accumulate stage's state: the map, the current sweep's frames (held
+/// back from the map until the sweep ends, so that each of its frames is
+/// judged against the sweeps before it, not against itself), the check.
+struct Accumulator {
+    map: VoxelMap,
+    stations: BTreeMap<u32, VoxelMap>,
+    stations_on: bool,
+    voxel_m: f64,
+    fused_ids: Vec<u64>,
+    sweep: Vec<VoxelPoint>,
+    sweep_ids: Vec<u64>,
+    sweep_station: u32,
+    last_host_ns: Option<u64>,
+    check: MapCheck,
+    /// Point buffers done with, for the transform stage's pool.
+    spent: Vec<Vec<VoxelPoint>>,
+}
+
+impl Accumulator {
+    fn new(voxel_m: f64, stations_on: bool, check: MapCheckParams) -> Self {
+        Self {
+            map: VoxelMap::new(voxel_m),
+            stations: BTreeMap::new(),
+            stations_on,
+            voxel_m,
+            fused_ids: Vec::new(),
+            sweep: Vec::with_capacity(1 << 20),
+            sweep_ids: Vec::new(),
+            sweep_station: NO_STEP,
+            last_host_ns: None,
+            check: MapCheck::new(check),
+            spent: Vec::new(),
+        }
+    }
+
+    /// One frame, in order.
+    fn take(&mut self, tf: Transformed, stats: &PipelineStats) {
+        let new_sweep = tf.station != self.sweep_station
+            || self
+                .last_host_ns
+                .is_some_and(|t| tf.host_time_ns.abs_diff(t) > self.check.params().sweep_gap_ns);
+        if new_sweep {
+            self.commit_sweep();
+            self.sweep_station = tf.station;
+        }
+        self.last_host_ns = Some(tf.host_time_ns);
+        let verdict = if self.check.params().enabled {
+            self.check.judge(&self.map, &tf.points)
+        } else {
+            MapVerdict::Unchecked
+        };
+        match verdict {
+            MapVerdict::Misposed { offset_m } => stats.note_misposed(offset_m),
+            MapVerdict::Consistent { offset_m } => stats.note_on_map(offset_m),
+            MapVerdict::Unchecked => {
+                stats.frames_unchecked.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        if !matches!(verdict, MapVerdict::Misposed { .. }) {
+            self.sweep.extend_from_slice(&tf.points);
+            self.sweep_ids.push(tf.frame_id);
+            stats.frames_fused.fetch_add(1, Ordering::Relaxed);
+            stats
+                .points_fused
+                .fetch_add(tf.points.len() as u64, Ordering::Relaxed);
+        }
+        self.spent.push(tf.points);
+    }
+
+    /// The current sweep goes into the map.
+    fn commit_sweep(&mut self) {
+        self.map.extend(&self.sweep);
+        if self.stations_on && self.sweep_station != NO_STEP {
+            let voxel_m = self.voxel_m;
+            self.stations
+                .entry(self.sweep_station)
+                .or_insert_with(|| VoxelMap::new(voxel_m))
+                .extend(&self.sweep);
+        }
+        self.fused_ids.append(&mut self.sweep_ids);
+        self.sweep.clear();
+    }
+
+    fn finish(mut self, _stats: &PipelineStats) -> Accumulated {
+        self.commit_sweep();
+        self.fused_ids.sort_unstable();
+        Accumulated {
+            map: self.map,
+            stations: self.stations,
+            fused_ids: self.fused_ids,
+        }
+    }
 }
 
 fn spawn<T: Send + 'static>(
@@ -322,6 +431,7 @@ impl<F: FrameData> Pipeline<F> {
             let stations = params.stations;
             spawn("validate", move || {
                 let mut validator = Validator::new(window);
+                let mut seq = 0u64;
                 for frame in in_rx {
                     let t = Instant::now();
                     let h = *frame.header();
@@ -354,9 +464,17 @@ impl<F: FrameData> Pipeline<F> {
                                 .fetch_add(missing_before, Ordering::Relaxed);
                             let station = if stations { h.step } else { NO_STEP };
                             stats.validate.done(elapsed_ns(t));
-                            if val_tx.send(Validated { frame, station }).is_err() {
+                            if val_tx
+                                .send(Validated {
+                                    frame,
+                                    seq,
+                                    station,
+                                })
+                                .is_err()
+                            {
                                 break;
                             }
+                            seq += 1;
                             stats.filter.note_depth(val_tx.len());
                         }
                     }
@@ -373,7 +491,12 @@ impl<F: FrameData> Pipeline<F> {
             threads.push((
                 "filter",
                 spawn("filter", move || {
-                    for Validated { frame, station } in val_rx {
+                    for Validated {
+                        frame,
+                        seq,
+                        station,
+                    } in val_rx
+                    {
                         let Ok(mut keep) = mask_rx.recv() else { break };
                         let t = Instant::now();
                         let c = filter_profile(frame.points(), &fparams, &mut keep);
@@ -396,6 +519,7 @@ impl<F: FrameData> Pipeline<F> {
                         if fil_tx
                             .send(Filtered {
                                 frame,
+                                seq,
                                 station,
                                 keep,
                             })
@@ -422,6 +546,7 @@ impl<F: FrameData> Pipeline<F> {
                 spawn("transform", move || {
                     for Filtered {
                         frame,
+                        seq,
                         station,
                         keep,
                     } in fil_rx
@@ -457,6 +582,7 @@ impl<F: FrameData> Pipeline<F> {
                         if tr_tx
                             .send(Transformed {
                                 frame_id: h.frame_id,
+                                seq,
                                 station,
                                 host_time_ns: h.host_time_ns,
                                 points: out,
@@ -477,39 +603,42 @@ impl<F: FrameData> Pipeline<F> {
             let voxel_m = params.voxel_m;
             let stations_on = params.stations;
             let latency_on = params.latency;
+            let check_params = params.map_check;
             spawn("accumulate", move || {
-                let mut map = VoxelMap::new(voxel_m);
-                let mut stations: BTreeMap<u32, VoxelMap> = BTreeMap::new();
-                let mut fused_ids = Vec::new();
+                let mut acc = Accumulator::new(voxel_m, stations_on, check_params);
+                // Frames in validated order: the frame-to-map check judges
+                // each against the sweeps before it, the same in every run.
+                let mut reorder: BTreeMap<u64, Transformed> = BTreeMap::new();
+                let mut next_seq = 0u64;
                 for tf in tr_rx {
                     let t = Instant::now();
-                    map.extend(&tf.points);
-                    if stations_on && tf.station != NO_STEP {
-                        stations
-                            .entry(tf.station)
-                            .or_insert_with(|| VoxelMap::new(voxel_m))
-                            .extend(&tf.points);
-                    }
-                    fused_ids.push(tf.frame_id);
-                    stats.frames_fused.fetch_add(1, Ordering::Relaxed);
-                    stats
-                        .points_fused
-                        .fetch_add(tf.points.len() as u64, Ordering::Relaxed);
                     if latency_on && tf.host_time_ns != 0 {
-                        stats
-                            .latency
-                            .record_ns(mono_ns().saturating_sub(tf.host_time_ns));
+                        // Only on the host's clock: a lockstep run stamps
+                        // simulated time, which no wall-clock latency is
+                        // measured against.
+                        let now = mono_ns();
+                        if tf.host_time_ns <= now && now - tf.host_time_ns < 60_000_000_000 {
+                            stats.latency.record_ns(now - tf.host_time_ns);
+                        }
+                    }
+                    reorder.insert(tf.seq, tf);
+                    while let Some(tf) = reorder.remove(&next_seq) {
+                        next_seq += 1;
+                        acc.take(tf, &stats);
                     }
                     stats.accumulate.done(elapsed_ns(t));
-                    // Back to the pool (it has room: it started full).
-                    let _ = pool_tx.try_send(tf.points);
+                    // Buffers go back to the pool once their points are
+                    // copied into the sweep (it has room: it started full).
+                    for b in acc.spent.drain(..) {
+                        let _ = pool_tx.try_send(b);
+                    }
                 }
-                fused_ids.sort_unstable();
-                Accumulated {
-                    map,
-                    stations,
-                    fused_ids,
+                // Frames whose predecessors never came (a stage ended
+                // early): in order all the same.
+                for (_, tf) in std::mem::take(&mut reorder) {
+                    acc.take(tf, &stats);
                 }
+                acc.finish(&stats)
             })?
         };
         Ok(Self {

@@ -150,6 +150,16 @@ pub struct PipelineStats {
     pub frames_valid: AtomicU64,
     /// Frames accumulated into the map.
     pub frames_fused: AtomicU64,
+    /// Frames the frame-to-map check found on the map.
+    pub frames_on_map: AtomicU64,
+    /// Frames the check rejected: off the surface earlier sweeps agree on.
+    pub frames_misposed: AtomicU64,
+    /// Frames with too little overlap with earlier sweeps to judge.
+    pub frames_unchecked: AtomicU64,
+    /// Largest offset from the map a consistent frame had, nm.
+    pub map_offset_max_consistent_nm: AtomicU64,
+    /// Smallest offset a rejected frame had, nm (0: none).
+    pub map_offset_min_misposed_nm: AtomicU64,
     /// Rejected frames by [`Rejection::index`].
     pub rejected: [AtomicU64; 8],
     /// Valid frames that arrived with an id below the newest.
@@ -193,6 +203,26 @@ pub struct PipelineStats {
 }
 
 impl PipelineStats {
+    /// Notes a frame the map check passed, `offset_m` from the map.
+    pub fn note_on_map(&self, offset_m: f64) {
+        self.frames_on_map.fetch_add(1, Ordering::Relaxed);
+        let nm = (offset_m.abs() * 1e9) as u64;
+        self.map_offset_max_consistent_nm
+            .fetch_max(nm, Ordering::Relaxed);
+    }
+
+    /// Notes a frame the map check rejected, `offset_m` from the map.
+    pub fn note_misposed(&self, offset_m: f64) {
+        self.frames_misposed.fetch_add(1, Ordering::Relaxed);
+        // At least 1 nm: 0 means "none" in the summary.
+        let nm = ((offset_m.abs() * 1e9) as u64).max(1);
+        let _ = self.map_offset_min_misposed_nm.fetch_update(
+            Ordering::Relaxed,
+            Ordering::Relaxed,
+            |cur| (cur == 0 || nm < cur).then_some(nm),
+        );
+    }
+
     /// Counts a rejection.
     pub fn reject(&self, why: Rejection) {
         self.rejected[why.index()].fetch_add(1, Ordering::Relaxed);
@@ -225,6 +255,16 @@ impl PipelineStats {
                 "missing_ids": ld(&self.missing_ids),
                 "scanner_seq_gaps": ld(&self.scanner_gaps),
                 "truncated": ld(&self.truncated),
+            },
+            "map_check": {
+                "on_map": ld(&self.frames_on_map),
+                "misposed_rejected": ld(&self.frames_misposed),
+                "unchecked": ld(&self.frames_unchecked),
+                "max_offset_on_map_mm": ld(&self.map_offset_max_consistent_nm) as f64 * 1e-6,
+                "min_offset_rejected_mm": match ld(&self.map_offset_min_misposed_nm) {
+                    0 => Value::Null,
+                    nm => json!(nm as f64 * 1e-6),
+                },
             },
             "events": ld(&self.events),
             "points": {

@@ -23,7 +23,7 @@
 //! `OUT/logs/`.
 //!
 //! ```text
-//! demo [--out out/demo] [--mission config/missions/default-blade.yaml]
+//! demo [--out out/demo] [--mission config/missions/default-blade.yaml] [--fault-at S:COMMAND]...
 //! ```
 
 use std::fs;
@@ -52,6 +52,12 @@ struct Args {
     /// The mission (default: the built-in blade mission shipped in config/missions).
     #[arg(long)]
     mission: Option<PathBuf>,
+    /// A fault for the simulator, SECONDS:COMMAND in simulated time since
+    /// the simulator started (see `sim run --fault-at`), e.g.
+    /// `120:tracker-pose-offset 800 3` (a mis-posed sweep the frame-to-map
+    /// check must catch). Repeatable.
+    #[arg(long = "fault-at")]
+    faults: Vec<String>,
     /// Give up on a phase after this many seconds (wall clock; simulated
     /// time runs slower than real time on a loaded machine).
     #[arg(long, default_value_t = 1800.0)]
@@ -138,6 +144,10 @@ fn run(args: &Args) -> Result<()> {
         "--max-seconds".into(),
         format!("{}", 4.0 * args.phase_timeout),
     ];
+    for f in &args.faults {
+        sim_args.push("--fault-at".into());
+        sim_args.push(f.clone());
+    }
     for o in &mission.cell.obstacles {
         sim_args.push("--obstacle".into());
         sim_args.push(csv(&[o.x, o.y, o.r]));
