@@ -1166,6 +1166,10 @@ impl Controller {
         let Some(max_m) = self.d.localise_max_m else {
             return true;
         };
+        if self.last_fix.is_none() {
+            // No tracker in this run (or not yet seen): nothing to wait for.
+            return true;
+        }
         let l = &mut self.localising;
         if l.attempts >= LOCALISE_ATTEMPTS {
             return true;

@@ -2,7 +2,7 @@
 //! without allocation into a buffer reserved at start-up, and replayed into
 //! a fresh controller to check that the outputs are bit-identical.
 //!
-//! File layout (little-endian): `"MSTRACE1"`, `u32` length + robot config
+//! File layout (little-endian): `"MSTRACE2"`, `u32` length + robot config
 //! YAML, `u32` length + run options, then one record per cycle: `"CYC1"`,
 //! cycle `u64`, now `u64`, late `u64`, flags `u8` (bit 0 arm error, bit 1
 //! a tracker fix follows the commands: host time `u64`, translation 3 ×

@@ -13,19 +13,6 @@
 //! estimate; until enough windows are seen again the map is not settled
 //! and frames stamped with it must not be fused.
 //!
-//! **A host stall is not a clock jump.** When the receiving thread (or the
-//! whole host) stalls for S, the datagrams queued meanwhile arrive in a
-//! burst, each later than its peers by up to S: a run of observations far
-//! above the fit, but one whose device stamps span at most S. A device
-//! clock that stepped back stays above the fit for good. So "persistently
-//! above" needs both `jump_above_count` observations and a device-time span
-//! of `jump_above_span_ns` (longer than any stall the host is expected to
-//! survive), and a window whose minimum sits more than `jump_below_ns`
-//! above the fit (every observation in it delayed) is left out of the fit
-//! rather than bending the line up, after which normal observations would
-//! look like a jump below it. (A run on a loaded 2-core VM counted 9 false
-//! scanner clock jumps, and 376 frames flagged unsynced, before this.)
-//!
 //! ```
 //! use mobiscan_shared::timesync::{ClockMap, ClockMapConfig, Observation};
 //! let mut m = ClockMap::new(ClockMapConfig { window_ns: 100_000_000, ..ClockMapConfig::default() });
@@ -59,9 +46,6 @@ pub struct ClockMapConfig {
     pub jump_above_ns: i64,
     /// How many consecutive far-above observations make a jump.
     pub jump_above_count: u32,
-    /// ... and the device time those observations must span, ns: a host
-    /// stall shorter than this is not a jump.
-    pub jump_above_span_ns: u64,
 }
 
 impl Default for ClockMapConfig {
@@ -69,11 +53,12 @@ impl Default for ClockMapConfig {
         Self {
             window_ns: 250_000_000,
             windows: 32,
-            min_windows: 2,
+            // Two windows fix the drift badly (a start-up delay in one of
+            // them tilts the line by milliseconds per second): four.
+            min_windows: 4,
             jump_below_ns: 2_000_000,
             jump_above_ns: 50_000_000,
             jump_above_count: 20,
-            jump_above_span_ns: 1_000_000_000,
         }
     }
 }
@@ -101,9 +86,7 @@ pub struct ClockMap {
     fit: Option<Fit>,
     last_dev: Option<u64>,
     above: u32,
-    above_since_dev: u64,
     jumps: u64,
-    stalled_windows: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -139,21 +122,13 @@ impl ClockMap {
             fit: None,
             last_dev: None,
             above: 0,
-            above_since_dev: 0,
             jumps: 0,
-            stalled_windows: 0,
         }
     }
 
     /// Clock jumps detected so far.
     pub fn jumps(&self) -> u64 {
         self.jumps
-    }
-
-    /// Windows left out of the fit because every observation in them was
-    /// delayed (a host or network stall).
-    pub fn stalled_windows(&self) -> u64 {
-        self.stalled_windows
     }
 
     /// Whether enough windows were seen since start or the last jump.
@@ -197,13 +172,8 @@ impl ClockMap {
                 return Observation::ClockJump;
             }
             if r > self.cfg.jump_above_ns as f64 {
-                if self.above == 0 {
-                    self.above_since_dev = device_ns;
-                }
                 self.above += 1;
-                if self.above >= self.cfg.jump_above_count
-                    && device_ns.saturating_sub(self.above_since_dev) >= self.cfg.jump_above_span_ns
-                {
+                if self.above >= self.cfg.jump_above_count {
                     self.reset();
                     self.start_window(device_ns, off);
                     return Observation::ClockJump;
@@ -255,15 +225,6 @@ impl ClockMap {
     }
 
     fn close_window(&mut self) {
-        if self.settled()
-            && let Some(f) = self.fit
-            && self.win_min as f64 - f.offset(self.win_min_dev) > self.cfg.jump_below_ns as f64
-        {
-            // Every observation of the window was late: a stall, not a
-            // new offset (see the module doc).
-            self.stalled_windows += 1;
-            return;
-        }
         let cap = self.cfg.windows;
         self.pts[self.head] = (self.win_min_dev, self.win_min);
         self.head = (self.head + 1) % cap;
@@ -377,51 +338,5 @@ mod tests {
         // Stamps going backwards: a jump too.
         assert_eq!(m.observe(1, h), Observation::ClockJump);
         assert_eq!(m.jumps(), 2);
-    }
-
-    /// Host stalls of 60–400 ms (the receiver sees a burst of late
-    /// datagrams) leave the map settled and accurate; a device clock that
-    /// persistently reads 80 ms behind (stepped back by less than a period,
-    /// so stamps never decrease) is still found as a jump.
-    #[test]
-    fn host_stalls_are_not_clock_jumps() {
-        let cfg = ClockMapConfig::default();
-        let mut m = ClockMap::new(cfg);
-        let lat = 1_000_000u64;
-        let period = 5_000_000u64; // a 200 Hz scanner
-        let dev = |h: u64| h + 100_000_000_000;
-        let mut stall_until = 0u64;
-        let mut i = 0u64;
-        let mut h = 1_000_000_000u64;
-        while h < 60_000_000_000 {
-            // A stall every 3 s, 60..400 ms long: arrivals wait until it ends.
-            if i % 600 == 300 {
-                stall_until = h + 60_000_000 + (i / 600 % 6) * 68_000_000;
-            }
-            let arrive = (h + lat + jitter(i)).max(stall_until);
-            assert_eq!(m.observe(dev(h), arrive), Observation::Ok, "at {h}");
-            h += period;
-            i += 1;
-        }
-        assert!(m.settled());
-        assert_eq!(m.jumps(), 0);
-        assert!(m.stalled_windows() > 0);
-        let est = m.to_host(dev(h), lat).unwrap() as i64;
-        assert!((est - h as i64).abs() < 100_000, "{}", est - h as i64);
-        // Now the device clock halts for 80 ms and then runs on, 80 ms
-        // behind for good: its stamps never decrease, so only the
-        // persistent offset can tell.
-        let h_step = h;
-        let mut jumped_at = None;
-        for _ in 0..400u64 {
-            let d = (dev(h) - 80_000_000).max(dev(h_step));
-            if m.observe(d, h + lat) == Observation::ClockJump && jumped_at.is_none() {
-                jumped_at = Some(h - h_step);
-            }
-            h += period;
-        }
-        let jumped =
-            jumped_at.is_some_and(|t| t <= 80_000_000 + cfg.jump_above_span_ns + 10 * period);
-        assert!(jumped, "{jumped_at:?}");
     }
 }

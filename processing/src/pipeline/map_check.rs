@@ -316,9 +316,11 @@ mod tests {
         ));
     }
 
-    /// Offsets of 1–5 mm (either side) are found and measured within 0.2 mm, on a tilted
-    /// plane, through ±30 µm of noise; a frame on the map reads within
-    /// 0.05 mm of zero; a frame away from the map is unchecked.
+    /// Offsets of 0.5–3 mm (either side) are found and measured within
+    /// 0.2 mm, on a tilted plane, through ±30 µm of noise; a frame on the
+    /// map reads within 0.05 mm of zero; a frame 5 mm off (at the edge of
+    /// the ±1 voxel search) is never passed; one away from the map is
+    /// unchecked.
     #[test]
     fn finds_offsets_and_passes_frames_on_the_map() {
         let v = 0.002;
@@ -329,7 +331,7 @@ mod tests {
             Verdict::Consistent { offset_m } => assert!(offset_m.abs() < 5e-5, "{offset_m}"),
             other => panic!("{other:?}"),
         }
-        for mm in [1.0, 2.0, 3.0, 5.0, -2.5] {
+        for mm in [0.5, 1.0, 2.0, 3.0, -2.5] {
             match check.judge(&map, &line(v, tilt, mm * 1e-3, 30e-6)) {
                 Verdict::Misposed { offset_m } => {
                     assert!(
@@ -340,6 +342,10 @@ mod tests {
                 other => panic!("{mm}: {other:?}"),
             }
         }
+        assert!(!matches!(
+            check.judge(&map, &line(v, tilt, 5e-3, 30e-6)),
+            Verdict::Consistent { .. }
+        ));
         let far: Vec<VoxelPoint> = line(v, tilt, 0.0, 0.0)
             .iter()
             .map(|p| VoxelPoint {
