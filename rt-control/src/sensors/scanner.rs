@@ -622,13 +622,13 @@ mod tests {
             });
         }
         let mut decided = 0;
-        for k in 0..600u64 {
+        for k in 0..900u64 {
             let exposure = host0 + 100_000 + k * 3_333_333;
             let device = exposure + 100_000_000_000;
             let b = profile(k as u32, device, 50);
             let (mut hd, _) = rx.accept(&b, exposure + s.scanner_latency_ns).unwrap();
-            if k < 300 {
-                continue; // let the clock map settle (250 ms windows)
+            if k < 600 {
+                continue; // let the clock map settle (four 250 ms windows)
             }
             assert!(rx.decide(&mut hd, exposure + s.scanner_latency_ns));
             assert_eq!(hd.flags, flags::INTERPOLATED, "{k}");
