@@ -121,8 +121,8 @@ impl TraceWriter {
         b.extend_from_slice(&inp.now_ns.to_le_bytes());
         b.extend_from_slice(&inp.late_ns.to_le_bytes());
         b.push(
-            u8::from(inp.arm_error) * FLAG_ARM_ERROR
-                | u8::from(inp.tracker.is_some()) * FLAG_TRACKER,
+            (u8::from(inp.arm_error) * FLAG_ARM_ERROR)
+                | (u8::from(inp.tracker.is_some()) * FLAG_TRACKER),
         );
         b.extend_from_slice(&inp.can_send_errors.to_le_bytes());
         b.extend_from_slice(&(inp.can.len() as u16).to_le_bytes());
