@@ -26,13 +26,13 @@
 //! let mut map = VoxelMap::new(v);
 //! for i in 0..200 {
 //!     for j in 0..200 {
-//!         let p = [i as f64 * 5e-4, j as f64 * 5e-4, 0.0];
+//!         let p = [f64::from(i) * 5e-4, f64::from(j) * 5e-4, 0.0];
 //!         map.add(&VoxelPoint::try_from_world(p, v, 100).unwrap());
 //!     }
 //! }
 //! // A scan line across it, 3 mm too high.
 //! let line: Vec<VoxelPoint> = (0..400)
-//!     .map(|i| VoxelPoint::try_from_world([0.01 + i as f64 * 2e-4, 0.05, 0.003], v, 100).unwrap())
+//!     .map(|i| VoxelPoint::try_from_world([0.01 + f64::from(i) * 2e-4, 0.05, 0.003], v, 100).unwrap())
 //!     .collect();
 //! let mut check = MapCheck::new(MapCheckParams::default());
 //! let Verdict::Misposed { offset_m } = check.judge(&map, &line) else { panic!() };
@@ -215,7 +215,7 @@ mod tests {
         let mut map = VoxelMap::new(v);
         for i in 0..240 {
             for j in 0..240 {
-                let (x, y) = (i as f64 * 4e-4, j as f64 * 4e-4);
+                let (x, y) = (f64::from(i) * 4e-4, f64::from(j) * 4e-4);
                 let p = [x, y, 0.5 + tilt * x];
                 map.add(&VoxelPoint::try_from_world(p, v, 1).unwrap());
             }
@@ -231,7 +231,7 @@ mod tests {
                 s ^= s >> 7;
                 s ^= s << 17;
                 let e = ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 2.0 * noise;
-                let x = 0.005 + i as f64 * 4e-5;
+                let x = 0.005 + f64::from(i) * 4e-5;
                 let n = (1.0 + tilt * tilt).sqrt();
                 // Offset along the plane's normal.
                 let p = [
@@ -254,8 +254,8 @@ mod tests {
         let mut map = VoxelMap::new(v);
         for i in 0..400 {
             for j in 0..120 {
-                let a = std::f64::consts::PI * i as f64 / 400.0;
-                let y = j as f64 * 4e-4;
+                let a = std::f64::consts::PI * f64::from(i) / 400.0;
+                let y = f64::from(j) * 4e-4;
                 let p = [0.1 + r * a.cos(), y, 0.5 + r * a.sin()];
                 map.add(&VoxelPoint::try_from_world(p, v, 1).unwrap());
             }
@@ -263,7 +263,7 @@ mod tests {
         let ring = |dr: f64| -> Vec<VoxelPoint> {
             (0..1500)
                 .map(|i| {
-                    let a = std::f64::consts::PI * (0.1 + 0.8 * i as f64 / 1500.0);
+                    let a = std::f64::consts::PI * (0.1 + 0.8 * f64::from(i) / 1500.0);
                     let p = [0.1 + (r + dr) * a.cos(), 0.0241, 0.5 + (r + dr) * a.sin()];
                     VoxelPoint::try_from_world(p, v, 1).unwrap()
                 })
@@ -291,15 +291,15 @@ mod tests {
         // The map covers the cylinder's first third only.
         for i in 0..300 {
             for j in 0..120 {
-                let a = std::f64::consts::FRAC_PI_2 * i as f64 / 900.0;
-                let p = [0.1 + r * a.cos(), j as f64 * 4e-4, 0.5 + r * a.sin()];
+                let a = std::f64::consts::FRAC_PI_2 * f64::from(i) / 900.0;
+                let p = [0.1 + r * a.cos(), f64::from(j) * 4e-4, 0.5 + r * a.sin()];
                 map.add(&VoxelPoint::try_from_world(p, v, 1).unwrap());
             }
         }
         let ring = |dr: f64| -> Vec<VoxelPoint> {
             (0..1500)
                 .map(|i| {
-                    let a = std::f64::consts::FRAC_PI_2 * i as f64 / 1500.0;
+                    let a = std::f64::consts::FRAC_PI_2 * f64::from(i) / 1500.0;
                     let p = [0.1 + (r + dr) * a.cos(), 0.0241, 0.5 + (r + dr) * a.sin()];
                     VoxelPoint::try_from_world(p, v, 1).unwrap()
                 })
