@@ -609,8 +609,15 @@ impl<F: FrameData> Pipeline<F> {
                 // Frames in validated order: the frame-to-map check judges
                 // each against the sweeps before it, the same in every run.
                 let mut reorder: BTreeMap<u64, Transformed> = BTreeMap::new();
+                // A frame held back for its predecessors must not keep a
+                // pool buffer: the predecessor may still need one in
+                // transform, and with every buffer parked here the stages
+                // would wait on each other for ever. Held frames move into
+                // spare buffers instead, which are reused, so the spares
+                // grow only to the widest reordering seen.
+                let mut spares: Vec<Vec<VoxelPoint>> = Vec::new();
                 let mut next_seq = 0u64;
-                for tf in tr_rx {
+                for mut tf in tr_rx {
                     let t = Instant::now();
                     if latency_on && tf.host_time_ns != 0 {
                         // Only on the host's clock: a lockstep run stamps
@@ -621,6 +628,15 @@ impl<F: FrameData> Pipeline<F> {
                             stats.latency.record_ns(now - tf.host_time_ns);
                         }
                     }
+                    if tf.seq != next_seq {
+                        let mut spare = spares.pop().unwrap_or_default();
+                        spare.clear();
+                        spare.extend_from_slice(&tf.points);
+                        let pooled = std::mem::replace(&mut tf.points, spare);
+                        if let Err(channel::TrySendError::Full(b)) = pool_tx.try_send(pooled) {
+                            spares.push(b);
+                        }
+                    }
                     reorder.insert(tf.seq, tf);
                     while let Some(tf) = reorder.remove(&next_seq) {
                         next_seq += 1;
@@ -628,9 +644,12 @@ impl<F: FrameData> Pipeline<F> {
                     }
                     stats.accumulate.done(elapsed_ns(t));
                     // Buffers go back to the pool once their points are
-                    // copied into the sweep (it has room: it started full).
+                    // copied into the sweep; a spare finds the pool full
+                    // and waits for the next held frame.
                     for b in acc.spent.drain(..) {
-                        let _ = pool_tx.try_send(b);
+                        if let Err(channel::TrySendError::Full(b)) = pool_tx.try_send(b) {
+                            spares.push(b);
+                        }
                     }
                 }
                 // Frames whose predecessors never came (a stage ended
@@ -777,6 +796,47 @@ mod tests {
         assert!(b.summary()["frames"]["out_of_order"].as_u64().unwrap() > 0);
         assert_eq!(a.map.points(), (40 - lost) * 400);
         assert_eq!(s["points"]["fused"], (40 - lost) * 400);
+    }
+
+    /// A slow frame followed by many quick ones: the quick ones overtake it
+    /// and wait in accumulate for it. Held frames must not keep the point
+    /// buffers the slow one still needs (this used to hang).
+    #[test]
+    fn overtaken_frames_do_not_starve_the_slow_one() {
+        let params = PipelineParams {
+            workers: 2,
+            queue_depth: 1,
+            sample_queue_depth: 1,
+            ..PipelineParams::default()
+        };
+        let (done_tx, done_rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let p = Pipeline::try_start(&params).unwrap();
+            for round in 0..20u64 {
+                let base = round * 100;
+                let mut slow = frame(base, 0.0, flags::INTERPOLATED);
+                slow.points = (0..MAX_POINTS)
+                    .map(|i| ScanPoint {
+                        point_in_scanner: [i as f32 * 1e-5 - 0.1, 0.0, 0.3],
+                        intensity: 100,
+                        flags: 0,
+                    })
+                    .collect();
+                slow.header.point_count = MAX_POINTS as u32;
+                p.submit(slow).unwrap();
+                for id in base + 1..base + 100 {
+                    let mut quick = frame(id, id as f64 * 1e-4, flags::INTERPOLATED);
+                    quick.points.truncate(8);
+                    quick.header.point_count = 8;
+                    p.submit(quick).unwrap();
+                }
+            }
+            let _ = done_tx.send(p.finish().unwrap().fused_ids.len());
+        });
+        let fused = done_rx
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("the pipeline hung");
+        assert_eq!(fused, 2000);
     }
 
     #[test]
