@@ -5,7 +5,14 @@
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 bin="$(cd "${1:-$here/../../target/release}" && pwd)"
-command -v systemd-analyze >/dev/null || { echo "SKIP: systemd-analyze not installed"; exit 0; }
+if ! command -v systemd-analyze >/dev/null; then
+  # Under CI (MOBISCAN_REQUIRE_DATA=1) nothing may skip.
+  if [ "${MOBISCAN_REQUIRE_DATA:-}" = 1 ]; then
+    echo "systemd-analyze not installed (apt-get install systemd) and MOBISCAN_REQUIRE_DATA=1 demands it" >&2
+    exit 1
+  fi
+  echo "SKIP: systemd-analyze not installed (apt-get install systemd)"; exit 0
+fi
 for b in rt-control processing; do
   test -x "$bin/$b" || { echo "$bin/$b missing: build with cargo build --release --workspace --bins"; exit 1; }
 done

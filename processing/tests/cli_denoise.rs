@@ -193,19 +193,33 @@ fn kept_indices(input: &Path, dir: &Path, mode: &str, k: &str, ratio: &str) -> V
         .collect()
 }
 
+/// Every real scan in the data (the README says the modes agree with PCL and
+/// Open3D on every one): the ten bunny range scans and the six PCL scenes.
+/// Not the bunny's `bun_zipper*.ply`, which are reconstructed meshes, not
+/// scans. The largest, office1 (254 k finite points), takes PCL about 1 s.
 const REAL_SCANS: &[&str] = &[
     "stanford_bunny_scans/bun000.ply",
+    "stanford_bunny_scans/bun045.ply",
+    "stanford_bunny_scans/bun090.ply",
+    "stanford_bunny_scans/bun180.ply",
+    "stanford_bunny_scans/bun270.ply",
+    "stanford_bunny_scans/bun315.ply",
+    "stanford_bunny_scans/chin.ply",
+    "stanford_bunny_scans/ear_back.ply",
     "stanford_bunny_scans/top2.ply",
+    "stanford_bunny_scans/top3.ply",
     "pcl_scenes/milk.pcd",
+    "pcl_scenes/office1.pcd",
+    "pcl_scenes/room_scan1.pcd",
+    "pcl_scenes/room_scan2.pcd",
     "pcl_scenes/table_scene_lms400_downsampled.pcd",
     "pcl_scenes/table_scene_mug_stereo_textured.pcd",
-    "pcl_scenes/room_scan1.pcd",
 ];
 
 #[test]
 fn pcl_mode_reproduces_pcl_outlier_removal_point_for_point() {
     if !have("pcl_outlier_removal", &[]) && !Path::new("/usr/bin/pcl_outlier_removal").exists() {
-        eprintln!("SKIP: pcl_outlier_removal not installed (apt-get install pcl-tools)");
+        DataDir::locate().skip_without("pcl_outlier_removal", "apt-get install pcl-tools");
         return;
     }
     let data = DataDir::locate();
@@ -253,7 +267,7 @@ fn open3d_mode_reproduces_open3d_point_for_point() {
         .args(["-c", "import open3d"])
         .output();
     if !probe.is_ok_and(|o| o.status.success()) {
-        eprintln!("SKIP: Open3D not installed (pip install open3d-cpu)");
+        DataDir::locate().skip_without("Open3D", "pip install open3d-cpu");
         return;
     }
     let data = DataDir::locate();

@@ -1,9 +1,10 @@
 //! Issue 6's measured acceptance on the STL parts: seeded synthetic
 //! measurements with scanner noise, partial coverage, a known 0.5 mm bump and
 //! a random rigid displacement. The fit must recover the displacement, the
-//! bump must read within 10 % of its height, the RMS elsewhere must match the
-//! noise within 10 %, coverage must match what the scanner could see, and a
-//! second random displacement must move no deviation by 1 µm.
+//! bump must read its height, the RMS elsewhere must match the noise,
+//! coverage must match what the scanner could see, and a second random
+//! displacement must move no deviation by 1 µm. The bounds are the README's
+//! measured figures with a small margin (see `Bounds`).
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -26,6 +27,41 @@ const PARTS: &[&str] = &[
 ];
 const NOISE_M: f64 = 30e-6; // 0.03 mm
 const BUMP_M: f64 = 0.5e-3; // 0.5 mm
+
+/// What a part's result is held to. The README reports, for the five parts
+/// that land on their true pose: rotation ≤ 2 µrad, translation ≤ 0.7 µm,
+/// bump 0.490–0.512 mm, RMS 0.0299–0.0300 mm, coverage within 0.02 of the
+/// visible share; `EXACT` holds them to those with a margin of 2–3× on the
+/// pose and ±0.02 mm, 2 % and 0.03 on the readings (the seeds are fixed, so
+/// the margin is for summation order and later changes to the fit rather
+/// than fresh noise). The plate is held to its own figures: on its
+/// true pose ≤ 2.4e-5 rad and 1e-5 m (seeds 1-16), and on its turn-over
+/// symmetry, where the features that break the symmetry read as deviations,
+/// to the looser readings it was accepted with (its bump, RMS and coverage
+/// on the symmetry have not been measured closer).
+struct Bounds {
+    rotation_rad: f64,
+    translation_m: f64,
+    bump_mm: f64,
+    rms_share: f64,
+    coverage: f64,
+}
+
+const EXACT: Bounds = Bounds {
+    rotation_rad: 5e-6,
+    translation_m: 2e-6,
+    bump_mm: 0.02,
+    rms_share: 0.02,
+    coverage: 0.03,
+};
+
+const PLATE: Bounds = Bounds {
+    rotation_rad: 5e-5,
+    translation_m: 2e-5,
+    bump_mm: 0.05,
+    rms_share: 0.1,
+    coverage: 0.04,
+};
 
 fn scaled(path: &std::path::Path) -> TriangleMesh {
     let mut mesh = TriangleMesh::read(path).unwrap();
@@ -169,6 +205,7 @@ fn check_part_with_symmetry(
     // The fit recovers the displacement.
     let error = result.cad_from_cloud * m.truth.inverse();
     let on_symmetry = symmetric && error.rotation.angle() >= 2e-4;
+    let bounds = if symmetric { &PLATE } else { &EXACT };
     if on_symmetry {
         assert!(
             r.fit.ambiguous,
@@ -195,36 +232,42 @@ fn check_part_with_symmetry(
             "{file}: the pose found does not map the design onto itself (median {off:.2e} m)"
         );
     } else {
-        assert_pose_recovered(file, &error);
+        assert_pose_recovered(file, &error, bounds);
     }
-    check_readings(file, &m, result, on_symmetry)
+    check_readings(file, &m, result, on_symmetry, bounds)
 }
 
-fn assert_pose_recovered(file: &str, error: &Isometry3<f64>) {
+fn assert_pose_recovered(file: &str, error: &Isometry3<f64>, bounds: &Bounds) {
     assert!(
-        error.rotation.angle() < 2e-4,
-        "{file}: rotation off by {:.2e} rad",
-        error.rotation.angle()
+        error.rotation.angle() < bounds.rotation_rad,
+        "{file}: rotation off by {:.2e} rad (bound {:.0e})",
+        error.rotation.angle(),
+        bounds.rotation_rad
     );
     assert!(
-        error.translation.vector.norm() < 2e-5,
-        "{file}: translation off by {:.2e} m",
-        error.translation.vector.norm()
+        error.translation.vector.norm() < bounds.translation_m,
+        "{file}: translation off by {:.2e} m (bound {:.0e})",
+        error.translation.vector.norm(),
+        bounds.translation_m
     );
 }
 
 /// `on_symmetry`: the fit landed on a near-symmetry of the design, so the
 /// few features that break the symmetry read as deviations; the RMS is then
-/// taken over the points within 4 σ, which must be at least 95 %.
+/// taken over the points within 4 σ, which must be at least 99.95 %
+/// (measured on the plate: 99.99 %, which is about what Gaussian noise
+/// alone leaves beyond 4 σ, 0.006 %; the bound allows some 60 points of
+/// 120 000).
 fn check_readings(
     file: &str,
     m: &Measurement,
     result: Inspection,
     on_symmetry: bool,
+    bounds: &Bounds,
 ) -> Inspection {
     let r = &result.report;
     let error = result.cad_from_cloud * m.truth.inverse();
-    // The bump reads within 10 % of its height.
+    // The bump reads its height.
     let top: Vec<f64> = result
         .deviations_mm
         .iter()
@@ -238,11 +281,7 @@ fn check_readings(
         top.len()
     );
     let bump = median(top);
-    assert!(
-        (bump - 0.5).abs() <= 0.05,
-        "{file}: bump reads {bump:.4} mm, not 0.5 mm"
-    );
-    // Elsewhere the RMS matches the noise within 10 %.
+    // Elsewhere the RMS matches the noise.
     let away: Vec<f64> = result
         .deviations_mm
         .iter()
@@ -258,24 +297,10 @@ fn check_readings(
     } else {
         away
     };
-    assert!(
-        away.len() as f64 >= 0.95 * all_away as f64,
-        "{file}: only {} of {all_away} points away from the bump read within 4 σ",
-        away.len()
-    );
     let rms = (away.iter().map(|d| d * d).sum::<f64>() / away.len() as f64).sqrt();
     let noise_mm = NOISE_M * 1000.0;
-    assert!(
-        (rms - noise_mm).abs() <= 0.1 * noise_mm,
-        "{file}: RMS {rms:.5} mm vs noise {noise_mm} mm"
-    );
-    // Coverage matches what the scanner could see.
-    assert!(
-        (r.coverage_fraction - m.visible_share).abs() <= 0.04,
-        "{file}: coverage {:.3} vs visible {:.3}",
-        r.coverage_fraction,
-        m.visible_share
-    );
+    // Printed before the checks, so a failing run still shows every figure
+    // the bounds were set from.
     eprintln!(
         "{file}: rotation error {:.1e} rad, translation {:.1e} m, bump {bump:.4} mm, RMS {rms:.5} mm, {:.2} % within 4 σ, coverage {:.3} (visible {:.3}); fit {:.2} s, {} iterations, ambiguous {}",
         error.rotation.angle(),
@@ -286,6 +311,29 @@ fn check_readings(
         r.seconds.get("fit").copied().unwrap_or(f64::NAN),
         r.fit.iterations,
         r.fit.ambiguous,
+    );
+    assert!(
+        (bump - 0.5).abs() <= bounds.bump_mm,
+        "{file}: bump reads {bump:.4} mm, not 0.5 ± {} mm",
+        bounds.bump_mm
+    );
+    assert!(
+        away.len() as f64 >= 0.9995 * all_away as f64,
+        "{file}: only {} of {all_away} points away from the bump read within 4 σ",
+        away.len()
+    );
+    assert!(
+        (rms - noise_mm).abs() <= bounds.rms_share * noise_mm,
+        "{file}: RMS {rms:.5} mm vs noise {noise_mm} mm (bound {} %)",
+        100.0 * bounds.rms_share
+    );
+    // Coverage matches what the scanner could see.
+    assert!(
+        (r.coverage_fraction - m.visible_share).abs() <= bounds.coverage,
+        "{file}: coverage {:.3} vs visible {:.3} (bound {})",
+        r.coverage_fraction,
+        m.visible_share,
+        bounds.coverage
     );
     result
 }

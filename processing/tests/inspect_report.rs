@@ -211,7 +211,8 @@ fn chromium() -> Option<&'static str> {
 #[test]
 fn report_html_renders_its_pictures_in_headless_chromium() {
     let Some(browser) = chromium() else {
-        eprintln!("SKIP: no Chromium installed (apt-get install chromium)");
+        mobiscan_shared::data::DataDir::locate()
+            .skip_without("Chromium", "apt-get install chromium");
         return;
     };
     let dir = tempfile::tempdir().unwrap();

@@ -289,7 +289,10 @@ mod tests {
 
     /// A longer sweep: 50 trials per pair and method (run with
     /// `--ignored --nocapture`; prints the table `docs/registration.md`
-    /// quotes).
+    /// quotes). It checks the README's figures: rmfd and fpfh 50/50 on every
+    /// pair, rmfd-paper 0/50 with every trial refused, never a wrong pose.
+    /// Every pair and method is run and printed before the check, so one
+    /// shortfall does not hide the rest of the table.
     #[test]
     #[ignore = "long: about 8 minutes on 2 cores"]
     fn sweep_all_methods() {
@@ -308,6 +311,7 @@ mod tests {
             ("top3", "bun045"),
             ("top2", "bun180"),
         ];
+        let mut short = Vec::new();
         for method in [Method::Rmfd, Method::Fpfh, Method::RmfdPaper] {
             for (src, tgt) in pairs {
                 let (ok, failures) = trials(&bunny, src, tgt, 50, method);
@@ -315,7 +319,20 @@ mod tests {
                 for f in failures.iter().take(3) {
                     println!("    {f}");
                 }
+                let as_claimed = if method == Method::RmfdPaper {
+                    ok == 0 && failures.iter().all(|f| f.contains("Failed"))
+                } else {
+                    ok == 50
+                };
+                if !as_claimed {
+                    short.push(format!("{method} {src}->{tgt}: {ok}/50"));
+                }
             }
         }
+        assert!(
+            short.is_empty(),
+            "not as the README states (rmfd, fpfh 50/50; rmfd-paper 0/50, all refused): {}",
+            short.join(", ")
+        );
     }
 }

@@ -87,7 +87,11 @@ mod tests {
         let fpfh = run(&pairs, Method::Fpfh);
         let paper = run(&pairs, Method::RmfdPaper);
         eprintln!("blade, 8 pairs: rmfd {rmfd:?}\nfpfh {fpfh:?}\nrmfd-paper {paper:?}");
-        assert!(rmfd.ok >= 7, "rmfd {rmfd:?}");
+        // The README's "blade recall rmfd 100 %": these are the same eight
+        // pairs (seeds, overlap window, config) that bench-register measured
+        // 8/8 on, and RANSAC's draws depend only on the seed, so every one
+        // must register.
+        assert_eq!(rmfd.ok, pairs.len(), "rmfd {rmfd:?}");
         assert!(rmfd.ok >= fpfh.ok, "rmfd {rmfd:?} fpfh {fpfh:?}");
         assert_eq!(
             paper.ok, 0,

@@ -185,7 +185,7 @@ const FD_CEILING: &str = "4096"; // LimitNOFILE=4096
 
 fn under_ceilings() -> Option<Command> {
     if Command::new("prlimit").arg("--version").output().is_err() {
-        eprintln!("SKIP: prlimit (util-linux) not installed");
+        DataDir::locate().skip_without("prlimit", "apt-get install util-linux");
         return None;
     }
     let mut c = Command::new("prlimit");

@@ -41,6 +41,7 @@ pub struct LockstepClockBuilder {
     counters: Arc<LockstepCounters>,
     timeout: Duration,
     sensors: Option<Arc<SensorGate>>,
+    paced: bool,
 }
 
 /// How long a tick may wait for the receivers (longer than the frames
@@ -51,6 +52,15 @@ impl LockstepClockBuilder {
     /// How long to wait for the simulator per tick (default 10 s).
     pub fn timeout(mut self, t: Duration) -> Self {
         self.timeout = t;
+        self
+    }
+
+    /// Simulated time runs no faster than the wall clock (it still runs
+    /// slower when the host stalls). For a person or a browser watching
+    /// the mission live; what the mission computes is the same either way,
+    /// only operator commands land at other simulated instants.
+    pub fn paced(mut self, paced: bool) -> Self {
+        self.paced = paced;
         self
     }
 
@@ -81,6 +91,7 @@ impl LockstepClockBuilder {
             cycle: 0,
             timeout: self.timeout,
             sensors: self.sensors,
+            pace: None,
         };
         let LockstepMsg::Now {
             now_ns,
@@ -94,6 +105,9 @@ impl LockstepClockBuilder {
             return Err(SleepError::Lockstep("no time from the simulator".into()));
         };
         clock.now = now_ns;
+        if self.paced {
+            clock.pace = Some((Instant::now(), now_ns));
+        }
         if let Some(g) = &clock.sensors {
             g.start(now_ns, tracker_sent, scanner_sent);
         }
@@ -112,6 +126,8 @@ pub struct LockstepClock {
     cycle: u64,
     timeout: Duration,
     sensors: Option<Arc<SensorGate>>,
+    /// With pacing: the wall-clock instant and simulated time of the start.
+    pace: Option<(Instant, u64)>,
 }
 
 impl LockstepClock {
@@ -127,6 +143,7 @@ impl LockstepClock {
             counters,
             timeout: Duration::from_secs(10),
             sensors: None,
+            paced: false,
         }
     }
 
@@ -192,6 +209,12 @@ impl Clock for LockstepClock {
 
     fn sleep_until(&mut self, deadline_ns: u64) -> Result<(), SleepError> {
         let target = deadline_ns.max(self.now);
+        if let Some((wall_start, sim_start)) = self.pace {
+            let due = wall_start + Duration::from_nanos(target.saturating_sub(sim_start));
+            if let Some(ahead) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(ahead);
+            }
+        }
         let tick = LockstepMsg::Tick {
             cycle: self.cycle,
             now_ns: target,

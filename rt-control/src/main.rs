@@ -153,6 +153,10 @@ struct RunArgs {
     /// Run in lockstep with the simulator (simulated clock; needs --sim-dir).
     #[arg(long)]
     lockstep: bool,
+    /// In lockstep, let simulated time run no faster than the wall clock
+    /// (for watching a mission live, e.g. on the operator page).
+    #[arg(long, requires = "lockstep")]
+    lockstep_paced: bool,
     /// LiDAR UDP bind address (overrides lidar.udp_bind).
     #[arg(long)]
     lidar_bind: Option<String>,
@@ -846,7 +850,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
         if let Some(g) = &sensor_gate {
             builder = builder.sensors(g.clone());
         }
-        let clock = builder.create()?;
+        let clock = builder.paced(args.lockstep_paced).create()?;
         let link = LockstepLink::new(backends.link, counters);
         let parts = Parts {
             controller,

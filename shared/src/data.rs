@@ -93,6 +93,49 @@ impl DataDir {
     }
 }
 
+/// A tool a test needs (a peer library, a browser, a system utility) is
+/// not installed, and [`REQUIRE_ENV`] says nothing may skip.
+#[derive(Debug, thiserror::Error)]
+#[error("{tool} is not installed ({install}) and {REQUIRE_ENV}=1 demands it")]
+pub struct MissingToolError {
+    /// The tool.
+    pub tool: String,
+    /// How to install it.
+    pub install: String,
+}
+
+impl DataDir {
+    /// A test found `tool` missing: prints a visible `SKIP` line and
+    /// returns `Ok` on a user's machine; under [`REQUIRE_ENV`] (CI) it is
+    /// an error, so CI cannot pass by skipping.
+    ///
+    /// # Errors
+    /// [`MissingToolError`] when required.
+    pub fn try_skip_without(&self, tool: &str, install: &str) -> Result<(), MissingToolError> {
+        if self.required {
+            return Err(MissingToolError {
+                tool: tool.to_string(),
+                install: install.to_string(),
+            });
+        }
+        eprintln!("SKIP: {tool} not installed ({install}); skipping");
+        Ok(())
+    }
+
+    /// [`DataDir::try_skip_without`] for tests: panics when required.
+    ///
+    /// # Panics
+    /// When `MOBISCAN_REQUIRE_DATA=1`.
+    pub fn skip_without(&self, tool: &str, install: &str) {
+        if let Err(missing) = self.try_skip_without(tool, install) {
+            #[allow(clippy::panic)]
+            {
+                panic!("{missing}");
+            }
+        }
+    }
+}
+
 fn default_root() -> PathBuf {
     // shared/ sits one level below the workspace root; the data sits beside
     // the workspace, in ../shared/data.
@@ -114,6 +157,20 @@ mod tests {
             required: false,
         };
         assert!(dir.try_require("x.ply").unwrap().is_none());
+    }
+
+    #[test]
+    fn a_missing_tool_skips_only_when_not_required() {
+        let mut dir = DataDir {
+            root: PathBuf::from("/nonexistent-mobiscan-data"),
+            required: false,
+        };
+        assert!(dir.try_skip_without("pcl_outlier_removal", "apt").is_ok());
+        dir.required = true;
+        let err = dir
+            .try_skip_without("pcl_outlier_removal", "apt")
+            .unwrap_err();
+        assert!(err.to_string().contains("pcl_outlier_removal"));
     }
 
     #[test]

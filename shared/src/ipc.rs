@@ -155,6 +155,11 @@ pub fn open_node<S: Service>(name: &str) -> Result<(Node<S>, CleanupState), IpcO
     // do the cleanup here, where its result is kept.
     let mut config = Config::global_config().clone();
     config.global.node.cleanup_dead_nodes_on_creation = false;
+    if let Some(root) = root_override() {
+        let path = Path::new(root.as_bytes())
+            .map_err(|e| err(format!("{ROOT_ENV}={root:?} is not a usable path: {e:?}")))?;
+        config.global.set_root_path(&path);
+    }
     let node = NodeBuilder::new()
         .name(&node_name)
         .config(&config)
@@ -165,6 +170,29 @@ pub fn open_node<S: Service>(name: &str) -> Result<(Node<S>, CleanupState), IpcO
     // so the connection counts and queues are those of live processes.
     let cleanup = node.try_cleanup_dead_nodes();
     Ok((node, cleanup))
+}
+
+/// Environment variable that moves iceoryx2's registry (nodes, service
+/// descriptions) from `/tmp/iceoryx2/` to another directory. iceoryx2 lets
+/// only the registry's owner use it, so a second user on one machine (a CI
+/// run as an unprivileged user after root's tests) needs its own.
+pub const ROOT_ENV: &str = "MOBISCAN_IPC_ROOT";
+
+/// iceoryx2's default registry directory.
+pub const DEFAULT_ROOT: &str = "/tmp/iceoryx2/";
+
+/// The directory from [`ROOT_ENV`], with the trailing `/` iceoryx2 expects.
+fn root_override() -> Option<String> {
+    match std::env::var(ROOT_ENV) {
+        Ok(r) if !r.is_empty() => Some(if r.ends_with('/') { r } else { format!("{r}/") }),
+        _ => None,
+    }
+}
+
+/// The registry directory the processes use: [`ROOT_ENV`] or
+/// [`DEFAULT_ROOT`].
+pub fn root_dir() -> std::path::PathBuf {
+    std::path::PathBuf::from(root_override().unwrap_or_else(|| DEFAULT_ROOT.to_string()))
 }
 
 /// Environment variable that prefixes every service name (`PREFIX/name`):

@@ -34,7 +34,7 @@ rm -f "$art"/*.png
 work="$(mktemp -d)"
 pids=()
 cleanup() {
-  for f in "$work"/attempt-*/sim.pid; do [ -f "$f" ] && pids+=("$(cat "$f")"); done
+  [ -f "$work/mission/sim.pid" ] && pids+=("$(cat "$work/mission/sim.pid")")
   for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
   wait 2>/dev/null || true
   rm -rf "$work"
@@ -49,12 +49,12 @@ wait_for() { # what seconds command...
 }
 port_open() { (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
 
-# The robot configuration with its communication watchdogs widened: the
-# page test is about the page, and Chromium beside the free-running mission
-# on a 2-core machine stalls the simulator past the real 40 ms serial and
-# 200 ms heartbeat timeouts (the timeouts themselves are tested in lockstep).
-robot="$work/robot-widened.yaml"
-"$bin/sim" widen-config "$root/config/robot.yaml" "$robot"
+# The mission runs in simulated time (sim and rt-control in lockstep, paced
+# to the wall clock so the page sees it live), on the robot's own
+# configuration: Chromium's load beside it on 2 cores slows the simulated
+# clock down instead of starving the 40 ms serial and 200 ms heartbeat
+# watchdogs, which faulted free-running missions here.
+robot="$root/config/robot.yaml"
 
 # The design surface of the mission: a plate the scanner sweeps as the base
 # drives (the simulator scans it; serve measures coverage on it), placed
@@ -69,78 +69,60 @@ echo "== a finished inspection report to show"
 "$bin/make-scan" --part "$part" --points 150000 --isolated-rate 0 --dust-rate 0 --out "$work/scan.ply"
 "$bin/processing" inspect "$work/scan.ply" "$part" --tolerance 12 --units m --report "$work/report" >/dev/null
 
-echo "== simulated mission: sim --sensors, rt-control --operator --sensors, processing serve --operator"
-# One attempt: the page against a fresh mission. Returns 0 when every check
-# passed, 2 when the simulated mission itself latched a fault (this shared
-# 2-core machine starves the free-running simulator now and then: the arm
-# link or a drive times out), 1 for any other failure.
-attempt() {
-  local n="$1" dir="$work/attempt-$1"
-  mkdir -p "$dir/sim"
-  export MOBISCAN_IPC_PREFIX="browser-$$-$n"
-  local lidar tracker scanner http rt result=0
-  lidar="$(free_port)"
-  tracker="$(free_port)"
-  scanner="$(free_port)"
-  http="$(free_port)"
-  # The page is served by the live pipeline (processing serve --operator):
-  # counters, cloud and pose come from the running mission. The scanner
-  # runs at a sixth of its rate (50 Hz x 1000 points): the page needs frames
-  # flowing, and the full stream on top of Chromium starves the simulated
-  # mission on this 2-core machine (arm link and drive timeouts).
-  "$bin/processing" serve --config "$robot" --out "$dir/out" --report "$work/report" \
-    --operator "127.0.0.1:$http" --part "$work/plate.stl" --mission-name "browser test" \
-    --station "first goal:2" --station "second goal:2" --station "return:1" --max-seconds 900 \
-    >"$art/serve.json" 2>"$art/serve.log" &
-  local op=$!
-  pids+=($op)
-  wait_for "the operator page" 60 port_open "$http" || return 1
-  # The mission (simulator, then rt-control at once, as the simulator's arm
-  # link expects a reader) starts once the browser has the page open:
-  # Chromium's start-up is the heaviest load of the run and must not land on
-  # the first control cycles.
-  (
-    wait_for "the browser" 300 test -e "$dir/browser-ready"
-    "$bin/sim" run --config "$robot" --dir "$dir/sim" --lidar-port "$lidar" \
-      --sensors --tracker-addr "127.0.0.1:$tracker" --scanner-addr "127.0.0.1:$scanner" \
-      --scanner-hz 50 --points 1000 --start "$base_start" --arm-start "$arm_start" \
-      --part "$work/plate.stl" --part-pose 0,0,0,0,0,0 \
-      >"$art/sim.json" 2>"$art/sim.log" &
-    echo $! >"$dir/sim.pid"
-    wait_for "the simulator" 60 test -e "$dir/sim/sim-ready"
-    exec "$bin/rt-control" run --config "$robot" --sim-dir "$dir/sim" --lidar-bind "127.0.0.1:$lidar" \
-      --no-rt --operator --json --max-seconds 600 --initial-pose "$base_start" \
-      --sensors --tracker-bind "127.0.0.1:$tracker" --scanner-bind "127.0.0.1:$scanner" \
-      --goal 1.0,0,0 --step wait:1 --goal 2.0,0.5,0.5 --step wait:1 --goal 0.5,0,0 \
-      >"$art/rt-control.json" 2>"$art/rt-control.log"
-  ) &
-  rt=$!
-  pids+=($rt)
-  OPERATOR_URL="http://127.0.0.1:$http/" ARTIFACTS="$art" READY_FILE="$dir/browser-ready" node operator.test.mjs || result=1
-  "$bin/rt-control" ctl "$dir/sim/rt-ctl.sock" quit 2>/dev/null || true
-  wait "$rt" || true
-  "$bin/sim" ctl "$dir/sim" quit 2>/dev/null || true
-  [ -f "$dir/sim.pid" ] && pids+=("$(cat "$dir/sim.pid")")
-  kill "$op" 2>/dev/null || true
-  if [ "$result" != 0 ] && node -e 'const j=JSON.parse(require("fs").readFileSync(process.argv[1]));process.exit(j.fault_history.length?0:1)' "$art/rt-control.json" 2>/dev/null; then
-    echo "browser tests: the simulated mission latched a fault: $(node -e 'const j=JSON.parse(require("fs").readFileSync(process.argv[1]));console.log(j.fault_history.map(f=>f.fault).join(", "))' "$art/rt-control.json")"
-    return 2
-  fi
-  return "$result"
-}
-
+echo "== simulated mission (lockstep): sim --sensors, rt-control --operator --sensors, processing serve --operator"
+dir="$work/mission"
+mkdir -p "$dir/sim"
+export MOBISCAN_IPC_PREFIX="browser-$$"
+lidar="$(free_port)"
+tracker="$(free_port)"
+scanner="$(free_port)"
+http="$(free_port)"
 status=0
-for n in 1 2 3; do
-  result=0
-  attempt "$n" || result=$?
-  [ "$result" = 2 ] && { echo "browser tests: attempt $n hit a mission fault, not a page failure: trying again"; continue; }
-  status=$result
-  break
-done
-if [ "$result" = 2 ]; then
-  # Not a verdict on the page: say so loudly, keep the artifacts, go on.
-  echo "SKIP browser mission test: the simulated mission faulted in all 3 attempts (machine overload); see $art/rt-control.log"
+# The page is served by the live pipeline (processing serve --operator):
+# counters, cloud and pose come from the running mission. The scanner runs
+# at a sixth of its rate (50 Hz x 1000 points): the page needs frames
+# flowing, not the full stream.
+"$bin/processing" serve --config "$robot" --out "$dir/out" --report "$work/report" \
+  --operator "127.0.0.1:$http" --part "$work/plate.stl" --mission-name "browser test" \
+  --station "first goal:2" --station "second goal:2" --station "return:1" --max-seconds 900 \
+  >"$art/serve.json" 2>"$art/serve.log" &
+op=$!
+pids+=($op)
+wait_for "the operator page" 60 port_open "$http"
+# The mission starts once the browser has the page open, so that the page
+# sees it from its first step.
+(
+  wait_for "the browser" 300 test -e "$dir/browser-ready"
+  "$bin/sim" run --config "$robot" --dir "$dir/sim" --lidar-port "$lidar" --lockstep \
+    --sensors --tracker-addr "127.0.0.1:$tracker" --scanner-addr "127.0.0.1:$scanner" \
+    --scanner-hz 50 --points 1000 --start "$base_start" --arm-start "$arm_start" \
+    --part "$work/plate.stl" --part-pose 0,0,0,0,0,0 \
+    >"$art/sim.json" 2>"$art/sim.log" &
+  echo $! >"$dir/sim.pid"
+  wait_for "the simulator" 60 test -e "$dir/sim/sim-ready"
+  exec "$bin/rt-control" run --config "$robot" --sim-dir "$dir/sim" --lidar-bind "127.0.0.1:$lidar" \
+    --lockstep --lockstep-paced --operator --json --max-seconds 600 --initial-pose "$base_start" \
+    --sensors --tracker-bind "127.0.0.1:$tracker" --scanner-bind "127.0.0.1:$scanner" \
+    --goal 1.0,0,0 --step wait:1 --goal 2.0,0.5,0.5 --step wait:1 --goal 0.5,0,0 \
+    >"$art/rt-control.json" 2>"$art/rt-control.log"
+) &
+rt=$!
+pids+=($rt)
+OPERATOR_URL="http://127.0.0.1:$http/" ARTIFACTS="$art" READY_FILE="$dir/browser-ready" node operator.test.mjs || status=1
+"$bin/rt-control" ctl "$dir/sim/rt-ctl.sock" quit 2>/dev/null || true
+wait "$rt" || true
+"$bin/sim" ctl "$dir/sim" quit 2>/dev/null || true
+[ -f "$dir/sim.pid" ] && pids+=("$(cat "$dir/sim.pid")")
+kill "$op" 2>/dev/null || true
+# What the mission itself did, whatever the page saw: a latched fault fails
+# the run as surely as a failed page check.
+faults="$(node -e 'const j=JSON.parse(require("fs").readFileSync(process.argv[1]));console.log(j.fault_history.map(f=>`${f.fault} (cycle ${f.cycle}, detail ${f.detail})`).join(", "))' "$art/rt-control.json" 2>/dev/null || echo "no rt-control summary (see $art/rt-control.log)")"
+if [ -n "$faults" ]; then
+  echo "browser tests: the simulated mission faulted: $faults" >&2
+  tail -5 "$art/rt-control.log" >&2 || true
+  status=1
 fi
+[ "$status" = 0 ] || echo "browser tests: FAILED (page checks above, artifacts in $art)" >&2
 
 echo "== bound to 0.0.0.0 (reached over loopback): the token is required"
 token="browser-$RANDOM$RANDOM-0123456789abcdef"

@@ -68,7 +68,9 @@ fn iceoryx2_files(since: SystemTime) -> Vec<(PathBuf, u32)> {
             .is_some_and(|n| n.starts_with("iox2_"))
             && recent(p)
     });
-    v.extend(files_with_modes(Path::new("/tmp/iceoryx2"), &|p| recent(p)));
+    v.extend(files_with_modes(&mobiscan_shared::ipc::root_dir(), &|p| {
+        recent(p)
+    }));
     v
 }
 
@@ -215,7 +217,13 @@ fn files_are_not_world_accessible_and_only_configured_ports_listen() {
 fn runs_as_an_unprivileged_user() {
     // SAFETY: plain syscall.
     let root = unsafe { libc::geteuid() } == 0;
-    if !(root && std::env::var("CI").is_ok_and(|v| v == "true")) {
+    let ci = std::env::var("CI").is_ok_and(|v| v == "true");
+    if !(root && ci) {
+        assert!(
+            !mobiscan_shared::data::DataDir::locate().is_required(),
+            "runs_as_an_unprivileged_user must run under CI: it needs root and CI=true \
+             to create a user (root: {root}, CI=true: {ci})"
+        );
         eprintln!(
             "SKIP runs_as_an_unprivileged_user: needs root with CI=true to create a user \
              (the systemd units run both processes as user mobiscan)"
@@ -224,6 +232,9 @@ fn runs_as_an_unprivileged_user() {
     }
     // Re-run the mission test in this binary as a fresh unprivileged user:
     // every process it starts (sim, rt-control, serve) inherits the user.
+    // Not beside this binary's own mission (the guard is per process: the
+    // child's mission runs while this one holds it).
+    let _one = one_at_a_time();
     let user = "mobiscan-ci";
     let _ = Command::new("useradd")
         .args([
@@ -239,23 +250,14 @@ fn runs_as_an_unprivileged_user() {
         String::from_utf8_lossy(&o.stdout).trim().parse().unwrap()
     };
     let (uid, gid) = (id("-u"), id("-g"));
-    // iceoryx2 keeps its registry in /tmp/iceoryx2, owner-only: created by
-    // root's earlier runs, no other user may use it (on the robot the
-    // services create it as `mobiscan` from the start).
-    use std::os::unix::fs::MetadataExt;
-    if let Ok(md) = std::fs::metadata("/tmp/iceoryx2")
-        && md.uid() != uid
-    {
-        eprintln!(
-            "SKIP runs_as_an_unprivileged_user: /tmp/iceoryx2 belongs to uid {} (iceoryx2 \
-             allows only its owner); run this test on a fresh machine",
-            md.uid()
-        );
-        return;
-    }
     let exe = std::env::current_exe().unwrap();
     let home = tempfile::tempdir().unwrap();
     std::os::unix::fs::chown(home.path(), Some(uid), Some(gid)).unwrap();
+    // iceoryx2 lets only its registry's owner use it, and root's earlier
+    // tests own /tmp/iceoryx2: the user gets a fresh registry of its own
+    // (on the robot the services create theirs as `mobiscan` from the
+    // start), and its own service names.
+    let registry = home.path().join("iceoryx2");
     let o = Command::new(exe)
         .args([
             "--exact",
@@ -264,14 +266,26 @@ fn runs_as_an_unprivileged_user() {
         ])
         .env("TMPDIR", home.path())
         .env("HOME", home.path())
+        .env(mobiscan_shared::ipc::ROOT_ENV, &registry)
+        .env(
+            mobiscan_shared::ipc::PREFIX_ENV,
+            format!("as-user-{}", std::process::id()),
+        )
         .uid(uid)
         .gid(gid)
         .output()
         .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "as {user}: {stdout}\n{stderr}");
+    // It ran (not filtered out or skipped) and used its own registry.
+    assert!(stdout.contains("1 passed"), "as {user}: {stdout}\n{stderr}");
     assert!(
-        o.status.success(),
-        "as {user}: {}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
+        std::fs::metadata(&registry).is_ok_and(|m| {
+            use std::os::unix::fs::MetadataExt;
+            m.uid() == uid
+        }),
+        "as {user}: no registry of its own at {}",
+        registry.display()
     );
 }

@@ -10,9 +10,13 @@
 //! first third's) and that every mission's fused result matches the
 //! first's within noise.
 //!
-//! Short by default (4 missions, well under a minute of missions);
-//! `MOBISCAN_SOAK_MINUTES=30` runs missions for that long. The figures are
-//! printed (`--nocapture`) for the README.
+//! Memory must level off: over the second half of the missions serve's
+//! resident memory may grow by at most [`SETTLED_GROWTH_KB`] per mission
+//! (a least-squares slope, so one allocator step does not decide it).
+//!
+//! 10 missions by default (about three minutes); `MOBISCAN_SOAK_MINUTES=30`
+//! runs missions for that long. The figures are printed (`--nocapture`)
+//! for the README.
 //!
 //! The ceilings test runs rt-control and processing serve at the
 //! documented per-process ceilings (address space and open files, as
@@ -64,6 +68,31 @@ fn start_serve(rig: &Rig, name: &str, cmd: &mut Command, stdout: Stdio) -> Proc 
     // Subscribed a moment after its first log line.
     std::thread::sleep(Duration::from_millis(500));
     p
+}
+
+/// Missions of the default soak.
+const MISSIONS: usize = 10;
+
+/// Serve's resident memory may grow by at most this much per mission over
+/// the second half of the soak, kB. A leaked frame per frame would be
+/// ~100 MB per mission, a leaked map per mission ~1 MB.
+const SETTLED_GROWTH_KB: f64 = 256.0;
+
+/// Least-squares slope of `v` against its index (per mission).
+fn slope(v: &[f64]) -> f64 {
+    let n = v.len() as f64;
+    if v.len() < 2 {
+        return 0.0;
+    }
+    let mean_x = (n - 1.0) / 2.0;
+    let mean_y = v.iter().sum::<f64>() / n;
+    let (mut sxy, mut sxx) = (0.0, 0.0);
+    for (i, y) in v.iter().enumerate() {
+        let dx = i as f64 - mean_x;
+        sxy += dx * (y - mean_y);
+        sxx += dx * dx;
+    }
+    sxy / sxx
 }
 
 fn mtime(p: &Path) -> Option<SystemTime> {
@@ -133,7 +162,7 @@ fn repeated_missions_do_not_grow_and_repeat_their_result() {
     for i in 0.. {
         let done = match minutes {
             Some(m) => i >= 6 && started.elapsed().as_secs_f64() >= m * 60.0,
-            None => i >= 4,
+            None => i >= MISSIONS,
         };
         if done {
             break;
@@ -188,7 +217,20 @@ fn repeated_missions_do_not_grow_and_repeat_their_result() {
     };
     // Memory: allocator caches settle within the first missions; a leak of
     // a frame (64 KiB) per frame would add ~100 MB per mission.
-    bounded("serve VmRSS kB", col(|r| r.serve_rss_kb), 0.10, 16_384.0);
+    let rss = col(|r| r.serve_rss_kb);
+    let second_half = &rss[rss.len() / 2..];
+    let growth = slope(second_half);
+    eprintln!(
+        "soak serve VmRSS growth over missions {}..{}: {growth:.0} kB per mission",
+        rss.len() / 2,
+        rss.len()
+    );
+    assert!(
+        growth <= SETTLED_GROWTH_KB,
+        "serve's memory does not level off: {growth:.0} kB per mission over the second half \
+         (at most {SETTLED_GROWTH_KB}): {rss:?}"
+    );
+    bounded("serve VmRSS kB", rss, 0.10, 16_384.0);
     bounded("serve VmHWM kB", col(|r| r.serve_hwm_kb), 0.10, 16_384.0);
     bounded("sim VmRSS kB", col(|r| r.sim_rss_kb), 0.10, 16_384.0);
     bounded("rt-control VmHWM kB", col(|r| r.rt_hwm_kb), 0.10, 16_384.0);
