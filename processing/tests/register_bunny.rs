@@ -294,7 +294,7 @@ mod tests {
     /// Every pair and method is run and printed before the check, so one
     /// shortfall does not hide the rest of the table.
     #[test]
-    #[ignore = "long: about 8 minutes on 2 cores"]
+    #[ignore = "long: about 45 minutes on 2 cores"]
     fn sweep_all_methods() {
         let Some(bunny) = Bunny::locate() else {
             return;

@@ -39,7 +39,7 @@
 //! assert!((offset_m - 0.003).abs() < 2e-4, "{offset_m}");
 //! ```
 
-use super::voxel::{OFFSET_BITS, VoxelMap, VoxelPoint};
+use super::voxel::{OFFSET_BITS, VoxelAcc, VoxelMap, VoxelPoint};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
 /// Settings (`pipeline.map_check` in the robot configuration).
@@ -136,6 +136,17 @@ impl MapCheck {
     }
 }
 
+/// Whether the voxel was seen from the far side of the surface from where
+/// `q` was seen: the other face of a part thinner than the search cube (a
+/// blade's trailing edge), which `q`'s own face must not be measured
+/// against. Unknown directions (zero) never exclude.
+fn seen_from_the_other_side(acc: &VoxelAcc, q: &VoxelPoint) -> bool {
+    let dot: i64 = (0..3)
+        .map(|k| i64::from(acc.view_sum[k]) * i64::from(q.view[k]))
+        .sum();
+    dot < 0
+}
+
 /// Distance of `q` from the map's surface, in voxel edges (`None` where
 /// the map has no surface under it, within a voxel edge across): along the
 /// normal of the plane fitted through the centroids around it, measured
@@ -161,6 +172,9 @@ fn residual(map: &VoxelMap, q: &VoxelPoint, max_radius: i32) -> Option<f64> {
                 for dz in -radius..=radius {
                     let key = [q.key[0] + dx, q.key[1] + dy, q.key[2] + dz];
                     let Some(acc) = map.get(key) else { continue };
+                    if seen_from_the_other_side(acc, q) {
+                        continue;
+                    }
                     let c = acc.count as f64;
                     let centroid = Vector3::new(
                         f64::from(dx) + (acc.sum[0] as f64 / c + 0.5) / SCALE,
@@ -314,6 +328,65 @@ mod tests {
             check.judge(&map, &ring(1.5e-3)),
             Verdict::Misposed { .. }
         ));
+    }
+
+    /// A part thinner than the search cube (a blade's trailing edge, here
+    /// two faces 0.6 mm apart) of which the map has one face so far: the
+    /// first frames of the other face are not judged against it (without
+    /// view directions they read 0.6 mm off and were rejected), while
+    /// frames of the mapped face still are, on it and 1 mm off it.
+    #[test]
+    fn the_far_face_of_a_thin_part_is_not_the_surface() {
+        let v = 0.002;
+        let half = 3e-4;
+        let mut map = VoxelMap::new(v);
+        for i in 0..240 {
+            for j in 0..240 {
+                let (x, y) = (f64::from(i) * 4e-4, f64::from(j) * 4e-4);
+                let p = [x, y, 0.5 + half];
+                let scanner = [x, y, 0.8];
+                map.add(
+                    &VoxelPoint::try_from_world(p, v, 1)
+                        .unwrap()
+                        .seen_from(p, scanner),
+                );
+            }
+        }
+        let face = |z: f64, scanner_z: f64, with_view: bool| -> Vec<VoxelPoint> {
+            (0..2000)
+                .map(|i| {
+                    let p = [0.005 + f64::from(i) * 4e-5, 0.0481, 0.5 + z];
+                    let q = VoxelPoint::try_from_world(p, v, 1).unwrap();
+                    if with_view {
+                        q.seen_from(p, [p[0], p[1], 0.5 + scanner_z])
+                    } else {
+                        q
+                    }
+                })
+                .collect()
+        };
+        let mut check = MapCheck::new(MapCheckParams::default());
+        // The mapped face, seen from its side.
+        match check.judge(&map, &face(half, 0.3, true)) {
+            Verdict::Consistent { offset_m } => assert!(offset_m.abs() < 5e-5, "{offset_m}"),
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(
+            check.judge(&map, &face(half + 1e-3, 0.3, true)),
+            Verdict::Misposed { .. }
+        ));
+        // The far face, seen from below: nothing of its own side mapped yet.
+        assert_eq!(
+            check.judge(&map, &face(-half, -0.3, true)),
+            Verdict::Unchecked
+        );
+        // Without directions the mapped face stands in for it.
+        match check.judge(&map, &face(-half, -0.3, false)) {
+            Verdict::Misposed { offset_m } => {
+                assert!((offset_m - 2.0 * half).abs() < 5e-5, "{offset_m}");
+            }
+            other => panic!("{other:?}"),
+        }
     }
 
     /// Offsets of 0.5–3 mm (either side) are found and measured within

@@ -556,18 +556,19 @@ impl<F: FrameData> Pipeline<F> {
                         out.clear();
                         let h = *frame.header();
                         let world_from_scanner = h.world_from_scanner.to_isometry();
+                        let scanner_in_world = world_from_scanner.translation.vector;
+                        let scanner_in_world =
+                            [scanner_in_world.x, scanner_in_world.y, scanner_in_world.z];
                         let points = frame.points();
                         let mut out_of_map = 0u64;
                         for i in keep.iter() {
                             let Some(p) = points.get(i) else { break };
                             let [x, y, z] = p.point_in_scanner.map(f64::from);
                             let point_in_world = world_from_scanner * Point3::new(x, y, z);
-                            match VoxelPoint::try_from_world(
-                                [point_in_world.x, point_in_world.y, point_in_world.z],
-                                voxel_m,
-                                p.intensity,
-                            ) {
-                                Some(v) => out.push(v),
+                            let point_in_world =
+                                [point_in_world.x, point_in_world.y, point_in_world.z];
+                            match VoxelPoint::try_from_world(point_in_world, voxel_m, p.intensity) {
+                                Some(v) => out.push(v.seen_from(point_in_world, scanner_in_world)),
                                 None => out_of_map += 1,
                             }
                         }

@@ -43,6 +43,10 @@ pub struct VoxelPoint {
     pub offset: [u32; 3],
     /// Return intensity.
     pub intensity: u16,
+    /// Unit direction from the point towards the scanner that saw it, ×127
+    /// (zero: unknown). Tells the two faces of a thin part apart: a
+    /// trailing edge's far side lies within a voxel of its near side.
+    pub view: [i8; 3],
 }
 
 impl VoxelPoint {
@@ -70,7 +74,24 @@ impl VoxelPoint {
             key,
             offset,
             intensity,
+            view: [0; 3],
         })
+    }
+
+    /// The point with the direction towards the scanner at
+    /// `scanner_in_world` (left unknown where the two coincide).
+    #[must_use]
+    pub fn seen_from(mut self, point_in_world: [f64; 3], scanner_in_world: [f64; 3]) -> Self {
+        let d = [
+            scanner_in_world[0] - point_in_world[0],
+            scanner_in_world[1] - point_in_world[1],
+            scanner_in_world[2] - point_in_world[2],
+        ];
+        let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        if norm > 0.0 && norm.is_finite() {
+            self.view = d.map(|c| (c / norm * 127.0).round().clamp(-127.0, 127.0) as i8);
+        }
+        self
     }
 
     /// The packed 63-bit key used by the hash map.
@@ -98,6 +119,9 @@ pub struct VoxelAcc {
     pub intensity_sum: u64,
     /// Points in the voxel.
     pub count: u64,
+    /// Sum of the points' [`VoxelPoint::view`] directions (saturating):
+    /// which side of the surface the voxel was seen from.
+    pub view_sum: [i32; 3],
 }
 
 /// A fast hasher for packed voxel keys (a multiply-xorshift finaliser;
@@ -170,6 +194,9 @@ impl VoxelMap {
         }
         acc.intensity_sum += u64::from(p.intensity);
         acc.count += 1;
+        for k in 0..3 {
+            acc.view_sum[k] = acc.view_sum[k].saturating_add(i32::from(p.view[k]));
+        }
         self.points += 1;
     }
 

@@ -4,7 +4,12 @@
 //! cloud, on all cores through rayon), against the free-running simulator.
 //!
 //! Jitter is the wake-up latency of each cycle: actual start minus its
-//! absolute deadline. Printed as a table, or one JSON object with `--json`.
+//! absolute deadline. Beside each rt-control run the table gives the
+//! machine's own jitter in the same conditions: a bare thread that only
+//! sleeps to absolute 2 ms deadlines (`clock_nanosleep(TIMER_ABSTIME)`,
+//! SCHED_FIFO at rt-control's priority unless `--no-rt`, as `cyclictest`
+//! does), so what rt-control adds to the host is told apart from what the
+//! host does. Printed as a table, or one JSON object with `--json`.
 //!
 //! ```text
 //! bench-control [--seconds 10] [--config config/robot.yaml] [--no-rt] [--json]
@@ -61,6 +66,105 @@ fn load(stop: &AtomicBool, rounds: &AtomicU64, n: usize) {
         }
         rounds.fetch_add(1, Ordering::Relaxed);
     }
+}
+
+/// rt-control's SCHED_FIFO priority (`config/robot.yaml`, `cycle.rt_priority`).
+const RT_PRIORITY: i32 = 80;
+
+/// The machine's own wake-up latency: a thread that does nothing but sleep
+/// to absolute deadlines every `period`, for `seconds`. Returns the sorted
+/// latencies in ns and whether SCHED_FIFO was granted.
+fn baseline_latencies(seconds: f64, period: Duration, fifo: bool) -> (Vec<u64>, bool) {
+    let handle = std::thread::spawn(move || {
+        let mut granted = false;
+        if fifo {
+            let param = libc::sched_param {
+                sched_priority: RT_PRIORITY,
+            };
+            // SAFETY: plain syscall on the calling thread with a valid param.
+            granted = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
+        }
+        let now = || {
+            let mut ts = libc::timespec {
+                tv_sec: 0,
+                tv_nsec: 0,
+            };
+            // SAFETY: valid pointer to a timespec.
+            unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+            ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+        };
+        let period_ns = period.as_nanos() as u64;
+        let cycles = (seconds * 1e9 / period_ns as f64) as usize;
+        let mut latencies = Vec::with_capacity(cycles);
+        let mut deadline = now() + period_ns;
+        for _ in 0..cycles {
+            let ts = libc::timespec {
+                tv_sec: (deadline / 1_000_000_000) as libc::time_t,
+                tv_nsec: (deadline % 1_000_000_000) as libc::c_long,
+            };
+            // SAFETY: valid timespec; a signal interrupting the sleep only
+            // makes this cycle's latency negative-clamped below.
+            unsafe {
+                libc::clock_nanosleep(
+                    libc::CLOCK_MONOTONIC,
+                    libc::TIMER_ABSTIME,
+                    &ts,
+                    std::ptr::null_mut(),
+                )
+            };
+            latencies.push(now().saturating_sub(deadline));
+            deadline += period_ns;
+        }
+        latencies.sort_unstable();
+        (latencies, granted)
+    });
+    handle.join().unwrap_or_default()
+}
+
+fn percentile(sorted: &[u64], q: f64) -> Option<u64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted.get(i).copied()
+}
+
+/// The baseline scenario, in the JSON shape of an rt-control scenario.
+fn baseline(cli: &Cli, loaded: bool) -> Value {
+    let stop = Arc::new(AtomicBool::new(false));
+    let rounds = Arc::new(AtomicU64::new(0));
+    let loader = loaded.then(|| {
+        let (s, r, n) = (stop.clone(), rounds.clone(), cli.load_points);
+        std::thread::spawn(move || load(&s, &r, n))
+    });
+    if loaded {
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    let steal0 = steal_ticks();
+    let (lat, fifo) = baseline_latencies(cli.seconds, Duration::from_millis(2), !cli.no_rt);
+    let steal = steal_ticks().saturating_sub(steal0);
+    stop.store(true, Ordering::Relaxed);
+    if let Some(h) = loader {
+        let _ = h.join();
+    }
+    let overruns = lat.iter().filter(|&&l| l > 2_000_000).count();
+    json!({
+        "scenario": if loaded { "machine, loaded" } else { "machine, idle" },
+        "cycles": lat.len(),
+        "wake_latency": {
+            "p50_ns": percentile(&lat, 0.5),
+            "p99_ns": percentile(&lat, 0.99),
+            "p999_ns": percentile(&lat, 0.999),
+            "max_ns": lat.last(),
+        },
+        "exec_time": {"p99_ns": null},
+        "overruns": overruns,
+        "sched_fifo": fifo,
+        "load_rounds": rounds.load(Ordering::Relaxed),
+        "steal_ms": steal * 10,
+        "rt_warnings": [],
+        "faults": [],
+    })
 }
 
 /// Hypervisor steal time so far, in clock ticks (USER_HZ, 10 ms), all CPUs.
@@ -168,7 +272,9 @@ fn real_main() -> Result<()> {
         "bench-control: {} s per scenario, {cores} cores, 500 Hz target",
         cli.seconds
     );
+    let machine_idle = baseline(&cli, false);
     let idle = scenario(&cli, false)?;
+    let machine_loaded = baseline(&cli, true);
     let loaded = scenario(&cli, true)?;
     let ratio = |k: &str| {
         let a = idle["wake_latency"][k].as_f64().unwrap_or(0.0);
@@ -181,18 +287,23 @@ fn real_main() -> Result<()> {
         "cores": cores,
         "idle": idle,
         "loaded": loaded,
+        "machine_idle": machine_idle,
+        "machine_loaded": machine_loaded,
         "ratio_loaded_over_idle": {"p50": ratio("p50_ns"), "p99": ratio("p99_ns"), "p999": ratio("p999_ns"), "max": ratio("max_ns")},
     });
     if cli.json {
         println!("{result}");
         return Ok(());
     }
-    println!("wake-up latency (actual start − absolute deadline), ms; period 2 ms");
+    println!(
+        "wake-up latency (actual start − absolute deadline), ms; period 2 ms; \
+         \"machine\" rows: a bare thread sleeping to the same deadlines"
+    );
     println!(
         "| scenario | cycles | p50 | p99 | p99.9 | max | overruns | exec p99 | SCHED_FIFO | load rounds | steal ms |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
-    for s in [&idle, &loaded] {
+    for s in [&machine_idle, &idle, &machine_loaded, &loaded] {
         let w = &s["wake_latency"];
         println!(
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
