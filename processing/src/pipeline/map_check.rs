@@ -53,9 +53,14 @@ pub struct MapCheckParams {
     pub min_overlap: usize,
     /// Every `stride`-th point of a frame is sampled.
     pub stride: usize,
-    /// Map voxels searched around a point, per axis and side (the largest
-    /// offset found is about `search_voxels` voxel edges).
+    /// Map voxels searched around a point, per axis and side, in the
+    /// second look at a frame the first (±1 voxel) could not judge: the
+    /// largest offset found is about `search_voxels` voxel edges (3: 6 mm
+    /// at 2 mm voxels).
     pub search_voxels: i32,
+    /// The second look samples every `stride × wide_stride_factor`-th
+    /// point (a wide search costs up to (2·search_voxels+1)³ lookups).
+    pub wide_stride_factor: usize,
     /// A pause between frames longer than this starts a new sweep, ns.
     pub sweep_gap_ns: u64,
 }
@@ -67,7 +72,8 @@ impl Default for MapCheckParams {
             max_offset_m: 3e-4,
             min_overlap: 12,
             stride: 8,
-            search_voxels: 1,
+            search_voxels: 3,
+            wide_stride_factor: 4,
             sweep_gap_ns: 50_000_000,
         }
     }
@@ -113,12 +119,33 @@ impl MapCheck {
         &self.params
     }
 
-    /// Judges a frame's points (in world voxel form) against `map`.
+    /// Judges a frame's points (in world voxel form) against `map`: first
+    /// within ±1 voxel, which judges every frame near the surface; a frame
+    /// that finds too little there is looked at again within
+    /// ±`search_voxels`, on fewer points, so that a frame several
+    /// millimetres off (which finds no surface within a voxel) is caught
+    /// rather than passed as unchecked.
     pub fn judge(&mut self, map: &VoxelMap, points: &[VoxelPoint]) -> Verdict {
         let p = self.params;
+        let near = self.judge_within(map, points, p.stride.max(1), 1);
+        if near != Verdict::Unchecked || p.search_voxels <= 1 {
+            return near;
+        }
+        let stride = p.stride.max(1) * p.wide_stride_factor.max(1);
+        self.judge_within(map, points, stride, p.search_voxels)
+    }
+
+    fn judge_within(
+        &mut self,
+        map: &VoxelMap,
+        points: &[VoxelPoint],
+        stride: usize,
+        radius: i32,
+    ) -> Verdict {
+        let p = self.params;
         self.residuals.clear();
-        for q in points.iter().step_by(p.stride.max(1)) {
-            if let Some(r) = residual(map, q, p.search_voxels) {
+        for q in points.iter().step_by(stride) {
+            if let Some(r) = residual(map, q, radius) {
                 self.residuals.push(r);
             }
         }
@@ -390,10 +417,9 @@ mod tests {
     }
 
     /// Offsets of 0.5–3 mm (either side) are found and measured within
-    /// 0.2 mm, on a tilted plane, through ±30 µm of noise; a frame on the
-    /// map reads within 0.05 mm of zero; a frame 5 mm off (at the edge of
-    /// the ±1 voxel search) is never passed; one away from the map is
-    /// unchecked.
+    /// 0.2 mm, on a tilted plane, through ±30 µm of noise, and 4–5 mm ones
+    /// (beyond the first ±1 voxel look) within 0.3 mm; a frame on the map
+    /// reads within 0.05 mm of zero; one away from the map is unchecked.
     #[test]
     fn finds_offsets_and_passes_frames_on_the_map() {
         let v = 0.002;
@@ -415,10 +441,18 @@ mod tests {
                 other => panic!("{mm}: {other:?}"),
             }
         }
-        assert!(!matches!(
-            check.judge(&map, &line(v, tilt, 5e-3, 30e-6)),
-            Verdict::Consistent { .. }
-        ));
+        // 4–5 mm off: nothing within a voxel, found by the wider look.
+        for mm in [4.0, 5.0, -5.0] {
+            match check.judge(&map, &line(v, tilt, mm * 1e-3, 30e-6)) {
+                Verdict::Misposed { offset_m } => {
+                    assert!(
+                        (offset_m - f64::abs(mm) * 1e-3).abs() < 3e-4,
+                        "{mm}: {offset_m}"
+                    );
+                }
+                other => panic!("{mm}: {other:?}"),
+            }
+        }
         let far: Vec<VoxelPoint> = line(v, tilt, 0.0, 0.0)
             .iter()
             .map(|p| VoxelPoint {
