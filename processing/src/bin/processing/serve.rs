@@ -144,7 +144,31 @@ fn status_line<F: FrameData>(
     )
 }
 
+/// Makes glibc's allocator return what a finished mission freed.
+///
+/// serve lives for many missions and starts a pipeline (threads, point
+/// buffers of 128 KiB, voxel maps) for each. glibc raises its mmap
+/// threshold each time such a block is freed, after which blocks of that
+/// size come from the per-thread arenas, where a fresh set of threads per
+/// mission leaves them fragmented: RSS grew by 0.9–1.7 MB per mission
+/// (`tests/soak.rs`). A fixed threshold keeps large blocks in their own
+/// mappings, returned on free, and two arenas per core bound the rest.
+fn settle_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        let cores = std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get);
+        let arenas = i32::try_from(2 * cores).unwrap_or(i32::MAX);
+        // SAFETY: mallopt only sets allocator parameters; called before
+        // the pipeline threads start.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 128 * 1024);
+            libc::mallopt(libc::M_ARENA_MAX, arenas);
+        }
+    }
+}
+
 pub(crate) fn run(args: &ServeArgs) -> Result<()> {
+    settle_allocator();
     let config = RobotConfig::load(&args.config)?;
     let params = PipelineParams::from_config(&config.pipeline);
     let out = args
