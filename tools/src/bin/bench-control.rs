@@ -68,6 +68,42 @@ fn load(stop: &AtomicBool, rounds: &AtomicU64, n: usize) {
     }
 }
 
+/// The processing-like load on every core, while a scenario runs.
+struct Background {
+    stop: Arc<AtomicBool>,
+    rounds: Arc<AtomicU64>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Background {
+    /// Starts the load (when `loaded`) and lets it reach full occupancy.
+    fn start(loaded: bool, points: usize) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let rounds = Arc::new(AtomicU64::new(0));
+        let thread = loaded.then(|| {
+            let (s, r) = (stop.clone(), rounds.clone());
+            std::thread::spawn(move || load(&s, &r, points))
+        });
+        if loaded {
+            std::thread::sleep(Duration::from_millis(500));
+        }
+        Self {
+            stop,
+            rounds,
+            thread,
+        }
+    }
+
+    /// Stops the load; returns the rounds it completed.
+    fn finish(self) -> u64 {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.thread {
+            let _ = h.join();
+        }
+        self.rounds.load(Ordering::Relaxed)
+    }
+}
+
 /// rt-control's SCHED_FIFO priority (`config/robot.yaml`, `cycle.rt_priority`).
 const RT_PRIORITY: i32 = 80;
 
@@ -131,22 +167,11 @@ fn percentile(sorted: &[u64], q: f64) -> Option<u64> {
 
 /// The baseline scenario, in the JSON shape of an rt-control scenario.
 fn baseline(cli: &Cli, loaded: bool) -> Value {
-    let stop = Arc::new(AtomicBool::new(false));
-    let rounds = Arc::new(AtomicU64::new(0));
-    let loader = loaded.then(|| {
-        let (s, r, n) = (stop.clone(), rounds.clone(), cli.load_points);
-        std::thread::spawn(move || load(&s, &r, n))
-    });
-    if loaded {
-        std::thread::sleep(Duration::from_millis(500));
-    }
+    let background = Background::start(loaded, cli.load_points);
     let steal0 = steal_ticks();
     let (lat, fifo) = baseline_latencies(cli.seconds, Duration::from_millis(2), !cli.no_rt);
     let steal = steal_ticks().saturating_sub(steal0);
-    stop.store(true, Ordering::Relaxed);
-    if let Some(h) = loader {
-        let _ = h.join();
-    }
+    let load_rounds = background.finish();
     let overruns = lat.iter().filter(|&&l| l > 2_000_000).count();
     json!({
         "scenario": if loaded { "machine, loaded" } else { "machine, idle" },
@@ -160,7 +185,7 @@ fn baseline(cli: &Cli, loaded: bool) -> Value {
         "exec_time": {"p99_ns": null},
         "overruns": overruns,
         "sched_fifo": fifo,
-        "load_rounds": rounds.load(Ordering::Relaxed),
+        "load_rounds": load_rounds,
         "steal_ms": steal * 10,
         "rt_warnings": [],
         "faults": [],
@@ -195,16 +220,7 @@ fn scenario(cli: &Cli, loaded: bool) -> Result<Value> {
     if let Some(w) = &rig.priority_warning {
         eprintln!("bench-control: {w}");
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    let rounds = Arc::new(AtomicU64::new(0));
-    let loader = loaded.then(|| {
-        let (s, r, n) = (stop.clone(), rounds.clone(), cli.load_points);
-        std::thread::spawn(move || load(&s, &r, n))
-    });
-    if loaded {
-        // Let the load reach full occupancy first.
-        std::thread::sleep(Duration::from_millis(500));
-    }
+    let background = Background::start(loaded, cli.load_points);
     let mut rt = rig.rt_command()?;
     rt.args(["--json", "--max-seconds", &cli.seconds.to_string()])
         .args([
@@ -224,10 +240,7 @@ fn scenario(cli: &Cli, loaded: bool) -> Result<Value> {
     let rt = Running::spawn("rt-control", &mut rt, rig.dir())?;
     let out = rt.wait_json(Duration::from_secs_f64(cli.seconds + 120.0));
     let steal = steal_ticks().saturating_sub(steal0);
-    stop.store(true, Ordering::Relaxed);
-    if let Some(h) = loader {
-        let _ = h.join();
-    }
+    let load_rounds = background.finish();
     let _ = rig.quit();
     let v = out?;
     let warnings: Vec<Value> = v["rt"]["warnings"].as_array().cloned().unwrap_or_default();
@@ -245,7 +258,7 @@ fn scenario(cli: &Cli, loaded: bool) -> Result<Value> {
         "memory_locked": v["rt"]["memory_locked"],
         "pinned_cpu": v["rt"]["pinned_cpu"],
         "rt_warnings": warnings,
-        "load_rounds": rounds.load(Ordering::Relaxed),
+        "load_rounds": load_rounds,
         "steal_ms": steal * 10,
     }))
 }
