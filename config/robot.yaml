@@ -59,6 +59,7 @@ arm:
   max_retries: 3
   max_tracking_error: 0.1     # rad, commanded vs measured
   setpoint_watchdog_ms: 60    # the arm controller stops without a setpoint this long (set in the controller)
+  state_latency_ms: 2.0       # joints measured (the state's time stamp) -> read by rt-control, fixed part (the lockstep simulator: one cycle)
   dh:                         # standard DH: Rz(q+offset) Tz(d) Tx(a) Rx(alpha)
     - { a: 0.025, alpha: -1.5707963267948966, d: 0.400 }
     - { a: 0.455, alpha: 0.0, d: 0.0, offset: -1.5707963267948966 }
@@ -123,6 +124,8 @@ pipeline:
   out_dir: fused
   map_check: true            # judge each frame against the sweeps before it; reject mis-posed ones
   map_check_max_offset_m: 0.0003  # median distance to that surface above which a frame is mis-posed
+  pose_check: true           # check each frame's tracker pose against the arm's joints on its station's base
+  pose_check_max_offset_m: 0.0003  # how far the two poses may put the frame's line apart
 
 # MCAP recording (`rt-control run --record LOG.mcap`).
 recording:

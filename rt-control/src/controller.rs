@@ -511,6 +511,7 @@ impl Controller {
             timeout_ns: ns(f64::from(cfg.arm.timeout_ms)),
             ack_timeout_ns: ns(f64::from(cfg.arm.ack_timeout_ms)),
             max_retries: cfg.arm.max_retries,
+            state_latency_ns: ns(cfg.arm.state_latency_ms),
         });
         Ok(Self {
             d,
@@ -597,6 +598,19 @@ impl Controller {
     /// Measured arm joints.
     pub fn arm_joints(&self) -> Option<Joints> {
         self.q_meas
+    }
+
+    /// The scanner's pose on the base by forward kinematics of the measured
+    /// joints, `base_from_arm · base_from_flange(q) · flange_from_scanner`,
+    /// with the time the arm measured them (host clock): `None` until the
+    /// arm's clock map has settled. Six link products, no allocation.
+    pub fn measured_base_from_scanner(&self) -> Option<(u64, Isometry3<f64>)> {
+        let q = self.q_meas?;
+        let at = self.arm.state_measured_ns()?;
+        Some((
+            at,
+            self.d.base_from_arm * self.arm_model.base_from_flange(&q) * self.d.flange_from_scanner,
+        ))
     }
 
     /// Figures for the summary.

@@ -194,6 +194,17 @@ impl<B: CanBus, L: ArmLink, C: Clock> ExecutiveBuilder<B, L, C> {
         self
     }
 
+    /// Pushes the arm's forward kinematics of every new arm state into
+    /// `history` (lock-free), for the scanner thread to stamp frames with a
+    /// second pose beside the tracker's.
+    pub fn arm_poses(
+        mut self,
+        history: std::sync::Arc<crate::sensors::history::ArmHistory>,
+    ) -> Self {
+        self.exec.arm_poses = Some(history);
+        self
+    }
+
     /// Tags scanner frames with the mission step through these counters
     /// (a relaxed atomic store per step change; see
     /// [`crate::telemetry::tag_frames`]).
@@ -243,6 +254,7 @@ pub struct Executive<B, L, C> {
     telemetry: Option<std::sync::Arc<crate::telemetry::Telemetry>>,
     frame_tags: Option<std::sync::Arc<crate::sensors::SensorCounters>>,
     tracker: Option<TrackerSource>,
+    arm_poses: Option<std::sync::Arc<crate::sensors::history::ArmHistory>>,
     cfg: ExecutiveConfig,
     operator: Option<std::sync::Arc<crate::operator::OperatorLink>>,
     progress: Option<std::sync::Arc<std::sync::atomic::AtomicU64>>,
@@ -271,6 +283,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 telemetry: None,
                 frame_tags: None,
                 tracker: None,
+                arm_poses: None,
                 cfg: ExecutiveConfig::default(),
                 operator: None,
                 progress: None,
@@ -312,6 +325,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
         let mut out = CycleOutput::default();
         let mut send_errors = 0u32;
         let mut arm_short = false;
+        let mut arm_pose_ns = None;
         // Execution time is measured on the wall clock (observation only;
         // the controller never sees it), so it is meaningful in lockstep too.
         let wall = crate::clock::MonotonicClock;
@@ -431,6 +445,19 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                         Ok(n) if n == out.arm.len() => {}
                         _ => arm_short = true,
                     }
+                }
+                if let Some(h) = &self.arm_poses
+                    && let Some((at, base_from_scanner)) =
+                        self.controller.measured_base_from_scanner()
+                    && arm_pose_ns != Some(at)
+                {
+                    arm_pose_ns = Some(at);
+                    h.push(&crate::sensors::history::ArmSample {
+                        host_ns: at,
+                        base_from_scanner: mobiscan_shared::pose::Pose3::from_isometry(
+                            &base_from_scanner,
+                        ),
+                    });
                 }
                 if let Some(t) = &mut self.trace {
                     t.record(&input, out.hash());

@@ -33,7 +33,7 @@ use mobiscan_rt_control::recorder::{Recorder, RecorderTx};
 use mobiscan_rt_control::report::Event;
 use mobiscan_rt_control::rt::{self, RtReport, RtRequest};
 use mobiscan_rt_control::sensors::gate::{ReceiveClock, SensorGate};
-use mobiscan_rt_control::sensors::history::PoseHistory;
+use mobiscan_rt_control::sensors::history::{ArmHistory, PoseHistory};
 use mobiscan_rt_control::sensors::janitor::Janitor;
 use mobiscan_rt_control::sensors::scanner::ScannerReceiver;
 use mobiscan_rt_control::sensors::tracker::TrackerReceiver;
@@ -608,6 +608,7 @@ struct Parts {
     telemetry: Option<Arc<Telemetry>>,
     frame_tags: Option<Arc<SensorCounters>>,
     tracker: Option<TrackerSource>,
+    arm_poses: Option<Arc<ArmHistory>>,
     ecfg: ExecutiveConfig,
     progress: Arc<AtomicU64>,
 }
@@ -643,6 +644,9 @@ fn execute<B: CanBus, L: ArmLink, C: Clock>(
     }
     if let Some(t) = parts.tracker {
         b = b.tracker(t);
+    }
+    if let Some(h) = parts.arm_poses {
+        b = b.arm_poses(h);
     }
     let mut exec = b.create();
     let result = exec.run(events);
@@ -861,6 +865,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             telemetry: streams.telemetry.clone(),
             frame_tags: streams.counters.clone(),
             tracker: streams.tracker.take(),
+            arm_poses: streams.arm_poses.clone(),
             ecfg,
             progress,
         };
@@ -877,6 +882,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             telemetry: streams.telemetry.clone(),
             frame_tags: streams.counters.clone(),
             tracker: streams.tracker.take(),
+            arm_poses: streams.arm_poses.clone(),
             ecfg,
             progress,
         };
@@ -899,6 +905,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             telemetry: streams.telemetry.clone(),
             frame_tags: streams.counters.clone(),
             tracker: streams.tracker.take(),
+            arm_poses: streams.arm_poses.clone(),
             ecfg,
             progress,
         };
@@ -962,6 +969,9 @@ struct Streams {
     telemetry: Option<Arc<Telemetry>>,
     /// The tracker's pose history as the cycle's input (base localisation).
     tracker: Option<TrackerSource>,
+    /// The arm's per-cycle forward kinematics, written by the cycle and
+    /// read by the scanner thread.
+    arm_poses: Option<Arc<ArmHistory>>,
     recorder: Option<Recorder>,
     recorder_tx: Option<RecorderTx>,
     stop: Arc<std::sync::atomic::AtomicBool>,
@@ -981,6 +991,7 @@ fn start_streams(
         counters: None,
         telemetry: None,
         tracker: None,
+        arm_poses: None,
         recorder: None,
         recorder_tx: None,
         stop: stop.clone(),
@@ -1055,7 +1066,12 @@ fn start_streams(
     s.threads
         .push(tracker.spawn(tsock, stop.clone(), clock.clone(), setup.receiver_priority)?);
     let publishing = setup.publish;
-    let scanner = ScannerReceiver::new(setup, history, counters.clone(), s.recorder_tx.clone());
+    // Half a second of control cycles: a frame is decided within the
+    // tracker wait (tens of ms) of its exposure.
+    let arm_poses = Arc::new(ArmHistory::new(256));
+    s.arm_poses = Some(arm_poses.clone());
+    let scanner = ScannerReceiver::new(setup, history, counters.clone(), s.recorder_tx.clone())
+        .with_arm_history(arm_poses);
     s.threads
         .push(scanner.spawn(ssock, stop.clone(), clock.clone())?);
     if publishing {

@@ -281,6 +281,13 @@ pub struct PipelineConfig {
     /// A frame whose median distance to that surface exceeds this is
     /// rejected, m (the simulated scanner's noise is 0.03 mm).
     pub map_check_max_offset_m: f64,
+    /// Check every frame's tracker pose against the arm's forward
+    /// kinematics on its station's base and reject those that disagree
+    /// (catches a mis-posed sweep that is first to cover its patch).
+    pub pose_check: bool,
+    /// A frame whose two poses put its laser line this far apart is
+    /// rejected, m (bounded by the arm's accuracy over a station's reach).
+    pub pose_check_max_offset_m: f64,
 }
 
 impl Default for PipelineConfig {
@@ -297,6 +304,8 @@ impl Default for PipelineConfig {
             out_dir: "fused".into(),
             map_check: true,
             map_check_max_offset_m: 3e-4,
+            pose_check: true,
+            pose_check_max_offset_m: 3e-4,
         }
     }
 }
@@ -626,6 +635,13 @@ pub struct ArmConfig {
     /// simulator's arm behaves like the real one.
     #[serde(default = "default_setpoint_watchdog")]
     pub setpoint_watchdog_ms: u32,
+    /// Fixed part of the time from the arm controller measuring its joints
+    /// (the `time_us` stamp of its state) to rt-control reading the state,
+    /// ms: the serial frame's transfer and the controller's own delay. Only
+    /// the fixed part: the arm's clock is mapped to the host's like the
+    /// tracker's, so read jitter does not enter the stamp.
+    #[serde(default = "default_arm_state_latency")]
+    pub state_latency_ms: f64,
 }
 
 /// LiDAR settings.
@@ -709,6 +725,9 @@ fn default_tracking() -> f64 {
 }
 fn default_setpoint_watchdog() -> u32 {
     60
+}
+fn default_arm_state_latency() -> f64 {
+    2.0
 }
 fn default_min_range() -> f64 {
     0.05
@@ -981,6 +1000,7 @@ impl RobotConfig {
             ));
         }
         // A few late cycles must not stop the arm.
+        non_negative("arm.state_latency_ms", a.state_latency_ms)?;
         if f64::from(a.setpoint_watchdog_ms) < 5.0 * self.cycle.period_ms {
             return Err(bad(
                 "arm.setpoint_watchdog_ms",
@@ -1081,6 +1101,10 @@ impl RobotConfig {
         positive("sensors.clock_window_ms", se.clock_window_ms)?;
         let p = &self.pipeline;
         positive("pipeline.map_check_max_offset_m", p.map_check_max_offset_m)?;
+        positive(
+            "pipeline.pose_check_max_offset_m",
+            p.pose_check_max_offset_m,
+        )?;
         positive("pipeline.state_rate_hz", p.state_rate_hz)?;
         positive("pipeline.voxel_m", p.voxel_m)?;
         non_negative("pipeline.min_range_m", p.min_range_m)?;

@@ -51,6 +51,10 @@ pub mod flags {
     pub const SEQ_GAP: u32 = 1 << 4;
     /// The profile datagram carried more points than fit ([`super::MAX_POINTS`]).
     pub const TRUNCATED: u32 = 1 << 5;
+    /// [`super::FrameHeader::base_from_scanner`] holds the arm's forward
+    /// kinematics at the exposure midpoint (measured joints of the control
+    /// cycles that bracket it): a second pose source beside the tracker.
+    pub const ARM_POSE: u32 = 1 << 6;
     /// Flags that forbid fusing.
     pub const NOT_FUSABLE: u32 = EXTRAPOLATED | POSE_LOST | CLOCK_UNSYNCED;
 }
@@ -108,6 +112,13 @@ pub struct FrameHeader {
     pub tracker_from_marker: Pose3,
     /// `world_from_tracker · tracker_from_marker · marker_from_scanner`.
     pub world_from_scanner: Pose3,
+    /// `base_from_arm · base_from_flange(q) · flange_from_scanner` from the
+    /// measured joints at the exposure midpoint, when [`flags::ARM_POSE`]
+    /// is set. While the base stands still, `world_from_scanner ·
+    /// base_from_scanner⁻¹` is the same for every frame of a station: a
+    /// frame whose tracker pose was mis-measured breaks that agreement
+    /// (processing's pose check), wherever on the part it is.
+    pub base_from_scanner: Pose3,
     /// Pose quality 0..=1 (tracker quality of the bracketing samples,
     /// reduced with the gap between them; 0 when lost).
     pub pose_quality: f32,
@@ -277,7 +288,7 @@ mod tests {
     #[test]
     fn layout_is_stable() {
         assert_eq!(size_of::<Pose3>(), 56);
-        assert_eq!(size_of::<FrameHeader>(), 184);
+        assert_eq!(size_of::<FrameHeader>(), 240);
         assert_eq!(align_of::<FrameHeader>(), 8);
         assert_eq!(size_of::<MissionEvent>(), 16);
         let h = FrameHeader {

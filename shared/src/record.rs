@@ -117,6 +117,8 @@ float64[4] world_from_scanner_rotation
 float32 pose_quality
 uint32 pose_gap_us
 uint32 step
+float64[3] base_from_scanner_translation
+float64[4] base_from_scanner_rotation
 ";
 
 const EVENT_MSG: &str = "\
@@ -246,6 +248,10 @@ impl<'a> CdrReader<'a> {
             _ => Err(CdrError::Truncated(b.len())),
         }
     }
+    /// Nothing but (at most) alignment padding left.
+    fn at_end(&self) -> bool {
+        self.b.len().saturating_sub(self.pos) < 8
+    }
     fn align(&mut self, n: usize) {
         while !(self.pos - 4).is_multiple_of(n) {
             self.pos += 1;
@@ -339,6 +345,7 @@ fn encode_frame_header(buf: &mut Vec<u8>, h: &FrameHeader) {
     c.f32(h.pose_quality);
     c.u32(h.pose_gap_us);
     c.u32(h.step);
+    c.pose(&h.base_from_scanner);
 }
 
 /// Decodes a `mobiscan_msgs/msg/FrameHeader`.
@@ -362,6 +369,12 @@ pub fn decode_frame_header(b: &[u8]) -> Result<FrameHeader, CdrError> {
         pose_quality: r.f32()?,
         pose_gap_us: r.u32()?,
         step: r.u32()?,
+        // Logs written before the arm pose existed end here.
+        base_from_scanner: if r.at_end() {
+            Pose3::IDENTITY
+        } else {
+            r.pose()?
+        },
         reserved: 0,
     })
 }
@@ -1418,6 +1431,7 @@ mod tests {
             point_count: n as u32,
             tracker_from_marker: Pose3::from_xyz_rpy([1.0, 2.0, 3.0, 0.1, 0.2, 0.3]),
             world_from_scanner: Pose3::from_xyz_rpy([-1.0, 0.5, 1.5, -0.1, 0.0, 2.0]),
+            base_from_scanner: Pose3::from_xyz_rpy([0.6, -0.2, 1.1, 0.3, 1.2, -0.4]),
             pose_quality: 0.75,
             pose_gap_us: 1000,
             step: 3,
@@ -1524,6 +1538,29 @@ mod tests {
                 .iter()
                 .any(|i| matches!(i, LogItem::RobotState(s) if s.steps_done == 4))
         );
+    }
+
+    /// A header written before `base_from_scanner` existed (it ends after
+    /// `step`) still decodes, with the identity and no `ARM_POSE` flag.
+    #[test]
+    fn a_header_from_before_the_arm_pose_decodes() {
+        let (h, _) = frame(4, 10);
+        let mut buf = Vec::new();
+        encode_frame_header(&mut buf, &h);
+        let new = decode_frame_header(&buf).unwrap();
+        assert_eq!(new, h);
+        // 4 bytes of alignment before the pose's first f64, then 56 bytes.
+        let old = decode_frame_header(&buf[..buf.len() - 60]).unwrap();
+        assert_eq!(old.base_from_scanner, Pose3::IDENTITY);
+        assert_eq!(
+            old,
+            FrameHeader {
+                base_from_scanner: Pose3::IDENTITY,
+                ..h
+            }
+        );
+        // Cut inside the pose: an error, not a guess.
+        assert!(decode_frame_header(&buf[..buf.len() - 20]).is_err());
     }
 
     #[test]

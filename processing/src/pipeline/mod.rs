@@ -54,6 +54,7 @@ pub mod filter;
 pub mod ipc;
 pub mod map_check;
 pub mod output;
+pub mod pose_check;
 pub mod stats;
 pub mod validate;
 pub mod voxel;
@@ -67,10 +68,11 @@ use std::time::Instant;
 use crossbeam::channel::{self, Sender};
 use mobiscan_shared::config::PipelineConfig;
 use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, NO_STEP, ScanPoint, flags, service};
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 
 use filter::{FilterParams, KeepMask, filter_profile};
 use map_check::{MapCheck, MapCheckParams, Verdict as MapVerdict};
+use pose_check::{ArmPose, PoseCheck, PoseCheckParams};
 use stats::PipelineStats;
 use validate::{Validator, Verdict};
 use voxel::{VoxelMap, VoxelPoint};
@@ -137,6 +139,8 @@ pub struct PipelineParams {
     pub latency: bool,
     /// The frame-to-map check ([`map_check`]).
     pub map_check: MapCheckParams,
+    /// The tracker-against-arm check ([`pose_check`]).
+    pub pose_check: PoseCheckParams,
 }
 
 impl Default for PipelineParams {
@@ -170,6 +174,11 @@ impl PipelineParams {
                 enabled: c.map_check,
                 max_offset_m: c.map_check_max_offset_m,
                 ..MapCheckParams::default()
+            },
+            pose_check: PoseCheckParams {
+                enabled: c.pose_check,
+                max_offset_m: c.pose_check_max_offset_m,
+                ..PoseCheckParams::default()
             },
         }
     }
@@ -255,6 +264,8 @@ struct Transformed {
     station: u32,
     host_time_ns: u64,
     points: Vec<VoxelPoint>,
+    /// Both poses of the frame, when rt-control stamped the arm's too.
+    arm: Option<ArmPose>,
 }
 
 /// A running pipeline. Feed it with [`Pipeline::submit`], end it with
@@ -283,9 +294,20 @@ struct Accumulated {
     fused_ids: Vec<u64>,
 }
 
+/// One frame of the sweep in progress: where its points are in the sweep
+/// buffer and what the checks said of it so far.
+struct SweepFrame {
+    frame_id: u64,
+    start: usize,
+    len: usize,
+    map_verdict: MapVerdict,
+    arm: Option<ArmPose>,
+}
+
 /// The accumulate stage's state: the map, the current sweep's frames (held
 /// back from the map until the sweep ends, so that each of its frames is
-/// judged against the sweeps before it, not against itself), the check.
+/// judged against the sweeps before it, not against itself, and against
+/// its station's agreement of tracker and arm), the checks.
 struct Accumulator {
     map: VoxelMap,
     stations: BTreeMap<u32, VoxelMap>,
@@ -293,16 +315,22 @@ struct Accumulator {
     voxel_m: f64,
     fused_ids: Vec<u64>,
     sweep: Vec<VoxelPoint>,
-    sweep_ids: Vec<u64>,
+    sweep_frames: Vec<SweepFrame>,
     sweep_station: u32,
     last_host_ns: Option<u64>,
     check: MapCheck,
+    pose_check: PoseCheck,
     /// Point buffers done with, for the transform stage's pool.
     spent: Vec<Vec<VoxelPoint>>,
 }
 
 impl Accumulator {
-    fn new(voxel_m: f64, stations_on: bool, check: MapCheckParams) -> Self {
+    fn new(
+        voxel_m: f64,
+        stations_on: bool,
+        check: MapCheckParams,
+        pose_check: PoseCheckParams,
+    ) -> Self {
         Self {
             map: VoxelMap::new(voxel_m),
             stations: BTreeMap::new(),
@@ -310,10 +338,11 @@ impl Accumulator {
             voxel_m,
             fused_ids: Vec::new(),
             sweep: Vec::with_capacity(1 << 20),
-            sweep_ids: Vec::new(),
+            sweep_frames: Vec::new(),
             sweep_station: NO_STEP,
             last_host_ns: None,
             check: MapCheck::new(check),
+            pose_check: PoseCheck::new(pose_check),
             spent: Vec::new(),
         }
     }
@@ -325,49 +354,93 @@ impl Accumulator {
                 .last_host_ns
                 .is_some_and(|t| tf.host_time_ns.abs_diff(t) > self.check.params().sweep_gap_ns);
         if new_sweep {
-            self.commit_sweep();
+            self.commit_sweep(stats);
             self.sweep_station = tf.station;
         }
         self.last_host_ns = Some(tf.host_time_ns);
-        let verdict = if self.check.params().enabled {
+        let map_verdict = if self.check.params().enabled {
             self.check.judge(&self.map, &tf.points)
         } else {
             MapVerdict::Unchecked
         };
-        match verdict {
-            MapVerdict::Misposed { offset_m } => stats.note_misposed(offset_m),
-            MapVerdict::Consistent { offset_m } => stats.note_on_map(offset_m),
-            MapVerdict::Unchecked => {
-                stats.frames_unchecked.fetch_add(1, Ordering::Relaxed);
-            }
-        }
-        if !matches!(verdict, MapVerdict::Misposed { .. }) {
-            self.sweep.extend_from_slice(&tf.points);
-            self.sweep_ids.push(tf.frame_id);
-            stats.frames_fused.fetch_add(1, Ordering::Relaxed);
-            stats
-                .points_fused
-                .fetch_add(tf.points.len() as u64, Ordering::Relaxed);
-        }
+        self.sweep_frames.push(SweepFrame {
+            frame_id: tf.frame_id,
+            start: self.sweep.len(),
+            len: tf.points.len(),
+            map_verdict,
+            arm: tf.arm,
+        });
+        self.sweep.extend_from_slice(&tf.points);
         self.spent.push(tf.points);
     }
 
-    /// The current sweep goes into the map.
-    fn commit_sweep(&mut self) {
-        self.map.extend(&self.sweep);
-        if self.stations_on && self.sweep_station != NO_STEP {
-            let voxel_m = self.voxel_m;
-            self.stations
-                .entry(self.sweep_station)
-                .or_insert_with(|| VoxelMap::new(voxel_m))
-                .extend(&self.sweep);
+    /// The current sweep goes into the map: first its frames join their
+    /// station's evidence of where the base stands, then each frame the
+    /// pose check or the map check rejects is left out and counted.
+    fn commit_sweep(&mut self, stats: &PipelineStats) {
+        let station = self.sweep_station;
+        let pose_on = self.pose_check.params().enabled && station != NO_STEP;
+        let mut reference = None;
+        if pose_on {
+            for f in &self.sweep_frames {
+                if let Some(arm) = &f.arm {
+                    self.pose_check.observe(station, arm);
+                }
+            }
+            reference = self.pose_check.reference();
         }
-        self.fused_ids.append(&mut self.sweep_ids);
+        let max_pose_offset_m = self.pose_check.params().max_offset_m;
+        let voxel_m = self.voxel_m;
+        let mut station_map = (self.stations_on && station != NO_STEP).then(|| {
+            self.stations
+                .entry(station)
+                .or_insert_with(|| VoxelMap::new(voxel_m))
+        });
+        for f in self.sweep_frames.drain(..) {
+            let pose_offset_m = reference
+                .as_ref()
+                .zip(f.arm.as_ref())
+                .map(|(r, arm)| PoseCheck::offset_m(r, arm));
+            // Each frame is counted once: the map check's figures are of
+            // the frames the pose check passed.
+            match pose_offset_m {
+                Some(off) if off > max_pose_offset_m => {
+                    stats.note_pose_rejected(off);
+                    continue;
+                }
+                Some(off) => stats.note_pose_agrees(off),
+                None => {
+                    stats.frames_pose_unchecked.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            match f.map_verdict {
+                MapVerdict::Misposed { offset_m } => {
+                    stats.note_misposed(offset_m);
+                    continue;
+                }
+                MapVerdict::Consistent { offset_m } => stats.note_on_map(offset_m),
+                MapVerdict::Unchecked => {
+                    stats.frames_unchecked.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            let Some(points) = self.sweep.get(f.start..f.start + f.len) else {
+                continue;
+            };
+            self.map.extend(points);
+            if let Some(m) = station_map.as_deref_mut() {
+                m.extend(points);
+            }
+            self.fused_ids.push(f.frame_id);
+            stats.frames_fused.fetch_add(1, Ordering::Relaxed);
+            stats
+                .points_fused
+                .fetch_add(points.len() as u64, Ordering::Relaxed);
+        }
         self.sweep.clear();
     }
 
-    fn finish(mut self, _stats: &PipelineStats) -> Accumulated {
-        self.commit_sweep();
+    fn finish(mut self, stats: &PipelineStats) -> Accumulated {
+        self.commit_sweep(stats);
         self.fused_ids.sort_unstable();
         Accumulated {
             map: self.map,
@@ -561,9 +634,19 @@ impl<F: FrameData> Pipeline<F> {
                             [scanner_in_world.x, scanner_in_world.y, scanner_in_world.z];
                         let points = frame.points();
                         let mut out_of_map = 0u64;
+                        // The two ends of the kept line, for the pose check.
+                        let mut ends: Option<[Vector3<f64>; 2]> = None;
                         for i in keep.iter() {
                             let Some(p) = points.get(i) else { break };
                             let [x, y, z] = p.point_in_scanner.map(f64::from);
+                            let here = Vector3::new(x, y, z);
+                            let e = ends.get_or_insert([here, here]);
+                            if x < e[0].x {
+                                e[0] = here;
+                            }
+                            if x > e[1].x {
+                                e[1] = here;
+                            }
                             let point_in_world = world_from_scanner * Point3::new(x, y, z);
                             let point_in_world =
                                 [point_in_world.x, point_in_world.y, point_in_world.z];
@@ -587,6 +670,13 @@ impl<F: FrameData> Pipeline<F> {
                                 station,
                                 host_time_ns: h.host_time_ns,
                                 points: out,
+                                arm: ends.filter(|_| h.flags & flags::ARM_POSE != 0).map(
+                                    |probes_in_scanner| ArmPose {
+                                        world_from_scanner,
+                                        base_from_scanner: h.base_from_scanner.to_isometry(),
+                                        probes_in_scanner,
+                                    },
+                                ),
                             })
                             .is_err()
                         {
@@ -605,8 +695,9 @@ impl<F: FrameData> Pipeline<F> {
             let stations_on = params.stations;
             let latency_on = params.latency;
             let check_params = params.map_check;
+            let pose_params = params.pose_check;
             spawn("accumulate", move || {
-                let mut acc = Accumulator::new(voxel_m, stations_on, check_params);
+                let mut acc = Accumulator::new(voxel_m, stations_on, check_params, pose_params);
                 // Frames in validated order: the frame-to-map check judges
                 // each against the sweeps before it, the same in every run.
                 let mut reorder: BTreeMap<u64, Transformed> = BTreeMap::new();
@@ -838,6 +929,56 @@ mod tests {
             .recv_timeout(std::time::Duration::from_secs(60))
             .expect("the pipeline hung");
         assert_eq!(fused, 2000);
+    }
+
+    /// One sweep over fresh surface (nothing earlier to check it against:
+    /// the map check cannot judge it), with a stretch whose tracker pose
+    /// reads 2 mm off along the optical axis: the arm's joints give it
+    /// away, it is rejected and counted, the rest is fused.
+    #[test]
+    fn a_mis_posed_stretch_first_to_cover_its_patch_is_caught_by_the_arm() {
+        let world_from_base = nalgebra::Isometry3::new(
+            nalgebra::Vector3::new(3.0, -1.0, 0.0),
+            nalgebra::Vector3::z() * 0.7,
+        );
+        let mis_posed = 200..330u64;
+        let p = Pipeline::try_start(&PipelineParams::default()).unwrap();
+        for id in 0..600u64 {
+            let mut f = frame(id, 0.0, flags::INTERPOLATED | flags::ARM_POSE);
+            let base_from_scanner = nalgebra::Isometry3::new(
+                nalgebra::Vector3::new(0.6, id as f64 * 5e-4, 1.0),
+                nalgebra::Vector3::new(0.0, std::f64::consts::PI, 0.0),
+            );
+            let error = if mis_posed.contains(&id) {
+                nalgebra::Isometry3::translation(0.0, 0.0, 0.002)
+            } else {
+                nalgebra::Isometry3::identity()
+            };
+            f.header.world_from_scanner =
+                Pose3::from_isometry(&(world_from_base * base_from_scanner * error));
+            f.header.base_from_scanner = Pose3::from_isometry(&base_from_scanner);
+            f.header.step = 5;
+            f.header.host_time_ns = 1_000_000_000 + id * 3_333_333;
+            p.submit(f).unwrap();
+        }
+        let fusion = p.finish().unwrap();
+        let s = fusion.summary();
+        assert_eq!(s["pose_check"]["rejected"], 130, "{s}");
+        assert_eq!(s["pose_check"]["agree"], 470, "{s}");
+        assert_eq!(s["map_check"]["misposed_rejected"], 0, "{s}");
+        assert!(fusion.fused_ids.iter().all(|id| !mis_posed.contains(id)));
+        assert_eq!(fusion.fused_ids.len(), 470);
+        let min_rejected = s["pose_check"]["min_offset_rejected_mm"].as_f64().unwrap();
+        assert!((min_rejected - 2.0).abs() < 1e-3, "{min_rejected}");
+        // Without arm poses the same frames go unchecked and are fused.
+        let p = Pipeline::try_start(&PipelineParams::default()).unwrap();
+        for id in 0..50u64 {
+            p.submit(frame(id, id as f64 * 5e-4, flags::INTERPOLATED))
+                .unwrap();
+        }
+        let s = p.finish().unwrap().summary();
+        assert_eq!(s["pose_check"]["unchecked"], 50, "{s}");
+        assert_eq!(s["frames"]["fused"], 50, "{s}");
     }
 
     #[test]

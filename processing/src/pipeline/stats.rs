@@ -150,7 +150,8 @@ pub struct PipelineStats {
     pub frames_valid: AtomicU64,
     /// Frames accumulated into the map.
     pub frames_fused: AtomicU64,
-    /// Frames the frame-to-map check found on the map.
+    /// Frames the frame-to-map check found on the map (of those the pose
+    /// check passed or could not judge; likewise the next two).
     pub frames_on_map: AtomicU64,
     /// Frames the check rejected: off the surface earlier sweeps agree on.
     pub frames_misposed: AtomicU64,
@@ -160,6 +161,18 @@ pub struct PipelineStats {
     pub map_offset_max_consistent_nm: AtomicU64,
     /// Smallest offset a rejected frame had, nm (0: none).
     pub map_offset_min_misposed_nm: AtomicU64,
+    /// Frames whose tracker pose agreed with the arm's on the station's base.
+    pub frames_pose_agree: AtomicU64,
+    /// Frames the pose check rejected: the tracker's pose disagreed with
+    /// the arm's.
+    pub frames_pose_rejected: AtomicU64,
+    /// Frames the pose check could not judge (no arm pose, too few frames
+    /// in the station, outside a station).
+    pub frames_pose_unchecked: AtomicU64,
+    /// Largest tracker-to-arm offset of an accepted frame, nm.
+    pub pose_offset_max_agree_nm: AtomicU64,
+    /// Smallest tracker-to-arm offset of a rejected frame, nm (0: none).
+    pub pose_offset_min_rejected_nm: AtomicU64,
     /// Rejected frames by [`Rejection::index`].
     pub rejected: [AtomicU64; 8],
     /// Valid frames that arrived with an id below the newest.
@@ -223,6 +236,24 @@ impl PipelineStats {
         );
     }
 
+    /// Notes a frame whose tracker and arm poses agreed within the bound.
+    pub fn note_pose_agrees(&self, offset_m: f64) {
+        self.frames_pose_agree.fetch_add(1, Ordering::Relaxed);
+        self.pose_offset_max_agree_nm
+            .fetch_max((offset_m.abs() * 1e9) as u64, Ordering::Relaxed);
+    }
+
+    /// Notes a frame the pose check rejected, `offset_m` between its poses.
+    pub fn note_pose_rejected(&self, offset_m: f64) {
+        self.frames_pose_rejected.fetch_add(1, Ordering::Relaxed);
+        let nm = ((offset_m.abs() * 1e9) as u64).max(1);
+        let _ = self.pose_offset_min_rejected_nm.fetch_update(
+            Ordering::Relaxed,
+            Ordering::Relaxed,
+            |cur| (cur == 0 || nm < cur).then_some(nm),
+        );
+    }
+
     /// Counts a rejection.
     pub fn reject(&self, why: Rejection) {
         self.rejected[why.index()].fetch_add(1, Ordering::Relaxed);
@@ -262,6 +293,16 @@ impl PipelineStats {
                 "unchecked": ld(&self.frames_unchecked),
                 "max_offset_on_map_mm": ld(&self.map_offset_max_consistent_nm) as f64 * 1e-6,
                 "min_offset_rejected_mm": match ld(&self.map_offset_min_misposed_nm) {
+                    0 => Value::Null,
+                    nm => json!(nm as f64 * 1e-6),
+                },
+            },
+            "pose_check": {
+                "agree": ld(&self.frames_pose_agree),
+                "rejected": ld(&self.frames_pose_rejected),
+                "unchecked": ld(&self.frames_pose_unchecked),
+                "max_offset_agree_mm": ld(&self.pose_offset_max_agree_nm) as f64 * 1e-6,
+                "min_offset_rejected_mm": match ld(&self.pose_offset_min_rejected_nm) {
                     0 => Value::Null,
                     nm => json!(nm as f64 * 1e-6),
                 },

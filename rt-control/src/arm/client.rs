@@ -6,11 +6,17 @@
 //! target, or a `Hello` keep-alive); the arm answers every valid frame with
 //! its state.
 //!
+//! When the arm measured its joints: each state carries the controller's
+//! own clock (`time_us`, wrapping µs), mapped to the host clock the way the
+//! tracker's and the scanner's are ([`ClockMap`], with the configured fixed
+//! latency between the measurement and rt-control reading it), so the
+//! stamp does not move with the cycle's wake-up jitter.
+//!
 //! ```
 //! use mobiscan_rt_control::arm::client::{ArmClient, ArmClientConfig};
 //! use mobiscan_rt_control::report::Report;
 //! use mobiscan_shared::arm_protocol::Message;
-//! let mut c = ArmClient::new(ArmClientConfig { timeout_ns: 40_000_000, ack_timeout_ns: 10_000_000, max_retries: 3 });
+//! let mut c = ArmClient::new(ArmClientConfig { timeout_ns: 40_000_000, ack_timeout_ns: 10_000_000, max_retries: 3, state_latency_ns: 2_000_000 });
 //! c.request(Message::Enable);
 //! let mut out = heapless::Vec::<u8, 128>::new();
 //! let mut report = Report::new();
@@ -24,6 +30,7 @@ use mobiscan_shared::arm_protocol::{
     ArmMode, ArmState, DecodeError, Frame, FrameDecoder, JointTarget, MAX_WIRE_LEN, Message,
     encode_frame,
 };
+use mobiscan_shared::timesync::{ClockMap, ClockMapConfig};
 
 /// Output buffer type for one cycle.
 pub type ArmTx = HVec<u8, 128>;
@@ -37,6 +44,9 @@ pub struct ArmClientConfig {
     pub ack_timeout_ns: u64,
     /// Resends before the command fails.
     pub max_retries: u8,
+    /// Fixed part of the time from the arm measuring its joints to
+    /// rt-control reading the state, ns (`arm.state_latency_ms`).
+    pub state_latency_ns: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -57,6 +67,10 @@ pub struct ArmClient {
     pending: Option<Pending>,
     state: Option<ArmState>,
     state_ns: Option<u64>,
+    /// The arm's clock, unwrapped: last `time_us` and the running ns.
+    arm_clock: Option<(u32, u64)>,
+    clock: ClockMap,
+    measured_ns: Option<u64>,
     started_ns: Option<u64>,
     timed_out: bool,
     acked: u32,
@@ -74,6 +88,9 @@ impl ArmClient {
             pending: None,
             state: None,
             state_ns: None,
+            arm_clock: None,
+            clock: ClockMap::new(ClockMapConfig::default()),
+            measured_ns: None,
             started_ns: None,
             timed_out: false,
             acked: 0,
@@ -89,6 +106,17 @@ impl ArmClient {
     /// Time of the last valid state.
     pub fn state_time(&self) -> Option<u64> {
         self.state_ns
+    }
+
+    /// When the last valid state was measured, on the host clock: `None`
+    /// until the arm's clock map has settled (about a second of states).
+    pub fn state_measured_ns(&self) -> Option<u64> {
+        self.measured_ns
+    }
+
+    /// Arm clock jumps seen (the map restarted).
+    pub fn clock_jumps(&self) -> u64 {
+        self.clock.jumps()
     }
 
     /// Whether a reliable command is in flight.
@@ -151,6 +179,17 @@ impl ArmClient {
             Message::State(s) => {
                 self.state = Some(s);
                 self.state_ns = Some(now);
+                let device_ns = match self.arm_clock {
+                    Some((last_us, ns)) => ns + u64::from(s.time_us.wrapping_sub(last_us)) * 1000,
+                    None => u64::from(s.time_us) * 1000,
+                };
+                self.arm_clock = Some((s.time_us, device_ns));
+                self.clock.observe(device_ns, now);
+                self.measured_ns = if self.clock.settled() {
+                    self.clock.to_host(device_ns, self.cfg.state_latency_ns)
+                } else {
+                    None
+                };
                 self.timed_out = false;
                 if let Some(p) = self.pending
                     && p.sent_at.is_some()
@@ -250,6 +289,7 @@ mod tests {
             timeout_ns: 40,
             ack_timeout_ns: 10,
             max_retries: 2,
+            state_latency_ns: 0,
         }
     }
 
@@ -276,6 +316,49 @@ mod tests {
         let mut w = [0u8; MAX_WIRE_LEN];
         let n = encode_frame(&f, &mut w).unwrap();
         w[..n].to_vec()
+    }
+
+    /// States measured every 2 ms on the arm's own clock (5 s ahead of the
+    /// host, wrapping its 32-bit µs counter on the way), read 0.6-2.6 ms
+    /// later: once the map has settled, each state is stamped with its
+    /// measurement time to within the read jitter's floor, not with when
+    /// the cycle happened to read it.
+    #[test]
+    fn states_are_stamped_on_the_arms_clock_not_when_read() {
+        let mut c = ArmClient::new(ArmClientConfig {
+            state_latency_ns: 600_000,
+            ..cfg()
+        });
+        let mut r = Report::new();
+        let arm_ahead_us = u64::from(u32::MAX) - 1_000_000 - 5_000_000;
+        let mut stamped = 0;
+        for k in 0..2000u64 {
+            let measured = 5_000_000_000 + k * 2_000_000;
+            let f = Frame {
+                seq: 1,
+                ack: 0,
+                msg: Message::State(ArmState {
+                    mode: ArmMode::Enabled,
+                    fault_code: 0,
+                    flags: 0,
+                    time_us: ((measured / 1000 + arm_ahead_us) % (1 << 32)) as u32,
+                    position_urad: [0; 6],
+                    velocity_urad_s: [0; 6],
+                }),
+            };
+            let mut w = [0u8; MAX_WIRE_LEN];
+            let n = encode_frame(&f, &mut w).unwrap();
+            // Read 0.6 ms after the measurement, plus up to 2 ms of jitter.
+            let read = measured + 600_000 + (k * 7919 % 2000) * 1000;
+            c.on_bytes(&w[..n], read, k, &mut r);
+            if let Some(at) = c.state_measured_ns() {
+                assert!(at.abs_diff(measured) < 50_000, "{k}: {at} vs {measured}");
+                stamped += 1;
+            }
+        }
+        // The counter wrapped (at about 1 s) without a clock jump.
+        assert_eq!(c.clock_jumps(), 0);
+        assert!(stamped > 1400, "{stamped}");
     }
 
     #[test]

@@ -1,6 +1,8 @@
-//! Lock-free, fixed-capacity history of tracker samples: one writer (the
-//! tracker thread), any number of readers (the scanner thread), no locks,
-//! no allocation after [`PoseHistory::new`].
+//! Lock-free, fixed-capacity histories of timed samples: one writer, any
+//! number of readers, no locks, no allocation after [`History::new`].
+//! [`PoseHistory`] holds the tracker's samples (written by the tracker
+//! thread), [`ArmHistory`] the arm's forward kinematics of every control
+//! cycle (written by the cycle); the scanner thread reads both.
 //!
 //! Each slot is a seqlock built from atomics only (no `unsafe`): the writer
 //! makes the slot's sequence odd, stores the words, makes it even again;
@@ -26,6 +28,40 @@
 
 use mobiscan_shared::pose::Pose3;
 use std::sync::atomic::{AtomicU64, Ordering, fence};
+
+/// Payload words of one sample (the slot adds its absolute index).
+pub const SAMPLE_WORDS: usize = 10;
+
+/// A sample a [`History`] can hold: a host time and at most
+/// [`SAMPLE_WORDS`] words.
+pub trait HistorySample: Copy {
+    /// Host time of the sample, ns (non-decreasing in push order).
+    fn host_ns(&self) -> u64;
+    /// The sample as words.
+    fn to_words(&self) -> [u64; SAMPLE_WORDS];
+    /// The sample from its words.
+    fn from_words(w: &[u64; SAMPLE_WORDS]) -> Self;
+}
+
+fn pose_words(p: &Pose3) -> [u64; 7] {
+    [
+        p.translation[0].to_bits(),
+        p.translation[1].to_bits(),
+        p.translation[2].to_bits(),
+        p.rotation[0].to_bits(),
+        p.rotation[1].to_bits(),
+        p.rotation[2].to_bits(),
+        p.rotation[3].to_bits(),
+    ]
+}
+
+fn pose_from_words(w: &[u64]) -> Pose3 {
+    let f = |k: usize| w.get(k).map_or(f64::NAN, |v| f64::from_bits(*v));
+    Pose3 {
+        translation: [f(0), f(1), f(2)],
+        rotation: [f(3), f(4), f(5), f(6)],
+    }
+}
 
 /// One tracker sample on the host clock.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -58,40 +94,125 @@ impl Default for TrackerSample {
     }
 }
 
-const WORDS: usize = 11;
+impl HistorySample for TrackerSample {
+    fn host_ns(&self) -> u64 {
+        self.host_ns
+    }
+    fn to_words(&self) -> [u64; SAMPLE_WORDS] {
+        let p = pose_words(&self.tracker_from_marker);
+        let flags = u64::from(self.visible) | (u64::from(self.settled) << 1);
+        [
+            self.host_ns,
+            p[0],
+            p[1],
+            p[2],
+            p[3],
+            p[4],
+            p[5],
+            p[6],
+            u64::from(self.quality.to_bits()) | (flags << 32),
+            u64::from(self.epoch),
+        ]
+    }
+    fn from_words(w: &[u64; SAMPLE_WORDS]) -> Self {
+        let flags = w[8] >> 32;
+        Self {
+            host_ns: w[0],
+            tracker_from_marker: pose_from_words(&w[1..8]),
+            quality: f32::from_bits(w[8] as u32),
+            visible: flags & 1 != 0,
+            settled: flags & 2 != 0,
+            epoch: w[9] as u32,
+        }
+    }
+}
+
+/// The arm's measured pose of one control cycle: `base_from_arm ·
+/// base_from_flange(q) · flange_from_scanner` of the joints it read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmSample {
+    /// When the joints were measured, host clock, ns (the cycle that read
+    /// the arm's state).
+    pub host_ns: u64,
+    /// `base_from_scanner` by forward kinematics.
+    pub base_from_scanner: Pose3,
+}
+
+impl Default for ArmSample {
+    fn default() -> Self {
+        Self {
+            host_ns: 0,
+            base_from_scanner: Pose3::IDENTITY,
+        }
+    }
+}
+
+impl HistorySample for ArmSample {
+    fn host_ns(&self) -> u64 {
+        self.host_ns
+    }
+    fn to_words(&self) -> [u64; SAMPLE_WORDS] {
+        let p = pose_words(&self.base_from_scanner);
+        [self.host_ns, p[0], p[1], p[2], p[3], p[4], p[5], p[6], 0, 0]
+    }
+    fn from_words(w: &[u64; SAMPLE_WORDS]) -> Self {
+        Self {
+            host_ns: w[0],
+            base_from_scanner: pose_from_words(&w[1..8]),
+        }
+    }
+}
 
 #[derive(Debug, Default)]
 struct Slot {
     seq: AtomicU64,
-    words: [AtomicU64; WORDS],
+    index: AtomicU64,
+    words: [AtomicU64; SAMPLE_WORDS],
 }
 
 /// The samples around a time `t`.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Bracket {
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bracket<T> {
     /// The newest sample at or before `t`.
-    pub before: Option<TrackerSample>,
+    pub before: Option<T>,
     /// The one before `before` (for bounded extrapolation).
-    pub before2: Option<TrackerSample>,
+    pub before2: Option<T>,
     /// The oldest sample after `t`.
-    pub after: Option<TrackerSample>,
+    pub after: Option<T>,
+}
+
+impl<T> Default for Bracket<T> {
+    fn default() -> Self {
+        Self {
+            before: None,
+            before2: None,
+            after: None,
+        }
+    }
 }
 
 /// The ring.
 #[derive(Debug)]
-pub struct PoseHistory {
+pub struct History<T> {
     slots: Box<[Slot]>,
     /// Samples ever pushed.
     head: AtomicU64,
+    _sample: std::marker::PhantomData<fn() -> T>,
 }
 
-impl PoseHistory {
+/// The tracker's samples.
+pub type PoseHistory = History<TrackerSample>;
+/// The arm's per-cycle forward kinematics.
+pub type ArmHistory = History<ArmSample>;
+
+impl<T: HistorySample> History<T> {
     /// A ring of `capacity` samples (at least 4).
     pub fn new(capacity: usize) -> Self {
         let cap = capacity.max(4);
         Self {
             slots: (0..cap).map(|_| Slot::default()).collect(),
             head: AtomicU64::new(0),
+            _sample: std::marker::PhantomData,
         }
     }
 
@@ -101,28 +222,14 @@ impl PoseHistory {
     }
 
     /// Appends a sample (single writer).
-    pub fn push(&self, s: &TrackerSample) {
+    pub fn push(&self, s: &T) {
         let i = self.head.load(Ordering::Relaxed);
         let slot = &self.slots[(i % self.slots.len() as u64) as usize];
         let seq = slot.seq.load(Ordering::Relaxed);
         slot.seq.store(seq.wrapping_add(1), Ordering::Relaxed);
         fence(Ordering::Release);
-        let p = &s.tracker_from_marker;
-        let flags = u64::from(s.visible) | (u64::from(s.settled) << 1);
-        let w = [
-            i,
-            s.host_ns,
-            p.translation[0].to_bits(),
-            p.translation[1].to_bits(),
-            p.translation[2].to_bits(),
-            p.rotation[0].to_bits(),
-            p.rotation[1].to_bits(),
-            p.rotation[2].to_bits(),
-            p.rotation[3].to_bits(),
-            u64::from(s.quality.to_bits()) | (flags << 32),
-            u64::from(s.epoch),
-        ];
-        for (a, v) in slot.words.iter().zip(w) {
+        slot.index.store(i, Ordering::Relaxed);
+        for (a, v) in slot.words.iter().zip(s.to_words()) {
             a.store(v, Ordering::Relaxed);
         }
         slot.seq.store(seq.wrapping_add(2), Ordering::Release);
@@ -130,7 +237,7 @@ impl PoseHistory {
     }
 
     /// The sample with absolute index `i`, if it is still in the ring.
-    pub fn get(&self, i: u64) -> Option<TrackerSample> {
+    pub fn get(&self, i: u64) -> Option<T> {
         let cap = self.slots.len() as u64;
         let slot = &self.slots[(i % cap) as usize];
         for _ in 0..8 {
@@ -139,7 +246,8 @@ impl PoseHistory {
                 std::hint::spin_loop();
                 continue;
             }
-            let mut w = [0u64; WORDS];
+            let index = slot.index.load(Ordering::Relaxed);
+            let mut w = [0u64; SAMPLE_WORDS];
             for (v, a) in w.iter_mut().zip(&slot.words) {
                 *v = a.load(Ordering::Relaxed);
             }
@@ -147,28 +255,16 @@ impl PoseHistory {
             if slot.seq.load(Ordering::Relaxed) != s1 {
                 continue;
             }
-            if w[0] != i {
+            if index != i {
                 return None;
             }
-            let f = |k: usize| f64::from_bits(w[k]);
-            let flags = w[9] >> 32;
-            return Some(TrackerSample {
-                host_ns: w[1],
-                tracker_from_marker: Pose3 {
-                    translation: [f(2), f(3), f(4)],
-                    rotation: [f(5), f(6), f(7), f(8)],
-                },
-                quality: f32::from_bits(w[9] as u32),
-                visible: flags & 1 != 0,
-                settled: flags & 2 != 0,
-                epoch: w[10] as u32,
-            });
+            return Some(T::from_words(&w));
         }
         None
     }
 
     /// The newest sample.
-    pub fn latest(&self) -> Option<TrackerSample> {
+    pub fn latest(&self) -> Option<T> {
         let n = self.len_pushed();
         n.checked_sub(1).and_then(|i| self.get(i))
     }
@@ -176,7 +272,7 @@ impl PoseHistory {
     /// The samples around `t`, searching back from the newest sample (the
     /// writer pushes in arrival order; host times are non-decreasing
     /// within a clock epoch).
-    pub fn bracket(&self, t: u64) -> Bracket {
+    pub fn bracket(&self, t: u64) -> Bracket<T> {
         let n = self.len_pushed();
         let cap = self.slots.len() as u64;
         // Keep one slot of margin to the writer.
@@ -186,7 +282,7 @@ impl PoseHistory {
         while i > oldest {
             i -= 1;
             let Some(s) = self.get(i) else { break };
-            if s.host_ns > t {
+            if s.host_ns() > t {
                 b.after = Some(s);
                 continue;
             }

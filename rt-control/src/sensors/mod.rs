@@ -184,6 +184,8 @@ counters! {
     flag_seq_gap,
     /// Frames flagged TRUNCATED.
     flag_truncated,
+    /// Frames stamped with the arm's forward kinematics too (ARM_POSE).
+    flag_arm_pose,
     /// Points in accepted frames.
     points,
     /// Frames that waited for their later tracker sample.

@@ -63,8 +63,8 @@
 //! ```
 
 use super::gate::{ReceiveClock, SensorGate};
-use super::history::PoseHistory;
-use super::stamp::{Stamp, stamp};
+use super::history::{ArmHistory, PoseHistory};
+use super::stamp::{Stamp, arm_pose, stamp};
 use super::{SensorCounters, SensorSetup};
 use crate::alloc_count::ReceiverScope;
 use crate::recorder::{FrameBuf, RecMsg, RecorderTx};
@@ -86,6 +86,11 @@ use std::time::Duration;
 
 const RECENT: usize = 64;
 
+/// The arm's states around an exposure may be at most this far apart
+/// (a few control cycles: a longer gap is a link problem, and the arm's
+/// motion in it is not known well enough to check the tracker against).
+const ARM_MAX_GAP_NS: u64 = 10_000_000;
+
 /// The scanner receiver state.
 #[derive(Debug)]
 pub struct ScannerReceiver {
@@ -93,6 +98,7 @@ pub struct ScannerReceiver {
     world_from_tracker: Isometry3<f64>,
     marker_from_scanner: Isometry3<f64>,
     history: Arc<PoseHistory>,
+    arm: Option<Arc<ArmHistory>>,
     counters: Arc<SensorCounters>,
     clock: ClockMap,
     recent: [u32; RECENT],
@@ -159,6 +165,7 @@ impl ScannerReceiver {
             clock: ClockMap::new(setup.clock),
             setup,
             history,
+            arm: None,
             counters,
             recent: [0; RECENT],
             recent_n: 0,
@@ -166,6 +173,14 @@ impl ScannerReceiver {
             next_frame_id: 0,
             recorder,
         }
+    }
+
+    /// Also stamps each frame with the arm's forward kinematics from
+    /// `arm` (the cycle's per-cycle [`ArmHistory`]), the second pose source
+    /// processing checks the tracker's against.
+    pub fn with_arm_history(mut self, arm: Arc<ArmHistory>) -> Self {
+        self.arm = Some(arm);
+        self
     }
 
     /// Checks one datagram received at `recv_ns`: the partly filled header
@@ -262,6 +277,15 @@ impl ScannerReceiver {
                 * self.marker_from_scanner),
         );
         header.flags |= s.flags;
+        if let Some(base_from_scanner) = self
+            .arm
+            .as_deref()
+            .and_then(|a| arm_pose(a, header.host_time_ns, ARM_MAX_GAP_NS))
+        {
+            header.base_from_scanner = base_from_scanner;
+            header.flags |= flags::ARM_POSE;
+            SensorCounters::inc(&self.counters.flag_arm_pose);
+        }
         header.pose_quality = s.quality;
         header.pose_gap_us = s.gap_us;
         let c = &self.counters;
@@ -643,6 +667,63 @@ mod tests {
             decided += 1;
         }
         assert_eq!(decided, 300);
+    }
+
+    /// The arm's poses every 2 ms (a cycle) with a known motion: a frame is
+    /// stamped with the arm's pose interpolated at its exposure beside the
+    /// tracker's, and without it where the arm's states are missing.
+    #[test]
+    fn stamps_the_arm_pose_beside_the_tracker_pose() {
+        let h = Arc::new(PoseHistory::new(4096));
+        let arm = Arc::new(ArmHistory::new(256));
+        let c = Arc::new(SensorCounters::new());
+        let rx =
+            ScannerReceiver::new(setup(), h.clone(), c.clone(), None).with_arm_history(arm.clone());
+        let arm_truth = |t: u64| {
+            let x = t as f64 * 1e-9;
+            Pose3::from_xyz_rpy([0.4 + 0.1 * x, -0.2, 1.1, 0.2 * x, 1.5, 0.0])
+        };
+        let host0 = 5_000_000_000u64;
+        for i in 0..200u64 {
+            let t = host0 + i * 1_000_000;
+            h.push(&TrackerSample {
+                host_ns: t,
+                ..TrackerSample::default()
+            });
+            // A 30 ms gap in the arm's states (a link hiccup) at 100-130 ms;
+            // none after 178 ms.
+            if i % 2 == 0 && !(101..130).contains(&i) && i < 180 {
+                arm.push(&crate::sensors::history::ArmSample {
+                    host_ns: t,
+                    base_from_scanner: arm_truth(t),
+                });
+            }
+        }
+        let decide_at = |t: u64| {
+            let mut hd = FrameHeader {
+                host_time_ns: t,
+                ..FrameHeader::default()
+            };
+            assert!(rx.decide(&mut hd, host0 + 300_000_000));
+            hd
+        };
+        for t in [host0 + 20_500_000, host0 + 77_777_777, host0 + 150_000_001] {
+            let hd = decide_at(t);
+            assert_eq!(hd.flags & flags::ARM_POSE, flags::ARM_POSE, "{t}");
+            let (got, want) = (
+                hd.base_from_scanner.to_isometry(),
+                arm_truth(t).to_isometry(),
+            );
+            assert!((got.translation.vector - want.translation.vector).norm() < 1e-9);
+            assert!(got.rotation.angle_to(&want.rotation) < 1e-9);
+        }
+        // In the gap, and after the newest arm state: no arm pose.
+        for t in [host0 + 115_000_000, host0 + 185_000_000] {
+            let hd = decide_at(t);
+            assert_eq!(hd.flags & flags::ARM_POSE, 0, "{t}");
+            assert_eq!(hd.flags & flags::INTERPOLATED, flags::INTERPOLATED, "{t}");
+        }
+        assert_eq!(c.to_json()["flag_arm_pose"], 3);
     }
 
     #[test]

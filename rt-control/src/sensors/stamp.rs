@@ -34,7 +34,7 @@
 //! assert_eq!(s.flags, flags::EXTRAPOLATED);
 //! ```
 
-use super::history::{PoseHistory, TrackerSample};
+use super::history::{ArmHistory, PoseHistory, TrackerSample};
 use mobiscan_shared::frame::flags;
 use mobiscan_shared::pose::{Pose3, interpolate};
 
@@ -86,6 +86,25 @@ fn unsynced(a: &TrackerSample, b: &TrackerSample) -> u32 {
     } else {
         flags::CLOCK_UNSYNCED
     }
+}
+
+/// The arm's `base_from_scanner` at host time `t`, interpolated between
+/// the two control cycles around it when they are at most `max_gap_ns`
+/// apart; `None` otherwise (no arm state, a link gap, or no later cycle
+/// yet).
+pub fn arm_pose(h: &ArmHistory, t: u64, max_gap_ns: u64) -> Option<Pose3> {
+    let b = h.bracket(t);
+    let (a, c) = (b.before?, b.after?);
+    let gap = c.host_ns.saturating_sub(a.host_ns);
+    if gap > max_gap_ns {
+        return None;
+    }
+    let frac = if gap == 0 {
+        0.0
+    } else {
+        (t - a.host_ns) as f64 / gap as f64
+    };
+    interpolate(&a.base_from_scanner, &c.base_from_scanner, frac)
 }
 
 /// Stamps a frame exposed at host time `t`, deciding at host time `now`.

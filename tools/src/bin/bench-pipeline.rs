@@ -145,6 +145,7 @@ fn header(k: u64, n: usize, host_time_ns: u64, hz: f64) -> FrameHeader {
         point_count: n as u32,
         tracker_from_marker: Pose3::IDENTITY,
         world_from_scanner: world_from_scanner(k, hz),
+        base_from_scanner: Pose3::IDENTITY,
         pose_quality: 1.0,
         pose_gap_us: 1000,
         step: (k / (hz as u64 * 10).max(1)) as u32,

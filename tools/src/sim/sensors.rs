@@ -796,7 +796,18 @@ pub struct TrackerDevice {
     offset_m: f64,
     occlusion_rate: f64,
     latency_ns: u64,
+    /// Mean of the exponential transport jitter, ns.
+    jitter_mean_ns: f64,
 }
+
+/// Why a stepped (lockstep) sensor has no random transport jitter: the
+/// tick already delivers each datagram up to one tick late, which is the
+/// jitter; a random one on top would make the rare datagram whose jitter
+/// rounds to zero and lands exactly on a tick a lone low outlier, and the
+/// receivers' minimum-latency clock maps would take it as the clock's
+/// offset for the 8 s it stays in their fit (1 ms off, seen as a 1 ms
+/// disagreement between the tracker's and the arm's pose).
+const STEPPED_JITTER_NS: f64 = 0.0;
 
 impl TrackerDevice {
     /// A tracker whose clock starts at `t0`, first sample one period later.
@@ -821,7 +832,14 @@ impl TrackerDevice {
             offset_m: 0.0,
             occlusion_rate: opts.occlusion_rate,
             latency_ns: opts.tracker_latency_ns,
+            jitter_mean_ns: 200e3,
         }
+    }
+
+    /// Stepped on simulated time: no random jitter ([`STEPPED_JITTER_NS`]).
+    pub fn stepped(mut self) -> Self {
+        self.jitter_mean_ns = STEPPED_JITTER_NS;
+        self
     }
 
     /// When the next sample is due.
@@ -896,7 +914,7 @@ impl TrackerDevice {
             st.tracker_occluded += u64::from(!visible);
         }
         if self.silent_until <= t {
-            let jitter = (-(rng.uniform().max(1e-12)).ln() * 200e3) as u64;
+            let jitter = (-(rng.uniform().max(1e-12)).ln() * self.jitter_mean_ns) as u64;
             self.queue.push_back(Pending {
                 due: t + self.latency_ns + jitter,
                 bytes: b.to_vec(),
@@ -941,6 +959,8 @@ pub struct ScannerDevice {
     reorder: u32,
     swapped: bool,
     latency_ns: u64,
+    /// Mean of the exponential transport jitter, ns.
+    jitter_mean_ns: f64,
     truth_out: Option<std::io::BufWriter<std::fs::File>>,
 }
 
@@ -984,8 +1004,15 @@ impl ScannerDevice {
             reorder: 0,
             swapped: false,
             latency_ns: opts.scanner_latency_ns,
+            jitter_mean_ns: 100e3,
             truth_out,
         })
+    }
+
+    /// Stepped on simulated time: no random jitter ([`STEPPED_JITTER_NS`]).
+    pub fn stepped(mut self) -> Self {
+        self.jitter_mean_ns = STEPPED_JITTER_NS;
+        self
     }
 
     /// When the next profile is due.
@@ -1043,7 +1070,7 @@ impl ScannerDevice {
                 n = n.saturating_sub(7);
                 st.truncated += 1;
             }
-            let jitter = (-(self.rng.uniform().max(1e-12)).ln() * 100e3) as u64;
+            let jitter = (-(self.rng.uniform().max(1e-12)).ln() * self.jitter_mean_ns) as u64;
             let mut due = (t + self.latency_ns).max(done) + jitter;
             if self.reorder > 0 && !self.swapped {
                 // Held back one and a half periods: it leaves after the
@@ -1210,8 +1237,8 @@ impl SensorStepper {
     /// Socket or file errors.
     pub fn create(rig: Rig, part: Arc<Part>, opts: SensorOptions, t0: u64) -> Result<Self> {
         Ok(Self {
-            tracker: TrackerDevice::new(&opts, t0),
-            scanner: ScannerDevice::new(&opts, t0)?,
+            tracker: TrackerDevice::new(&opts, t0).stepped(),
+            scanner: ScannerDevice::new(&opts, t0)?.stepped(),
             tsock: UdpSocket::bind("127.0.0.1:0")?,
             ssock: UdpSocket::bind("127.0.0.1:0")?,
             rig,
