@@ -12,9 +12,11 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use mobiscan_shared::frame::{FrameHeader, flags};
+use mobiscan_processing::pipeline::{OwnedFrame, Pipeline, PipelineParams};
+use mobiscan_shared::frame::{FrameHeader, ScanPoint, flags};
 use mobiscan_shared::record::{LogItem, LogReader};
 use mobiscan_tests::harness::{Rig, SimOptions, arm_sweep_steps, one_at_a_time};
+use nalgebra::Vector3;
 use serde_json::Value;
 use std::collections::HashMap;
 use std::hash::{Hash, Hasher};
@@ -25,6 +27,7 @@ const LIMIT: Duration = Duration::from_secs(600);
 
 struct Run {
     headers: Vec<FrameHeader>,
+    points: Vec<Vec<ScanPoint>>,
     points_digest: u64,
     truth: HashMap<u32, ([f64; 3], u64)>,
     rt: Value,
@@ -49,6 +52,7 @@ fn run(tag: &str, sim_args: &[&str]) -> Run {
     let sim = rig.stop_sim().unwrap();
     let mut reader = LogReader::open(&log).unwrap();
     let mut headers = Vec::new();
+    let mut points = Vec::new();
     let mut h = std::collections::hash_map::DefaultHasher::new();
     while let Some(item) = reader.next_item() {
         if let LogItem::Frame(f) = item {
@@ -57,6 +61,7 @@ fn run(tag: &str, sim_args: &[&str]) -> Run {
                 (p.intensity, p.flags).hash(&mut h);
             }
             headers.push(f.header);
+            points.push(f.points);
         }
     }
     let truth = std::fs::read_to_string(rig.path("truth.jsonl"))
@@ -76,6 +81,7 @@ fn run(tag: &str, sim_args: &[&str]) -> Run {
         .collect();
     Run {
         headers,
+        points,
         points_digest: h.finish(),
         truth,
         rt,
@@ -97,7 +103,22 @@ fn decided(h: &FrameHeader) -> impl PartialEq + std::fmt::Debug {
         h.step,
         h.world_from_scanner.translation.map(f64::to_bits),
         h.world_from_scanner.rotation.map(f64::to_bits),
+        h.base_from_scanner.translation.map(f64::to_bits),
+        h.base_from_scanner.rotation.map(f64::to_bits),
     )
+}
+
+/// `world_from_base` as a frame's tracker pose and arm pose imply it.
+fn implied_base(h: &FrameHeader) -> Vector3<f64> {
+    (h.world_from_scanner.to_isometry() * h.base_from_scanner.to_isometry().inverse())
+        .translation
+        .vector
+}
+
+/// How far a frame's stamped scanner position is from the simulator's truth, m.
+fn off_truth(run: &Run, h: &FrameHeader) -> f64 {
+    let (p, _) = run.truth[&h.scanner_seq];
+    (Vector3::from(h.world_from_scanner.translation) - Vector3::from(p)).norm()
 }
 
 #[test]
@@ -165,9 +186,100 @@ fn lockstep_runs_are_identical_and_on_the_truth() {
         "{fusable} fusable frames: worst exposure-time error {worst_dt} ns, position {worst_dp:.6} m"
     );
     // Measured: 146 fusable frames (the clock maps settle in the first
-    // second), worst 0.67 ms and 0.071 mm: receive times are the tick's, so
-    // the clock map's minimum is quantised to the 2 ms cycle.
+    // second), worst 150 ns and 0.057 mm. Receive times are the tick's;
+    // the stepped sensors add no random jitter on top, so every window's
+    // minimum is a datagram that arrived exactly on a tick (it was 0.67 ms
+    // with the jitter: see `STEPPED_JITTER_NS` in the simulator).
     assert!(fusable > 100, "{fusable}");
-    assert!(worst_dt < 1_500_000, "{worst_dt} ns");
+    assert!(worst_dt < 20_000, "{worst_dt} ns");
+
     assert!(worst_dp < 3e-4, "{worst_dp} m");
+
+    // The arm's pose of every fusable frame (once the arm's clock map has
+    // settled) puts the base where the others do: the base stands still.
+    let with_arm: Vec<&FrameHeader> = a
+        .headers
+        .iter()
+        .filter(|h| h.fusable() && h.flags & flags::ARM_POSE != 0)
+        .collect();
+    assert!(
+        with_arm.len() * 10 >= fusable * 9,
+        "{} of {fusable}",
+        with_arm.len()
+    );
+    let bases: Vec<Vector3<f64>> = with_arm.iter().map(|h| implied_base(h)).collect();
+    let median = Vector3::from_fn(|k, _| {
+        let mut v: Vec<f64> = bases.iter().map(|b| b[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    });
+    let spread = bases
+        .iter()
+        .map(|b| (b - median).norm())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "{} frames with the arm's pose: implied base within {spread:.6} m",
+        bases.len()
+    );
+    // Measured: 0.097 mm (the tracker's noise); a mis-posed frame is 1-5 mm.
+    assert!(spread < 1.5e-4, "{spread} m");
+}
+
+/// A stretch of the tracker's poses reads 2 mm off along the optical axis
+/// (`tracker-pose-offset`) in a real lockstep run: the frames it stamped
+/// are exactly the ones the pipeline's pose check rejects, with nothing
+/// measured before them to check them against.
+#[test]
+fn a_mis_posed_stretch_is_caught_by_the_arm_in_a_real_run() {
+    let _serial = one_at_a_time();
+    let r = run(
+        "lockstep-sensors-misposed",
+        &["--fault-at", "1.25:tracker-pose-offset 120 2"],
+    );
+    assert_eq!(r.rt["phase"], "done", "{}", r.rt);
+    // Frames whose stamped pose is off the truth by more than 1 mm, and
+    // those more than 0.2 mm off (the fault's edges: a pose interpolated
+    // between a right and a displaced sample).
+    let off = |min: f64| -> Vec<u64> {
+        r.headers
+            .iter()
+            .filter(|h| h.fusable() && off_truth(&r, h) > min)
+            .map(|h| h.frame_id)
+            .collect()
+    };
+    let (misposed, touched) = (off(1e-3), off(2e-4));
+    assert!(misposed.len() >= 20, "{} frames mis-posed", misposed.len());
+    let pipeline = Pipeline::try_start(&PipelineParams::default()).unwrap();
+    for (header, points) in r.headers.iter().zip(&r.points) {
+        pipeline
+            .submit(OwnedFrame {
+                header: *header,
+                points: points.clone(),
+            })
+            .unwrap();
+    }
+    let fusion = pipeline.finish().unwrap();
+    let s = fusion.summary();
+    eprintln!(
+        "{} frames > 1 mm off, {} > 0.2 mm; pose check {}",
+        misposed.len(),
+        touched.len(),
+        s["pose_check"]
+    );
+    // Every mis-posed frame is left out, and the pose check rejected no
+    // frame that was right.
+    assert!(
+        misposed
+            .iter()
+            .all(|id| fusion.fused_ids.binary_search(id).is_err())
+    );
+    let rejected = s["pose_check"]["rejected"].as_u64().unwrap();
+    assert!(
+        (misposed.len() as u64..=touched.len() as u64).contains(&rejected),
+        "{s}"
+    );
+    // The rest agreed to well within the bound (measured: 36 frames more
+    // than 1 mm off, 36 rejected, the others within 0.059 mm).
+    let max_agree = s["pose_check"]["max_offset_agree_mm"].as_f64().unwrap();
+    assert!(max_agree < 0.2, "{s}");
 }
