@@ -937,17 +937,15 @@ mod tests {
     /// away, it is rejected and counted, the rest is fused.
     #[test]
     fn a_mis_posed_stretch_first_to_cover_its_patch_is_caught_by_the_arm() {
-        let world_from_base = nalgebra::Isometry3::new(
-            nalgebra::Vector3::new(3.0, -1.0, 0.0),
-            nalgebra::Vector3::z() * 0.7,
-        );
+        let world_from_base =
+            nalgebra::Isometry3::new(Vector3::new(3.0, -1.0, 0.0), Vector3::z() * 0.7);
         let mis_posed = 200..330u64;
         let p = Pipeline::try_start(&PipelineParams::default()).unwrap();
         for id in 0..600u64 {
             let mut f = frame(id, 0.0, flags::INTERPOLATED | flags::ARM_POSE);
             let base_from_scanner = nalgebra::Isometry3::new(
-                nalgebra::Vector3::new(0.6, id as f64 * 5e-4, 1.0),
-                nalgebra::Vector3::new(0.0, std::f64::consts::PI, 0.0),
+                Vector3::new(0.6, id as f64 * 5e-4, 1.0),
+                Vector3::new(0.0, std::f64::consts::PI, 0.0),
             );
             let error = if mis_posed.contains(&id) {
                 nalgebra::Isometry3::translation(0.0, 0.0, 0.002)
