@@ -300,8 +300,11 @@ struct SweepFrame {
     frame_id: u64,
     start: usize,
     len: usize,
+    host_time_ns: u64,
     map_verdict: MapVerdict,
     arm: Option<ArmPose>,
+    /// The frame's index in the pose check's station evidence.
+    evidence: Option<usize>,
 }
 
 /// The accumulate stage's state: the map, the current sweep's frames (held
@@ -367,8 +370,10 @@ impl Accumulator {
             frame_id: tf.frame_id,
             start: self.sweep.len(),
             len: tf.points.len(),
+            host_time_ns: tf.host_time_ns,
             map_verdict,
             arm: tf.arm,
+            evidence: None,
         });
         self.sweep.extend_from_slice(&tf.points);
         self.spent.push(tf.points);
@@ -382,12 +387,15 @@ impl Accumulator {
         let pose_on = self.pose_check.params().enabled && station != NO_STEP;
         let mut reference = None;
         if pose_on {
-            for f in &self.sweep_frames {
+            for f in &mut self.sweep_frames {
                 if let Some(arm) = &f.arm {
-                    self.pose_check.observe(station, arm);
+                    f.evidence = Some(self.pose_check.observe(station, f.host_time_ns, arm));
                 }
             }
             reference = self.pose_check.reference();
+            if let Some(r) = &reference {
+                stats.note_pose_lag(r.lag_s);
+            }
         }
         let max_pose_offset_m = self.pose_check.params().max_offset_m;
         let voxel_m = self.voxel_m;
@@ -397,10 +405,10 @@ impl Accumulator {
                 .or_insert_with(|| VoxelMap::new(voxel_m))
         });
         for f in self.sweep_frames.drain(..) {
-            let pose_offset_m = reference
-                .as_ref()
-                .zip(f.arm.as_ref())
-                .map(|(r, arm)| PoseCheck::offset_m(r, arm));
+            let pose_offset_m = match (&reference, &f.arm, f.evidence) {
+                (Some(r), Some(arm), Some(k)) => Some(self.pose_check.offset_m(r, k, arm)),
+                _ => None,
+            };
             // Each frame is counted once: the map check's figures are of
             // the frames the pose check passed.
             match pose_offset_m {

@@ -14,7 +14,10 @@
 //!
 //! The station's `world_from_base` is the per-component median over its
 //! frames so far (a robust estimate while fewer than half of them are
-//! mis-posed); a frame's offset is how far the two poses put the two ends
+//! mis-posed). A fixed latency between the tracker's stamps and the arm's
+//! that neither clock map knows of shows as a displacement along the
+//! scanner's velocity; it is fitted per station ([`Reference::lag_s`]) and
+//! taken out. A frame's offset is how far the two poses put the two ends
 //! of its laser line apart, the larger of the two (so a rotation counts as
 //! much as it moves the surface). A frame whose offset exceeds
 //! `max_offset_m` is rejected and counted.
@@ -39,14 +42,14 @@
 //!     }
 //! };
 //! let mut check = PoseCheck::new(PoseCheckParams::default());
-//! for i in 0..100 {
-//!     check.observe(7, &frame(f64::from(i) * 1e-3, 0.0));
+//! for i in 0..100u64 {
+//!     check.observe(7, i * 5_000_000, &frame(i as f64 * 1e-3, 0.0));
 //! }
 //! let mis_posed = frame(0.05, 0.003);
-//! check.observe(7, &mis_posed);
+//! let k = check.observe(7, 100 * 5_000_000, &mis_posed);
 //! let reference = check.reference().unwrap();
-//! assert!((PoseCheck::offset_m(&reference, &mis_posed) - 0.003).abs() < 1e-9);
-//! assert!(PoseCheck::offset_m(&reference, &frame(0.02, 0.0)) < 1e-9);
+//! assert!((check.offset_m(&reference, k, &mis_posed) - 0.003).abs() < 1e-6);
+//! assert!(check.offset_m(&reference, 20, &frame(0.02, 0.0)) < 1e-6);
 //! ```
 //!
 //! [`flags::ARM_POSE`]: mobiscan_shared::frame::flags::ARM_POSE
@@ -93,6 +96,39 @@ impl ArmPose {
     }
 }
 
+/// One frame's evidence.
+#[derive(Debug, Clone, Copy)]
+struct Evidence {
+    host_ns: u64,
+    /// Translation and rotation vector (relative to the anchor) of the
+    /// implied `world_from_base`.
+    base: [f64; 6],
+    /// The scanner's position on the base by the arm.
+    scanner_in_base: Vector3<f64>,
+}
+
+/// A station's reference: where its base stands, and how far the tracker's
+/// stamps lead the arm's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reference {
+    /// The per-component median of the implied `world_from_base`, after
+    /// the lag is taken out.
+    pub world_from_base: Isometry3<f64>,
+    /// The tracker's pose is the arm's of this much later, s (a fixed
+    /// latency neither clock map knows of; fitted per station, so the
+    /// configured latencies need not be exact for the check to hold).
+    pub lag_s: f64,
+}
+
+/// Neighbouring frames further apart than this are not used for the
+/// scanner's velocity, ns.
+const VELOCITY_GAP_NS: u64 = 20_000_000;
+/// The lag is fitted only when the scanner's velocity varies over the
+/// station by at least this much (RMS), m/s.
+const LAG_FIT_MIN_SPEED: f64 = 0.05;
+/// The largest lag believed, s.
+const MAX_LAG_S: f64 = 0.01;
+
 /// The check's state: the current station's evidence (cleared at a new
 /// station, so it does not grow with the part).
 #[derive(Debug)]
@@ -103,8 +139,7 @@ pub struct PoseCheck {
     /// rotation vectors relative to it (small, so a per-component median
     /// is meaningful).
     anchor: UnitQuaternion<f64>,
-    /// Per frame: translation and rotation vector of `world_from_base`.
-    evidence: Vec<[f64; 6]>,
+    evidence: Vec<Evidence>,
     scratch: Vec<f64>,
 }
 
@@ -125,9 +160,10 @@ impl PoseCheck {
         &self.params
     }
 
-    /// Adds one frame of `station` to the evidence (a new station starts
-    /// afresh).
-    pub fn observe(&mut self, station: u32, pose: &ArmPose) {
+    /// Adds one frame of `station`, exposed at `host_ns`, to the evidence
+    /// (a new station starts afresh); returns its index for
+    /// [`PoseCheck::offset_m`].
+    pub fn observe(&mut self, station: u32, host_ns: u64, pose: &ArmPose) -> usize {
         let world_from_base = pose.world_from_base();
         if self.station != Some(station) {
             self.station = Some(station);
@@ -136,7 +172,12 @@ impl PoseCheck {
         }
         let t = world_from_base.translation.vector;
         let r = (self.anchor.inverse() * world_from_base.rotation).scaled_axis();
-        self.evidence.push([t.x, t.y, t.z, r.x, r.y, r.z]);
+        self.evidence.push(Evidence {
+            host_ns,
+            base: [t.x, t.y, t.z, r.x, r.y, r.z],
+            scanner_in_base: pose.base_from_scanner.translation.vector,
+        });
+        self.evidence.len() - 1
     }
 
     /// Frames of the current station observed so far.
@@ -144,30 +185,123 @@ impl PoseCheck {
         self.evidence.len()
     }
 
-    /// The current station's `world_from_base`: the per-component median
-    /// of the evidence, `None` with fewer than `min_frames` frames.
-    pub fn reference(&mut self) -> Option<Isometry3<f64>> {
+    /// The scanner's velocity on the base at evidence `k`, from its
+    /// neighbours in time, m/s.
+    fn velocity_in_base(&self, k: usize) -> Vector3<f64> {
+        let e = &self.evidence;
+        let near = |j: usize| {
+            e.get(j)
+                .filter(|n| n.host_ns.abs_diff(e[k].host_ns) <= VELOCITY_GAP_NS)
+                .copied()
+        };
+        let before = k.checked_sub(1).and_then(near).unwrap_or(e[k]);
+        let after = near(k + 1).unwrap_or(e[k]);
+        if after.host_ns <= before.host_ns {
+            return Vector3::zeros();
+        }
+        (after.scanner_in_base - before.scanner_in_base)
+            / ((after.host_ns - before.host_ns) as f64 * 1e-9)
+    }
+
+    fn median(&mut self, value: impl Fn(usize, &Evidence) -> f64) -> f64 {
+        self.scratch.clear();
+        for (k, e) in self.evidence.iter().enumerate() {
+            self.scratch.push(value(k, e));
+        }
+        let mid = self.scratch.len() / 2;
+        let (_, v, _) = self.scratch.select_nth_unstable_by(mid, f64::total_cmp);
+        *v
+    }
+
+    /// The current station's reference, `None` with fewer than
+    /// `min_frames` frames. The lag is the least-squares slope of the
+    /// implied base's displacement against the scanner's velocity (frames
+    /// far off the median are left out of the first pass and frames more
+    /// than `max_offset_m` off its fit out of the second, so a mis-posed
+    /// stretch does not bend it).
+    pub fn reference(&mut self) -> Option<Reference> {
         if self.evidence.len() < self.params.min_frames.max(1) {
             return None;
         }
-        let mut m = [0.0; 6];
-        for (k, mk) in m.iter_mut().enumerate() {
-            self.scratch.clear();
-            self.scratch.extend(self.evidence.iter().map(|e| e[k]));
-            let mid = self.scratch.len() / 2;
-            let (_, v, _) = self.scratch.select_nth_unstable_by(mid, f64::total_cmp);
-            *mk = *v;
+        let rotation_median = |me: &mut Self| {
+            let r = [3, 4, 5].map(|c| me.median(|_, e| e.base[c]));
+            me.anchor * UnitQuaternion::from_scaled_axis(Vector3::new(r[0], r[1], r[2]))
+        };
+        let rotation = rotation_median(self);
+        let velocities: Vec<Vector3<f64>> = (0..self.evidence.len())
+            .map(|k| rotation * self.velocity_in_base(k))
+            .collect();
+        // Y = c + v·lag over the station: the lag is the slope of the
+        // implied base's displacement against the scanner's velocity. With
+        // one speed and direction only it cannot be told from a base
+        // offset, and it needs not be: the median absorbs it.
+        let centre0 = [0, 1, 2].map(|c| self.median(|_, e| e.base[c]));
+        let y: Vec<Vector3<f64>> = self
+            .evidence
+            .iter()
+            .map(|e| {
+                Vector3::new(
+                    e.base[0] - centre0[0],
+                    e.base[1] - centre0[1],
+                    e.base[2] - centre0[2],
+                )
+            })
+            .collect();
+        let max_off = self.params.max_offset_m;
+        let (mut lag_s, mut c) = (0.0, Vector3::zeros());
+        for pass in 0..2 {
+            let used = |k: usize| {
+                if pass == 0 {
+                    y[k].norm() <= 4.0 * max_off
+                } else {
+                    (y[k] - c - velocities[k] * lag_s).norm() <= max_off
+                }
+            };
+            let (mut n, mut y_sum, mut v_sum) = (0.0, Vector3::zeros(), Vector3::zeros());
+            for k in (0..y.len()).filter(|&k| used(k)) {
+                n += 1.0;
+                y_sum += y[k];
+                v_sum += velocities[k];
+            }
+            if n < 2.0 {
+                break;
+            }
+            let (y_mean, v_mean) = (y_sum / n, v_sum / n);
+            let (mut cov, mut var) = (0.0, 0.0);
+            for k in (0..y.len()).filter(|&k| used(k)) {
+                let dv = velocities[k] - v_mean;
+                cov += (y[k] - y_mean).dot(&dv);
+                var += dv.dot(&dv);
+            }
+            lag_s = if var > n * LAG_FIT_MIN_SPEED * LAG_FIT_MIN_SPEED {
+                (cov / var).clamp(-MAX_LAG_S, MAX_LAG_S)
+            } else {
+                0.0
+            };
+            c = y_mean - v_mean * lag_s;
         }
-        Some(Isometry3::from_parts(
-            Translation3::new(m[0], m[1], m[2]),
-            self.anchor * UnitQuaternion::from_scaled_axis(Vector3::new(m[3], m[4], m[5])),
-        ))
+        let centre = [0, 1, 2].map(|i| self.median(|k, e| e.base[i] - velocities[k][i] * lag_s));
+        Some(Reference {
+            world_from_base: Isometry3::from_parts(
+                Translation3::new(centre[0], centre[1], centre[2]),
+                rotation,
+            ),
+            lag_s,
+        })
     }
 
-    /// How far the tracker's pose and the arm's (on the reference base)
-    /// put the ends of the frame's line apart, the larger of the two, m.
-    pub fn offset_m(world_from_base: &Isometry3<f64>, pose: &ArmPose) -> f64 {
-        let by_arm = world_from_base * pose.base_from_scanner;
+    /// How far the tracker's pose and the arm's (on the reference base, at
+    /// the lag) put the ends of frame `k`'s line apart, the larger of the
+    /// two, m.
+    pub fn offset_m(&self, reference: &Reference, k: usize, pose: &ArmPose) -> f64 {
+        let velocity = if k < self.evidence.len() {
+            reference.world_from_base.rotation * self.velocity_in_base(k)
+        } else {
+            Vector3::zeros()
+        };
+        let by_arm = Translation3::from(velocity * reference.lag_s)
+            * reference.world_from_base
+            * pose.base_from_scanner;
         pose.probes_in_scanner
             .iter()
             .map(|p| {
@@ -182,49 +316,95 @@ impl PoseCheck {
 mod tests {
     use super::*;
 
-    fn frame(world_from_base: &Isometry3<f64>, i: usize, error: Isometry3<f64>) -> ArmPose {
-        let a = i as f64 * 0.01;
-        let base_from_scanner = Isometry3::new(
-            Vector3::new(0.5 + a.sin() * 0.3, a.cos() * 0.2, 1.2),
-            Vector3::new(0.2 * a.sin(), 1.4, 0.1 * a),
-        );
-        ArmPose {
-            world_from_scanner: error * world_from_base * base_from_scanner,
-            base_from_scanner,
-            probes_in_scanner: [
-                Vector3::new(-0.06, 0.0, 0.28),
-                Vector3::new(0.06, 0.0, 0.33),
-            ],
-        }
+    /// Frame `i` of sweeps at 200 Hz; the tracker reads the scanner's pose
+    /// `lag_s` later than the arm's stamp, plus `error`.
+    fn frame(
+        world_from_base: &Isometry3<f64>,
+        i: u64,
+        lag_s: f64,
+        error: Isometry3<f64>,
+    ) -> (u64, ArmPose) {
+        // Back and forth along x at up to 0.4 m/s (a period of 1.5 s),
+        // drifting sideways, turning slowly.
+        let base_from_scanner_at = |t: f64| {
+            let w = std::f64::consts::TAU / 1.5;
+            Isometry3::new(
+                Vector3::new(0.5 + 0.4 / w * (w * t).sin(), 0.05 * t, 1.2),
+                Vector3::new(0.05 * t, 1.4, 0.02 * t),
+            )
+        };
+        let t = i as f64 * 0.005;
+        let base_from_scanner = base_from_scanner_at(t);
+        let tracker_sees = base_from_scanner_at(t + lag_s);
+        (
+            i * 5_000_000,
+            ArmPose {
+                world_from_scanner: error * world_from_base * tracker_sees,
+                base_from_scanner,
+                probes_in_scanner: [
+                    Vector3::new(-0.06, 0.0, 0.28),
+                    Vector3::new(0.06, 0.0, 0.33),
+                ],
+            },
+        )
+    }
+
+    fn run(
+        lag_s: f64,
+        stretch: std::ops::Range<u64>,
+        error: Isometry3<f64>,
+    ) -> (Reference, Vec<f64>) {
+        let world_from_base = Isometry3::new(Vector3::new(12.0, -3.0, 0.0), Vector3::z() * 2.5);
+        let mut check = PoseCheck::new(PoseCheckParams::default());
+        let frames: Vec<(usize, ArmPose)> = (0..600)
+            .map(|i| {
+                let e = if stretch.contains(&i) {
+                    error
+                } else {
+                    Isometry3::identity()
+                };
+                let (t, f) = frame(&world_from_base, i, lag_s, e);
+                (check.observe(4, t, &f), f)
+            })
+            .collect();
+        let reference = check.reference().unwrap();
+        let offsets = frames
+            .iter()
+            .map(|(k, f)| check.offset_m(&reference, *k, f))
+            .collect();
+        (reference, offsets)
     }
 
     #[test]
     fn a_mis_posed_stretch_stands_out_and_the_rest_agrees() {
-        let world_from_base = Isometry3::new(Vector3::new(12.0, -3.0, 0.0), Vector3::z() * 2.5);
-        let mut check = PoseCheck::new(PoseCheckParams::default());
         let glitch = Isometry3::translation(0.0015, 0.0, -0.001);
-        let frames: Vec<ArmPose> = (0..600)
-            .map(|i| {
-                let e = if (200..330).contains(&i) {
-                    glitch
-                } else {
-                    Isometry3::identity()
-                };
-                frame(&world_from_base, i, e)
-            })
-            .collect();
-        for f in &frames {
-            check.observe(4, f);
-        }
-        let reference = check.reference().unwrap();
-        let moved = (reference.translation.vector - world_from_base.translation.vector).norm();
-        assert!(moved < 1e-9, "{moved}");
-        for (i, f) in frames.iter().enumerate() {
-            let off = PoseCheck::offset_m(&reference, f);
+        let (reference, offsets) = run(0.0, 200..330, glitch);
+        assert!(reference.lag_s.abs() < 1e-5, "{}", reference.lag_s);
+        for (i, off) in offsets.iter().enumerate() {
             if (200..330).contains(&i) {
-                assert!((off - 0.0015f64.hypot(0.001)).abs() < 1e-9, "{i}: {off}");
+                assert!((off - 0.0015f64.hypot(0.001)).abs() < 2e-5, "{i}: {off}");
             } else {
-                assert!(off < 1e-9, "{i}: {off}");
+                assert!(*off < 2e-5, "{i}: {off}");
+            }
+        }
+    }
+
+    /// The tracker's stamps 3 ms behind the arm's (up to 1.2 mm along the
+    /// sweeps at 0.4 m/s): fitted and taken out, so the good frames agree
+    /// and a 1 mm stretch still stands out.
+    #[test]
+    fn a_fixed_lag_is_fitted_and_taken_out() {
+        let (reference, offsets) = run(0.003, 400..480, Isometry3::translation(0.0, 0.0, 0.001));
+        assert!(
+            (reference.lag_s - 0.003).abs() < 1e-4,
+            "{}",
+            reference.lag_s
+        );
+        for (i, off) in offsets.iter().enumerate() {
+            if (400..480).contains(&i) {
+                assert!(*off > 8e-4, "{i}: {off}");
+            } else if i > 0 && i < 599 {
+                assert!(*off < 5e-5, "{i}: {off}");
             }
         }
     }
@@ -234,30 +414,35 @@ mod tests {
         let world_from_base = Isometry3::identity();
         let mut check = PoseCheck::new(PoseCheckParams::default());
         for i in 0..50 {
-            check.observe(1, &frame(&world_from_base, i, Isometry3::identity()));
+            let (t, f) = frame(&world_from_base, i, 0.0, Isometry3::identity());
+            check.observe(1, t, &f);
         }
         let reference = check.reference().unwrap();
-        let good = frame(&world_from_base, 10, Isometry3::identity());
+        let (_, good) = frame(&world_from_base, 10, 0.0, Isometry3::identity());
         // 2 mrad about the scanner's own optical axis at the line's end
         // (6 cm from the axis) moves it 0.12 mm.
         let twisted = ArmPose {
             world_from_scanner: good.world_from_scanner * Isometry3::rotation(Vector3::z() * 0.002),
             ..good
         };
-        let off = PoseCheck::offset_m(&reference, &twisted);
-        assert!((off - 0.06 * 0.002).abs() < 1e-6, "{off}");
+        let off = check.offset_m(&reference, 10, &twisted);
+        assert!((off - 0.06 * 0.002).abs() < 2e-6, "{off}");
     }
 
     #[test]
     fn too_few_frames_or_a_new_station_give_no_reference_yet() {
         let mut check = PoseCheck::new(PoseCheckParams::default());
+        let f = |i| frame(&Isometry3::identity(), i, 0.0, Isometry3::identity());
         for i in 0..19 {
-            check.observe(1, &frame(&Isometry3::identity(), i, Isometry3::identity()));
+            let (t, p) = f(i);
+            check.observe(1, t, &p);
         }
         assert!(check.reference().is_none());
-        check.observe(1, &frame(&Isometry3::identity(), 19, Isometry3::identity()));
+        let (t, p) = f(19);
+        check.observe(1, t, &p);
         assert!(check.reference().is_some());
-        check.observe(2, &frame(&Isometry3::identity(), 0, Isometry3::identity()));
+        let (t, p) = f(0);
+        assert_eq!(check.observe(2, t, &p), 0);
         assert_eq!(check.observed(), 1);
         assert!(check.reference().is_none());
     }

@@ -173,6 +173,9 @@ pub struct PipelineStats {
     pub pose_offset_max_agree_nm: AtomicU64,
     /// Smallest tracker-to-arm offset of a rejected frame, nm (0: none).
     pub pose_offset_min_rejected_nm: AtomicU64,
+    /// Largest |lag| between the tracker's stamps and the arm's that any
+    /// station's pose check fitted, ns.
+    pub pose_lag_max_abs_ns: AtomicU64,
     /// Rejected frames by [`Rejection::index`].
     pub rejected: [AtomicU64; 8],
     /// Valid frames that arrived with an id below the newest.
@@ -243,6 +246,12 @@ impl PipelineStats {
             .fetch_max((offset_m.abs() * 1e9) as u64, Ordering::Relaxed);
     }
 
+    /// Notes the lag a station's pose check fitted, s.
+    pub fn note_pose_lag(&self, lag_s: f64) {
+        self.pose_lag_max_abs_ns
+            .fetch_max((lag_s.abs() * 1e9) as u64, Ordering::Relaxed);
+    }
+
     /// Notes a frame the pose check rejected, `offset_m` between its poses.
     pub fn note_pose_rejected(&self, offset_m: f64) {
         self.frames_pose_rejected.fetch_add(1, Ordering::Relaxed);
@@ -302,6 +311,7 @@ impl PipelineStats {
                 "rejected": ld(&self.frames_pose_rejected),
                 "unchecked": ld(&self.frames_pose_unchecked),
                 "max_offset_agree_mm": ld(&self.pose_offset_max_agree_nm) as f64 * 1e-6,
+                "max_abs_lag_ms": ld(&self.pose_lag_max_abs_ns) as f64 * 1e-6,
                 "min_offset_rejected_mm": match ld(&self.pose_offset_min_rejected_nm) {
                     0 => Value::Null,
                     nm => json!(nm as f64 * 1e-6),

@@ -28,7 +28,11 @@ pub(crate) struct ReplayArgs {
     #[arg(long)]
     config: Option<PathBuf>,
     /// Fuse only the frame ids listed in this file (e.g. a serve run's
-    /// fused_frames.txt, to reproduce exactly what it fused).
+    /// fused_frames.txt, to reproduce exactly what it fused). The list is
+    /// the live run's decisions: the pose and map checks are off, since
+    /// judged without the frames the list leaves out (their time gaps split
+    /// sweeps differently, their poses are no evidence) they could decide
+    /// otherwise.
     #[arg(long)]
     frames: Option<PathBuf>,
     /// Stop at the first MISSION_COMPLETE event.
@@ -52,10 +56,14 @@ pub(crate) fn run(args: &ReplayArgs) -> Result<()> {
         None => None,
     };
     let mut reader = LogReader::open(&args.log)?;
-    let params = PipelineParams {
+    let mut params = PipelineParams {
         latency: false,
         ..PipelineParams::from_config(&pipeline_config)
     };
+    if only.is_some() {
+        params.map_check.enabled = false;
+        params.pose_check.enabled = false;
+    }
     let pipeline = Pipeline::try_start(&params)?;
     let (mut frames_in_log, mut skipped, mut events, mut completes) = (0u64, 0u64, 0u64, 0u64);
     while let Some(item) = reader.next_item() {
