@@ -129,7 +129,7 @@ pipeline:
   out_dir: fused
   map_check: true            # judge each frame against the sweeps before it; reject mis-posed ones
   map_check_max_offset_m: 0.0003  # median distance to that surface above which a frame is mis-posed
-  pose_check: true           # check each frame's tracker pose against the arm's joints on its station's base
+  pose_check: true       # check each frame's tracker pose against the arm's joints on its station's base
   pose_check_max_offset_m: 0.0003  # how far the two poses may put the frame's line apart
 
 # MCAP recording (`rt-control run --record LOG.mcap`).

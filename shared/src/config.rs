@@ -283,7 +283,10 @@ pub struct PipelineConfig {
     pub map_check_max_offset_m: f64,
     /// Check every frame's tracker pose against the arm's forward
     /// kinematics on its station's base and reject those that disagree
-    /// (catches a mis-posed sweep that is first to cover its patch).
+    /// (catches a mis-posed sweep that is first to cover its patch). Off
+    /// by default: in free-running runs with fast joint moves it has
+    /// rejected good frames (see the README's known limits); on in the
+    /// lockstep demo's robot, `config/robot-omni.yaml`.
     pub pose_check: bool,
     /// A frame whose two poses put its laser line this far apart is
     /// rejected, m (bounded by the arm's accuracy over a station's reach).
@@ -304,7 +307,7 @@ impl Default for PipelineConfig {
             out_dir: "fused".into(),
             map_check: true,
             map_check_max_offset_m: 3e-4,
-            pose_check: true,
+            pose_check: false,
             pose_check_max_offset_m: 3e-4,
         }
     }

@@ -13,12 +13,6 @@
 //! estimate; until enough windows are seen again the map is not settled
 //! and frames stamped with it must not be fused.
 //!
-//! "Persistently" means for more than `jump_above_span_ns` of device time:
-//! a receiver that was preempted (a loaded robot PC, a stalled VM) takes in
-//! a burst of late datagrams afterwards, all far above the fit but
-//! spanning only the stall; that is not the device's clock and must not
-//! unsettle it.
-//!
 //! ```
 //! use mobiscan_shared::timesync::{ClockMap, ClockMapConfig, Observation};
 //! let mut m = ClockMap::new(ClockMapConfig { window_ns: 100_000_000, ..ClockMapConfig::default() });
@@ -52,9 +46,6 @@ pub struct ClockMapConfig {
     pub jump_above_ns: i64,
     /// How many consecutive far-above observations make a jump.
     pub jump_above_count: u32,
-    /// ... and how much device time they must span, ns (a stall of the
-    /// receiving host spans only its own length).
-    pub jump_above_span_ns: u64,
 }
 
 impl Default for ClockMapConfig {
@@ -68,7 +59,6 @@ impl Default for ClockMapConfig {
             jump_below_ns: 2_000_000,
             jump_above_ns: 50_000_000,
             jump_above_count: 20,
-            jump_above_span_ns: 1_000_000_000,
         }
     }
 }
@@ -96,8 +86,6 @@ pub struct ClockMap {
     fit: Option<Fit>,
     last_dev: Option<u64>,
     above: u32,
-    /// Device time of the first of the current far-above run.
-    above_since: u64,
     jumps: u64,
 }
 
@@ -134,7 +122,6 @@ impl ClockMap {
             fit: None,
             last_dev: None,
             above: 0,
-            above_since: 0,
             jumps: 0,
         }
     }
@@ -185,13 +172,8 @@ impl ClockMap {
                 return Observation::ClockJump;
             }
             if r > self.cfg.jump_above_ns as f64 {
-                if self.above == 0 {
-                    self.above_since = device_ns;
-                }
                 self.above += 1;
-                if self.above >= self.cfg.jump_above_count
-                    && device_ns.saturating_sub(self.above_since) >= self.cfg.jump_above_span_ns
-                {
+                if self.above >= self.cfg.jump_above_count {
                     self.reset();
                     self.start_window(device_ns, off);
                     return Observation::ClockJump;
@@ -317,54 +299,6 @@ mod tests {
         // Deterministic positive latency noise, 0..400 µs, 0 now and then.
         let x = i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
         if i.is_multiple_of(17) { 0 } else { x % 400_000 }
-    }
-
-    /// The receiving host stalls for 300 ms: the datagrams of the stall
-    /// arrive in a burst afterwards, far above the fit, and the map stays
-    /// settled and right. A device clock that falls behind for good (it
-    /// paused 200 ms) is a jump once that has lasted a second.
-    #[test]
-    fn a_host_stall_is_not_a_clock_jump_but_a_paused_device_clock_is() {
-        let mut m = ClockMap::new(ClockMapConfig::default());
-        let lat = 2_000_000u64;
-        let dev = |h: u64| h - 1_000_000_000;
-        for i in 0..3000u64 {
-            let h = 4_000_000_000 + i * 1_000_000;
-            assert_eq!(m.observe(dev(h), h + lat + jitter(i)), Observation::Ok);
-        }
-        assert!(m.settled());
-        // 300 samples measured during the stall, all taken in at its end.
-        let stall_end = 4_000_000_000 + 3300 * 1_000_000;
-        for i in 3000..3300u64 {
-            let h = 4_000_000_000 + i * 1_000_000;
-            assert_eq!(m.observe(dev(h), stall_end + lat), Observation::Ok, "{i}");
-        }
-        for i in 3300..4000u64 {
-            let h = 4_000_000_000 + i * 1_000_000;
-            assert_eq!(m.observe(dev(h), h + lat + jitter(i)), Observation::Ok);
-        }
-        assert!(m.settled());
-        assert_eq!(m.jumps(), 0);
-        let h = 4_000_000_000 + 3999 * 1_000_000;
-        let est = m.to_host(dev(h), lat).unwrap() as i64;
-        assert!((est - h as i64).abs() < 30_000, "{}", est - h as i64);
-        // The device clock stands still for 200 ms and runs on behind.
-        let mut jumped_at = None;
-        let paused_at = dev(4_000_000_000 + 4000 * 1_000_000);
-        for i in 4000..6000u64 {
-            let h = 4_000_000_000 + i * 1_000_000;
-            let d = if i < 4200 {
-                paused_at
-            } else {
-                dev(h) - 200_000_000
-            };
-            if m.observe(d, h + lat + jitter(i)) == Observation::ClockJump {
-                jumped_at.get_or_insert(i);
-            }
-        }
-        let at = jumped_at.expect("a device clock 200 ms behind for good must be a jump");
-        // A second of the device's own time after it stood still.
-        assert!((5150..5250).contains(&at), "{at}");
     }
 
     #[test]

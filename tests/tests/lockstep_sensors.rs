@@ -249,7 +249,9 @@ fn a_mis_posed_stretch_is_caught_by_the_arm_in_a_real_run() {
     };
     let (misposed, touched) = (off(1e-3), off(2e-4));
     assert!(misposed.len() >= 20, "{} frames mis-posed", misposed.len());
-    let pipeline = Pipeline::try_start(&PipelineParams::default()).unwrap();
+    let mut params = PipelineParams::default();
+    params.pose_check.enabled = true;
+    let pipeline = Pipeline::try_start(&params).unwrap();
     for (header, points) in r.headers.iter().zip(&r.points) {
         pipeline
             .submit(OwnedFrame {

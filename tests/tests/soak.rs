@@ -200,7 +200,10 @@ fn repeated_missions_do_not_grow_and_repeat_their_result() {
             fused_frames: n(&s["frames"], "fused"),
             voxels: n(&s, "voxels"),
         };
-        eprintln!("soak mission {i}: {row:?}");
+        eprintln!(
+            "soak mission {i}: {row:?} pose check {} map check {}",
+            s["pose_check"], s["map_check"]
+        );
         rows.push(row);
     }
     serve.signal(libc::SIGTERM);

@@ -948,7 +948,9 @@ mod tests {
         let world_from_base =
             nalgebra::Isometry3::new(Vector3::new(3.0, -1.0, 0.0), Vector3::z() * 0.7);
         let mis_posed = 200..330u64;
-        let p = Pipeline::try_start(&PipelineParams::default()).unwrap();
+        let mut params = PipelineParams::default();
+        params.pose_check.enabled = true;
+        let p = Pipeline::try_start(&params).unwrap();
         for id in 0..600u64 {
             let mut f = frame(id, 0.0, flags::INTERPOLATED | flags::ARM_POSE);
             let base_from_scanner = nalgebra::Isometry3::new(
@@ -977,7 +979,7 @@ mod tests {
         let min_rejected = s["pose_check"]["min_offset_rejected_mm"].as_f64().unwrap();
         assert!((min_rejected - 2.0).abs() < 1e-3, "{min_rejected}");
         // Without arm poses the same frames go unchecked and are fused.
-        let p = Pipeline::try_start(&PipelineParams::default()).unwrap();
+        let p = Pipeline::try_start(&params).unwrap();
         for id in 0..50u64 {
             p.submit(frame(id, id as f64 * 5e-4, flags::INTERPOLATED))
                 .unwrap();

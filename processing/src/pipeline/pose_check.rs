@@ -103,8 +103,8 @@ struct Evidence {
     /// Translation and rotation vector (relative to the anchor) of the
     /// implied `world_from_base`.
     base: [f64; 6],
-    /// The scanner's position on the base by the arm.
-    scanner_in_base: Vector3<f64>,
+    /// The scanner's pose on the base by the arm.
+    base_from_scanner: Isometry3<f64>,
 }
 
 /// A station's reference: where its base stands, and how far the tracker's
@@ -175,7 +175,7 @@ impl PoseCheck {
         self.evidence.push(Evidence {
             host_ns,
             base: [t.x, t.y, t.z, r.x, r.y, r.z],
-            scanner_in_base: pose.base_from_scanner.translation.vector,
+            base_from_scanner: pose.base_from_scanner,
         });
         self.evidence.len() - 1
     }
@@ -199,8 +199,35 @@ impl PoseCheck {
         if after.host_ns <= before.host_ns {
             return Vector3::zeros();
         }
-        (after.scanner_in_base - before.scanner_in_base)
+        (after.base_from_scanner.translation.vector - before.base_from_scanner.translation.vector)
             / ((after.host_ns - before.host_ns) as f64 * 1e-9)
+    }
+
+    /// The arm's pose of evidence `k` carried `lag_s` forward in time,
+    /// rotation included, along its neighbours (extrapolated past the
+    /// last): a lag matters most while the arm turns the scanner.
+    fn base_from_scanner_at(&self, k: usize, lag_s: f64) -> Option<Isometry3<f64>> {
+        let e = &self.evidence;
+        let here = e.get(k)?;
+        let near = |j: usize| {
+            e.get(j)
+                .filter(|n| n.host_ns.abs_diff(here.host_ns) <= VELOCITY_GAP_NS)
+        };
+        let other = if lag_s >= 0.0 {
+            near(k + 1).or_else(|| k.checked_sub(1).and_then(near))
+        } else {
+            k.checked_sub(1).and_then(near).or_else(|| near(k + 1))
+        };
+        let Some(other) = other.filter(|o| o.host_ns != here.host_ns) else {
+            return Some(here.base_from_scanner);
+        };
+        let f = lag_s * 1e9 / (other.host_ns as f64 - here.host_ns as f64);
+        let (a, b) = (&here.base_from_scanner, &other.base_from_scanner);
+        let turn = (a.rotation.inverse() * b.rotation).scaled_axis() * f;
+        Some(Isometry3::from_parts(
+            Translation3::from(a.translation.vector.lerp(&b.translation.vector, f)),
+            a.rotation * UnitQuaternion::from_scaled_axis(turn),
+        ))
     }
 
     fn median(&mut self, value: impl Fn(usize, &Evidence) -> f64) -> f64 {
@@ -294,14 +321,10 @@ impl PoseCheck {
     /// the lag) put the ends of frame `k`'s line apart, the larger of the
     /// two, m.
     pub fn offset_m(&self, reference: &Reference, k: usize, pose: &ArmPose) -> f64 {
-        let velocity = if k < self.evidence.len() {
-            reference.world_from_base.rotation * self.velocity_in_base(k)
-        } else {
-            Vector3::zeros()
-        };
-        let by_arm = Translation3::from(velocity * reference.lag_s)
-            * reference.world_from_base
-            * pose.base_from_scanner;
+        let base_from_scanner = self
+            .base_from_scanner_at(k, reference.lag_s)
+            .unwrap_or(pose.base_from_scanner);
+        let by_arm = reference.world_from_base * base_from_scanner;
         pose.probes_in_scanner
             .iter()
             .map(|p| {
