@@ -141,6 +141,15 @@ impl StageStats {
     }
 }
 
+/// Keeps the smallest |`m`| seen in `a`, in nm: at least 1 nm, since 0
+/// means "none" in the summary.
+fn note_smallest_nm(a: &AtomicU64, m: f64) {
+    let nm = ((m.abs() * 1e9) as u64).max(1);
+    let _ = a.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |cur| {
+        (cur == 0 || nm < cur).then_some(nm)
+    });
+}
+
 /// All pipeline counters.
 #[derive(Debug, Default)]
 pub struct PipelineStats {
@@ -230,13 +239,7 @@ impl PipelineStats {
     /// Notes a frame the map check rejected, `offset_m` from the map.
     pub fn note_misposed(&self, offset_m: f64) {
         self.frames_misposed.fetch_add(1, Ordering::Relaxed);
-        // At least 1 nm: 0 means "none" in the summary.
-        let nm = ((offset_m.abs() * 1e9) as u64).max(1);
-        let _ = self.map_offset_min_misposed_nm.fetch_update(
-            Ordering::Relaxed,
-            Ordering::Relaxed,
-            |cur| (cur == 0 || nm < cur).then_some(nm),
-        );
+        note_smallest_nm(&self.map_offset_min_misposed_nm, offset_m);
     }
 
     /// Notes a frame whose tracker and arm poses agreed within the bound.
@@ -255,12 +258,7 @@ impl PipelineStats {
     /// Notes a frame the pose check rejected, `offset_m` between its poses.
     pub fn note_pose_rejected(&self, offset_m: f64) {
         self.frames_pose_rejected.fetch_add(1, Ordering::Relaxed);
-        let nm = ((offset_m.abs() * 1e9) as u64).max(1);
-        let _ = self.pose_offset_min_rejected_nm.fetch_update(
-            Ordering::Relaxed,
-            Ordering::Relaxed,
-            |cur| (cur == 0 || nm < cur).then_some(nm),
-        );
+        note_smallest_nm(&self.pose_offset_min_rejected_nm, offset_m);
     }
 
     /// Counts a rejection.
