@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use mobiscan_processing::plan::{PlanError, plan_mission};
+use mobiscan_algorithms::plan::{PlanError, plan_mission};
 use mobiscan_shared::mission::Mission;
 use mobiscan_shared::plan::Plan;
 

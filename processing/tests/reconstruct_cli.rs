@@ -3,11 +3,11 @@
 
 use std::process::Command;
 
-use mobiscan_processing::cloud::PointCloud;
-use mobiscan_processing::io::{WriteOptions, write_cloud};
-use mobiscan_processing::mesh::read_stl;
-use mobiscan_processing::mesh::shapes::icosphere;
-use mobiscan_processing::synth::{ScanConfig, scan_mesh};
+use mobiscan_algorithms::cloud::PointCloud;
+use mobiscan_algorithms::io::{WriteOptions, write_cloud};
+use mobiscan_algorithms::mesh::read_stl;
+use mobiscan_algorithms::mesh::shapes::icosphere;
+use mobiscan_algorithms::synth::{ScanConfig, scan_mesh};
 
 fn processing() -> Command {
     Command::new(env!("CARGO_BIN_EXE_processing"))

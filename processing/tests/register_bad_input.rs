@@ -5,11 +5,11 @@
 mod tests {
     use std::process::Command;
 
-    use mobiscan_processing::cloud::PointCloud;
-    use mobiscan_processing::io::{WriteOptions, write_cloud};
-    use mobiscan_processing::register::eval::{about_center, centroid, random_rigid, transformed};
-    use mobiscan_processing::register::multi::{MultiConfig, register_multi};
-    use mobiscan_processing::register::{RegisterConfig, RegisterError, Status, register};
+    use mobiscan_algorithms::cloud::PointCloud;
+    use mobiscan_algorithms::io::{WriteOptions, write_cloud};
+    use mobiscan_algorithms::register::eval::{about_center, centroid, random_rigid, transformed};
+    use mobiscan_algorithms::register::multi::{MultiConfig, register_multi};
+    use mobiscan_algorithms::register::{RegisterConfig, RegisterError, Status, register};
 
     fn bumpy(n: usize, offset: f32) -> PointCloud {
         PointCloud::from_positions(
@@ -139,7 +139,7 @@ mod tests {
         let source = transformed(&target, &moved_by);
         let result = register(&source, &target, &RegisterConfig::default()).unwrap();
         assert_eq!(result.status, Status::Ok);
-        let e = mobiscan_processing::register::eval::PoseError::between(
+        let e = mobiscan_algorithms::register::eval::PoseError::between(
             &result.target_from_source,
             &moved_by.inverse(),
             centroid(&source),

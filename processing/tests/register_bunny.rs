@@ -14,13 +14,13 @@ mod tests {
     use std::path::{Path, PathBuf};
     use std::process::Command;
 
-    use mobiscan_processing::cloud::PointCloud;
-    use mobiscan_processing::io::{ReadOptions, read_cloud};
-    use mobiscan_processing::register::eval::{
+    use mobiscan_algorithms::cloud::PointCloud;
+    use mobiscan_algorithms::io::{ReadOptions, read_cloud};
+    use mobiscan_algorithms::register::eval::{
         PoseError, about_center, centroid, parse_bun_conf, random_rigid, transformed,
     };
-    use mobiscan_processing::register::transform::{Rigid, parse_matrix, to_matrix};
-    use mobiscan_processing::register::{Method, RegisterConfig, Status, register};
+    use mobiscan_algorithms::register::transform::{Rigid, parse_matrix, to_matrix};
+    use mobiscan_algorithms::register::{Method, RegisterConfig, Status, register};
     use mobiscan_shared::data::DataDir;
 
     const DEGREES: f64 = 0.5;
@@ -283,7 +283,7 @@ mod tests {
         assert!(json["coarse"].is_null());
         let m: Vec<Vec<f64>> = serde_json::from_value(json["transform"].clone()).unwrap();
         let rows: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|k| m[r][k]));
-        let t = mobiscan_processing::register::transform::from_matrix(&rows).unwrap();
+        let t = mobiscan_algorithms::register::transform::from_matrix(&rows).unwrap();
         assert!(PoseError::between(&t, &truth, c).within(DEGREES, METRES));
     }
 

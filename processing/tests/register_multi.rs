@@ -6,13 +6,13 @@
 mod tests {
     use std::process::Command;
 
-    use mobiscan_processing::cloud::PointCloud;
-    use mobiscan_processing::io::{ReadOptions, read_cloud};
-    use mobiscan_processing::register::eval::{
+    use mobiscan_algorithms::cloud::PointCloud;
+    use mobiscan_algorithms::io::{ReadOptions, read_cloud};
+    use mobiscan_algorithms::register::eval::{
         PoseError, about_center, centroid, parse_bun_conf, random_rigid, transformed,
     };
-    use mobiscan_processing::register::multi::{MultiConfig, register_multi};
-    use mobiscan_processing::register::transform::{Rigid, parse_matrix};
+    use mobiscan_algorithms::register::multi::{MultiConfig, register_multi};
+    use mobiscan_algorithms::register::transform::{Rigid, parse_matrix};
     use mobiscan_shared::data::DataDir;
 
     const VIEWS: [&str; 10] = [

@@ -14,8 +14,8 @@ use std::cell::Cell;
 use std::path::Path;
 use std::process::Command;
 
-use mobiscan_processing::io::{ReadOptions, read_cloud_bytes};
-use mobiscan_processing::mesh::{read_obj_bytes, read_stl_bytes};
+use mobiscan_algorithms::io::{ReadOptions, read_cloud_bytes};
+use mobiscan_algorithms::mesh::{read_obj_bytes, read_stl_bytes};
 use mobiscan_shared::data::DataDir;
 use mobiscan_shared::record::{LogReader, decode_points};
 

@@ -85,36 +85,14 @@ impl TrackerSource {
         })
     }
 }
-use crate::stats::{Histogram, Summary};
 use crate::trace::TraceWriter;
 use heapless::Vec as HVec;
 use mobiscan_shared::canopen::FrameError;
+use mobiscan_shared::histogram::{Histogram, Summary};
 use std::net::UdpSocket;
 use std::os::unix::net::UnixDatagram;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::mpsc::SyncSender;
-
-static TERMINATE: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_terminate(_sig: libc::c_int) {
-    TERMINATE.store(true, Ordering::Relaxed);
-}
-
-/// Installs SIGTERM/SIGINT handlers that turn into a [`Command::Quit`] at
-/// the next cycle (controlled stop, drives off, then the run ends).
-pub fn install_signal_handlers() {
-    // SAFETY: the handler only stores to an atomic (async-signal-safe).
-    unsafe {
-        libc::signal(
-            libc::SIGTERM,
-            on_terminate as *const () as libc::sighandler_t,
-        );
-        libc::signal(
-            libc::SIGINT,
-            on_terminate as *const () as libc::sighandler_t,
-        );
-    }
-}
 
 /// Executive settings.
 #[derive(Debug, Clone, Copy)]
@@ -205,11 +183,13 @@ impl<B: CanBus, L: ArmLink, C: Clock> ExecutiveBuilder<B, L, C> {
         self
     }
 
-    /// Tags scanner frames with the mission step through these counters
-    /// (a relaxed atomic store per step change; see
-    /// [`crate::telemetry::tag_frames`]).
-    pub fn frame_tags(mut self, counters: std::sync::Arc<crate::sensors::SensorCounters>) -> Self {
-        self.exec.frame_tags = Some(counters);
+    /// Tags scanner frames with the mission step through `tags` (a
+    /// relaxed atomic store per event; see [`crate::sensors::frame_tags`]).
+    pub fn frame_tags(
+        mut self,
+        tags: std::sync::Arc<crate::sensors::frame_tags::FrameTags>,
+    ) -> Self {
+        self.exec.frame_tags = Some(tags);
         self
     }
 
@@ -252,7 +232,7 @@ pub struct Executive<B, L, C> {
     ctl: Option<UnixDatagram>,
     trace: Option<TraceWriter>,
     telemetry: Option<std::sync::Arc<crate::telemetry::Telemetry>>,
-    frame_tags: Option<std::sync::Arc<crate::sensors::SensorCounters>>,
+    frame_tags: Option<std::sync::Arc<crate::sensors::frame_tags::FrameTags>>,
     tracker: Option<TrackerSource>,
     arm_poses: Option<std::sync::Arc<crate::sensors::history::ArmHistory>>,
     cfg: ExecutiveConfig,
@@ -399,7 +379,7 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                     }
                 }
                 cmds.clear();
-                if TERMINATE.swap(false, Ordering::Relaxed) {
+                if mobiscan_shared::signals::take_termination_request() {
                     let _ = cmds.push(Command::Quit);
                 }
                 if let Some(sock) = &self.ctl {
@@ -471,8 +451,8 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
             }
             exec.record(wall.now().saturating_sub(wall_start));
             for e in self.controller.take_events() {
-                if let Some(c) = &self.frame_tags {
-                    crate::telemetry::tag_frames(c, &e);
+                if let Some(tags) = &self.frame_tags {
+                    tags.on_event(&e);
                 }
                 if events.try_send((woke, e)).is_err() {
                     dropped += 1;

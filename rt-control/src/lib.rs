@@ -50,6 +50,5 @@ pub mod rt;
 pub mod safety;
 pub mod sdo;
 pub mod sensors;
-pub mod stats;
 pub mod telemetry;
 pub mod trace;

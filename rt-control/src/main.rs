@@ -32,6 +32,7 @@ use mobiscan_rt_control::lockstep::{LockstepClock, LockstepCounters, LockstepLin
 use mobiscan_rt_control::recorder::{Recorder, RecorderTx};
 use mobiscan_rt_control::report::Event;
 use mobiscan_rt_control::rt::{self, RtReport, RtRequest};
+use mobiscan_rt_control::sensors::frame_tags::FrameTags;
 use mobiscan_rt_control::sensors::gate::{ReceiveClock, SensorGate};
 use mobiscan_rt_control::sensors::history::{ArmHistory, PoseHistory};
 use mobiscan_rt_control::sensors::janitor::Janitor;
@@ -606,7 +607,7 @@ struct Parts {
     operator: Option<Arc<mobiscan_rt_control::operator::OperatorLink>>,
     trace: Option<TraceWriter>,
     telemetry: Option<Arc<Telemetry>>,
-    frame_tags: Option<Arc<SensorCounters>>,
+    frame_tags: Option<Arc<FrameTags>>,
     tracker: Option<TrackerSource>,
     arm_poses: Option<Arc<ArmHistory>>,
     ecfg: ExecutiveConfig,
@@ -799,17 +800,19 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
         None => ReceiveClock::Monotonic,
     };
     let mut streams = start_streams(&cfg, args, raise_receivers, &receive_clock)?;
-    if let (Some(p), Some(c)) = (&program, &streams.counters) {
+    if let Some(p) = &program {
         // Before the first cycle: frames are tagged by station, and not
         // published while the scanner is off between sweeps.
-        let _ = c.plan_tags.set(p.frame_tags().into());
+        streams.frame_tags.set_plan(p.frame_tags().into());
     }
     let (events, logger) = spawn_logger(EventOut {
         publish: streams.publish,
         recorder: streams.recorder_tx.clone(),
     });
     streams.recorder_tx = None;
-    mobiscan_rt_control::executive::install_signal_handlers();
+    // SIGTERM/SIGINT become a Quit at the next cycle (controlled stop,
+    // drives off, then the run ends).
+    mobiscan_shared::signals::install_termination_handlers();
     // The server thread lives until the end of the run.
     let (operator, _operator_server) = operator_link(args.operator)?;
     let ecfg = ExecutiveConfig {
@@ -863,7 +866,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             operator,
             trace,
             telemetry: streams.telemetry.clone(),
-            frame_tags: streams.counters.clone(),
+            frame_tags: Some(streams.frame_tags.clone()),
             tracker: streams.tracker.take(),
             arm_poses: streams.arm_poses.clone(),
             ecfg,
@@ -880,7 +883,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             operator,
             trace,
             telemetry: streams.telemetry.clone(),
-            frame_tags: streams.counters.clone(),
+            frame_tags: Some(streams.frame_tags.clone()),
             tracker: streams.tracker.take(),
             arm_poses: streams.arm_poses.clone(),
             ecfg,
@@ -903,7 +906,7 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
             operator,
             trace,
             telemetry: streams.telemetry.clone(),
-            frame_tags: streams.counters.clone(),
+            frame_tags: Some(streams.frame_tags.clone()),
             tracker: streams.tracker.take(),
             arm_poses: streams.arm_poses.clone(),
             ecfg,
@@ -966,6 +969,10 @@ fn run(args: &RunArgs) -> Result<RunEnd> {
 struct Streams {
     publish: bool,
     counters: Option<Arc<SensorCounters>>,
+    /// The mission state the cycle tags scanner frames with.
+    frame_tags: Arc<FrameTags>,
+    /// Messages the recorder's full queue refused.
+    record_dropped: Arc<AtomicU64>,
     telemetry: Option<Arc<Telemetry>>,
     /// The tracker's pose history as the cycle's input (base localisation).
     tracker: Option<TrackerSource>,
@@ -989,6 +996,8 @@ fn start_streams(
     let mut s = Streams {
         publish: args.sensors && cfg.pipeline.publish,
         counters: None,
+        frame_tags: Arc::new(FrameTags::new()),
+        record_dropped: Arc::default(),
         telemetry: None,
         tracker: None,
         arm_poses: None,
@@ -1013,7 +1022,7 @@ fn start_streams(
             cfg.recording.flush_ms,
             pool,
             cfg.recording.queue,
-            counters.clone(),
+            s.record_dropped.clone(),
         )?;
         s.recorder = Some(rec);
         s.recorder_tx = Some(tx);
@@ -1071,7 +1080,8 @@ fn start_streams(
     let arm_poses = Arc::new(ArmHistory::new(256));
     s.arm_poses = Some(arm_poses.clone());
     let scanner = ScannerReceiver::new(setup, history, counters.clone(), s.recorder_tx.clone())
-        .with_arm_history(arm_poses);
+        .with_arm_history(arm_poses)
+        .with_frame_tags(s.frame_tags.clone());
     s.threads
         .push(scanner.spawn(ssock, stop.clone(), clock.clone())?);
     if publishing {
@@ -1107,10 +1117,16 @@ impl Streams {
             let _ = t.join();
         }
         self.recorder_tx = None;
-        let sensors = self
+        let mut sensors = self
             .counters
             .as_ref()
             .map_or(serde_json::Value::Null, |c| c.to_json());
+        if let Some(m) = sensors.as_object_mut() {
+            m.insert(
+                "record_dropped".into(),
+                self.record_dropped.load(Ordering::Relaxed).into(),
+            );
+        }
         let record = match self.recorder.take() {
             Some(r) => {
                 let path = r.path().to_path_buf();

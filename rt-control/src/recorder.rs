@@ -19,15 +19,14 @@
 //!
 //! ```
 //! use mobiscan_rt_control::recorder::{Recorder, RecMsg};
-//! use mobiscan_rt_control::sensors::SensorCounters;
 //! use mobiscan_shared::frame::MissionEvent;
 //! use mobiscan_shared::record::{read_log, LogItem, LogWriterOptions};
 //! use std::sync::Arc;
 //! let dir = std::env::temp_dir().join(format!("mobiscan-recorder-doc-{}", std::process::id()));
 //! std::fs::create_dir_all(&dir).unwrap();
 //! let path = dir.join("r.mcap");
-//! let counters = Arc::new(SensorCounters::new());
-//! let (rec, tx) = Recorder::start(&path, &LogWriterOptions::default(), 100, 8, 64, counters).unwrap();
+//! let dropped = Arc::default();
+//! let (rec, tx) = Recorder::start(&path, &LogWriterOptions::default(), 100, 8, 64, dropped).unwrap();
 //! let mut tx2 = tx.clone();
 //! let mut buf = tx2.frame_buf().unwrap();
 //! buf.header.frame_id = 4;
@@ -45,7 +44,6 @@
 //! std::fs::remove_dir_all(&dir).unwrap();
 //! ```
 
-use crate::sensors::SensorCounters;
 use mobiscan_shared::frame::{
     FrameHeader, LidarScanMsg, MAX_POINTS, MissionEvent, RobotState, ScanPoint,
 };
@@ -53,6 +51,7 @@ use mobiscan_shared::pose::Pose3;
 use mobiscan_shared::record::{LogWriter, LogWriterOptions, WriteLogError};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::time::{Duration, Instant};
 
@@ -86,7 +85,7 @@ pub struct RecorderTx {
     tx: SyncSender<RecMsg>,
     free_tx: SyncSender<Box<FrameBuf>>,
     free_rx: Arc<std::sync::Mutex<Receiver<Box<FrameBuf>>>>,
-    counters: Arc<SensorCounters>,
+    dropped: Arc<AtomicU64>,
 }
 
 impl RecorderTx {
@@ -102,7 +101,7 @@ impl RecorderTx {
                 Some(b)
             }
             None => {
-                SensorCounters::inc(&self.counters.record_dropped);
+                self.dropped.fetch_add(1, Ordering::Relaxed);
                 None
             }
         }
@@ -113,7 +112,7 @@ impl RecorderTx {
         match self.tx.try_send(m) {
             Ok(()) => {}
             Err(TrySendError::Full(m) | TrySendError::Disconnected(m)) => {
-                SensorCounters::inc(&self.counters.record_dropped);
+                self.dropped.fetch_add(1, Ordering::Relaxed);
                 if let RecMsg::Frame(b) = m {
                     let _ = self.free_tx.try_send(b);
                 }
@@ -171,7 +170,7 @@ impl Recorder {
         flush_ms: u64,
         pool: usize,
         queue: usize,
-        counters: Arc<SensorCounters>,
+        dropped: Arc<AtomicU64>,
     ) -> Result<(Self, RecorderTx), RecorderStartError> {
         let mut w = LogWriter::create(path, opts)?;
         let (tx, rx) = std::sync::mpsc::sync_channel::<RecMsg>(queue.max(1));
@@ -255,7 +254,7 @@ impl Recorder {
                 tx,
                 free_tx,
                 free_rx: Arc::new(std::sync::Mutex::new(free_rx)),
-                counters,
+                dropped,
             },
         ))
     }

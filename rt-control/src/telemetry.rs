@@ -10,7 +10,7 @@
 //! The telemetry thread ([`Telemetry::spawn`]) publishes them as
 //! `RobotState` and `LidarScanMsg` and records them. Mission events come
 //! from the logger thread through [`EventSink`]; the frames' step tag is
-//! set in the cycle ([`tag_frames`]).
+//! set in the cycle ([`crate::sensors::frame_tags`]).
 //!
 //! ```
 //! use mobiscan_rt_control::report::Event;
@@ -24,10 +24,9 @@
 use crate::controller::{Controller, LidarBuf, Phase};
 use crate::recorder::{RecMsg, RecorderTx};
 use crate::report::Event;
-use crate::sensors::SensorCounters;
 use crossbeam::queue::ArrayQueue;
 use iceoryx2::port::publisher::Publisher;
-use mobiscan_shared::frame::{LidarScanMsg, MissionEvent, NO_STEP, RobotState, event_kind};
+use mobiscan_shared::frame::{LidarScanMsg, MissionEvent, RobotState, event_kind};
 use mobiscan_shared::ipc::{self, Ipc};
 use mobiscan_shared::lidar::LidarScan;
 use std::sync::Arc;
@@ -219,30 +218,6 @@ impl Telemetry {
     }
 }
 
-/// Tags the scanner frames received from now on with the mission step an
-/// event starts (a plan's station id, or "scanner off" between sweeps) and
-/// marks the mission over. Called by the cycle for each event it raises:
-/// relaxed atomic stores, nothing else.
-pub fn tag_frames(c: &SensorCounters, e: &Event) {
-    match *e {
-        Event::StepStarted(i) => {
-            // A plan tags frames with the station (or switches the
-            // scanner off); plain steps tag them with the step.
-            let tag = c.plan_tags.get().map_or(u32::from(i), |tags| {
-                tags.get(usize::from(i)).copied().unwrap_or(NO_STEP)
-            });
-            c.step.store(tag, Ordering::Relaxed);
-        }
-        Event::StepDone(_) => c.step.store(NO_STEP, Ordering::Relaxed),
-        // Before the event is published: no frame accepted from now on
-        // belongs to the mission that is complete.
-        Event::Milestone("mission complete", _) => {
-            c.mission_over.store(true, Ordering::Release);
-        }
-        _ => {}
-    }
-}
-
 type Pubs = (
     iceoryx2::node::Node<Ipc>,
     Publisher<Ipc, RobotState, ()>,
@@ -283,7 +258,7 @@ pub fn mission_event(e: &Event, host_time_ns: u64) -> Option<MissionEvent> {
 }
 
 /// Where the logger thread sends mission events: iceoryx2 and the
-/// recorder (the frames' step tag is set by the cycle, [`tag_frames`]).
+/// recorder (the frames' step tag is set by the cycle, [`crate::sensors::frame_tags`]).
 #[derive(Debug)]
 pub struct EventSink {
     publisher: Option<(iceoryx2::node::Node<Ipc>, Publisher<Ipc, MissionEvent, ()>)>,

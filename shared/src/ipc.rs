@@ -202,9 +202,17 @@ pub const PREFIX_ENV: &str = "MOBISCAN_IPC_PREFIX";
 
 /// `name` under the prefix from [`PREFIX_ENV`], or `name` unchanged.
 pub fn scoped(name: &str) -> String {
-    match std::env::var(PREFIX_ENV) {
-        Ok(p) if !p.is_empty() => format!("{p}/{name}"),
-        _ => name.to_string(),
+    under_prefix(&std::env::var(PREFIX_ENV).unwrap_or_default(), name)
+}
+
+/// `name` under `prefix` (`prefix/name`), or `name` unchanged when `prefix`
+/// is empty: the one rule for service names, whether the prefix comes from
+/// [`PREFIX_ENV`] or from a command line.
+pub fn under_prefix(prefix: &str, name: &str) -> String {
+    if prefix.is_empty() {
+        name.to_string()
+    } else {
+        format!("{prefix}/{name}")
     }
 }
 

@@ -10,8 +10,9 @@
 //! CiA 402), [`arm_protocol`] (COBS + CRC-16/CCITT-FALSE, see
 //! `docs/arm-protocol.md`), [`lidar`] (the scan datagram), [`sensors`]
 //! (tracker and line-scanner datagrams). [`frame`] is the shared-memory
-//! frame contract (see `docs/frames.md`); [`pose`] and [`timesync`] hold
-//! pose interpolation and the device-to-host clock map; [`command`] the
+//! frame contract (layout and flags: [`frame::FrameHeader`]); [`pose`] and [`timesync`] hold
+//! pose interpolation and the device-to-host clock map, [`clock`] the host
+//! clock they map to; [`command`] the
 //! operator's pause/resume/abort requests to rt-control.
 //!
 //! ```
@@ -23,6 +24,7 @@
 
 pub mod arm_protocol;
 pub mod canopen;
+pub mod clock;
 pub mod cobs;
 pub mod command;
 #[cfg(feature = "config")]
@@ -30,6 +32,7 @@ pub mod config;
 pub mod crc;
 pub mod data;
 pub mod frame;
+pub mod histogram;
 #[cfg(feature = "ipc")]
 pub mod ipc;
 pub mod kinematics;
@@ -44,6 +47,7 @@ pub mod pose;
 #[cfg(feature = "record")]
 pub mod record;
 pub mod sensors;
+pub mod signals;
 #[cfg(feature = "systemd")]
 pub mod systemd;
 pub mod timesync;

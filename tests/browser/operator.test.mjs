@@ -42,7 +42,7 @@ await check('the LiDAR is drawn in the world: the latest scan lies on the hall w
     const buf = await r.arrayBuffer(), dv = new DataView(buf);
     const ns = dv.getUint32(4, true), nm = dv.getUint32(8, true);
     const p = new Float32Array(buf, 12, 3 * ns);
-    // The simulator's hall (tools/src/sim/world.rs): walls at x -6 and 18,
+    // The simulator's hall (tools/sim/src/world.rs): walls at x -6 and 18,
     // y -7 and 7; the blade footprint near (5..11, 2.8..3.5).
     let on = 0;
     for (let i = 0; i < ns; i++) {

@@ -20,8 +20,8 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
 
-use mobiscan_processing::io::{ReadOptions, read_cloud_bytes};
-use mobiscan_processing::mesh::{read_obj_bytes, read_stl_bytes};
+use mobiscan_algorithms::io::{ReadOptions, read_cloud_bytes};
+use mobiscan_algorithms::mesh::{read_obj_bytes, read_stl_bytes};
 use mobiscan_rt_control::sdo::{MAX_DATA, SdoClient, SdoJob, SdoStep};
 use mobiscan_shared::arm_protocol::{
     Frame, FrameDecoder, MAX_PACKET_LEN, MAX_WIRE_LEN, decode_packet, encode_frame,

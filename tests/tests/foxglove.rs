@@ -287,9 +287,9 @@ fn static_scene_plan_part_and_deviation_reach_a_late_subscriber() {
     let dir = tempfile::tempdir().unwrap();
     // The design model: a sphere in the cell; the "measured" cloud: its
     // vertices, through a real inspection.
-    let part = mobiscan_processing::mesh::shapes::icosphere([2.0, 0.0, 0.6], 0.3, 3);
+    let part = mobiscan_algorithms::mesh::shapes::icosphere([2.0, 0.0, 0.6], 0.3, 3);
     let stl = dir.path().join("part.stl");
-    mobiscan_processing::mesh::write_stl(&stl, &part).unwrap();
+    mobiscan_algorithms::mesh::write_stl(&stl, &part).unwrap();
     let xyz: String = part
         .vertices()
         .iter()
@@ -587,7 +587,7 @@ fn coverage_on_the_design_surface_reaches_foxglove_as_the_page_gets_it() {
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
     // A 1 m sphere as the part; points on its upper half (z > 0.6 m).
-    let part = std::sync::Arc::new(mobiscan_processing::mesh::shapes::icosphere(
+    let part = std::sync::Arc::new(mobiscan_algorithms::mesh::shapes::icosphere(
         [2.0, 0.0, 0.6],
         0.3,
         3,
@@ -656,7 +656,7 @@ fn coverage_on_the_design_surface_reaches_foxglove_as_the_page_gets_it() {
     }
     let pts: Vec<[f64; 3]> = points.iter().map(|p| p.map(f64::from)).collect();
     let o = LiveOptions::default();
-    let c = mobiscan_processing::inspect::analysis::coverage(
+    let c = mobiscan_algorithms::inspect::analysis::coverage(
         &part,
         &pts,
         o.coverage_radius_m,

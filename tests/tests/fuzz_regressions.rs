@@ -10,8 +10,8 @@
 
 use std::path::{Path, PathBuf};
 
-use mobiscan_processing::io::{ReadOptions, read_cloud_bytes};
-use mobiscan_processing::mesh::{read_obj_bytes, read_stl_bytes};
+use mobiscan_algorithms::io::{ReadOptions, read_cloud_bytes};
+use mobiscan_algorithms::mesh::{read_obj_bytes, read_stl_bytes};
 use mobiscan_shared::record::{LogItem, LogReader};
 use mobiscan_tests::fuzz::{CappedAlloc, TARGETS};
 

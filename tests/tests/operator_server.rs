@@ -221,8 +221,8 @@ fn get_bytes(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
 }
 
 /// A 1 m × 1 m plate over [0, 1]² at z = 0.3 m (world), 20 × 20 cells of two triangles.
-fn plate() -> mobiscan_processing::mesh::TriangleMesh {
-    let mut mesh = mobiscan_processing::mesh::shapes::grid_plane(1.0, 1.0, 20, 20);
+fn plate() -> mobiscan_algorithms::mesh::TriangleMesh {
+    let mut mesh = mobiscan_algorithms::mesh::shapes::grid_plane(1.0, 1.0, 20, 20);
     mesh.map_vertices(|[x, y, z]| [x + 0.5, y + 0.5, z + 0.3]);
     mesh
 }
@@ -273,14 +273,14 @@ fn offer(feed: &mobiscan_processing::operator::live::LiveFeed, points: &[[f32; 3
 /// What the served coverage must be for `points`: the report's definition
 /// (`inspect::analysis::coverage`) with the live view's radius and samples.
 fn expected_coverage(
-    part: &mobiscan_processing::mesh::TriangleMesh,
+    part: &mobiscan_algorithms::mesh::TriangleMesh,
     regions: &mobiscan_processing::operator::coverage::CoverageRegions,
     points: &[[f32; 3]],
 ) -> (f64, Vec<u8>) {
     use mobiscan_processing::operator::live::LiveOptions;
     let o = LiveOptions::default();
     let pts: Vec<[f64; 3]> = points.iter().map(|p| p.map(f64::from)).collect();
-    let c = mobiscan_processing::inspect::analysis::coverage(
+    let c = mobiscan_algorithms::inspect::analysis::coverage(
         part,
         &pts,
         o.coverage_radius_m,

@@ -16,9 +16,9 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use mobiscan_processing::inspect::distance::SignedDistance;
-use mobiscan_processing::io::{ReadOptions, read_cloud};
-use mobiscan_processing::mesh::{TriangleMesh, write_stl};
+use mobiscan_algorithms::inspect::distance::SignedDistance;
+use mobiscan_algorithms::io::{ReadOptions, read_cloud};
+use mobiscan_algorithms::mesh::{TriangleMesh, write_stl};
 use mobiscan_shared::config::RobotConfig;
 use mobiscan_shared::pose::Pose3;
 use mobiscan_tests::harness::{Proc, Rig, SimOptions, config_path, one_at_a_time};

@@ -1,13 +1,13 @@
-//! mobiscan's tools: benchmarks, data generators, the hardware simulator
-//! and the end-to-end demo; [`launch`] starts the simulator and rt-control
-//! as processes for the benchmarks.
+//! mobiscan's tools: benchmarks, data generators and the end-to-end demo;
+//! [`launch`] starts the simulator (the `mobiscan-sim` crate's `sim`
+//! binary) and rt-control as processes for the benchmarks.
 
 pub mod parts {
     //! Loading a part by name: `blade` (built in) or an STL path.
 
     use anyhow::{Context, Result};
-    use mobiscan_processing::mesh::TriangleMesh;
-    use mobiscan_processing::mesh::shapes::{BladeSpec, turbine_blade};
+    use mobiscan_algorithms::mesh::TriangleMesh;
+    use mobiscan_algorithms::mesh::shapes::{BladeSpec, turbine_blade};
 
     /// `blade` gives the built-in turbine blade section; anything else is
     /// read as an STL, optionally scaled so its bounding diagonal is
@@ -35,4 +35,3 @@ pub mod parts {
     }
 }
 pub mod launch;
-pub mod sim;

@@ -34,7 +34,6 @@
 //! println!("connect the Foxglove app to ws://127.0.0.1:{}", stream.port());
 //! ```
 
-use crate::mesh::TriangleMesh;
 use crate::operator::live::LiveSink;
 use foxglove::schemas::{
     Color, FrameTransform, FrameTransforms, LaserScan, LinePrimitive, PackedElementField,
@@ -43,6 +42,7 @@ use foxglove::schemas::{
 };
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{Channel, ChannelBuilder, Context, WebSocketServer, WebSocketServerHandle};
+use mobiscan_algorithms::mesh::TriangleMesh;
 use mobiscan_shared::frame::{FrameHeader, LidarScanMsg, RobotState};
 use mobiscan_shared::plan::Plan;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3 as NaVector3};
@@ -289,7 +289,7 @@ impl HostClock {
             .map_or(0, |d| d.as_nanos());
         Self {
             epoch_minus_mono_ns: i128::try_from(epoch).unwrap_or(0)
-                - i128::from(crate::pipeline::mono_ns()),
+                - i128::from(mobiscan_shared::clock::monotonic_ns()),
         }
     }
 

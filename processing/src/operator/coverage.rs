@@ -1,7 +1,7 @@
 //! Coverage on the design surface, for the operator page and the Foxglove
 //! stream: the part's triangles grouped into at most a fixed number of
 //! *regions*, and per region the share of its area measured so far, by
-//! the same definition as the report ([`crate::inspect::analysis::coverage`]:
+//! the same definition as the report ([`mobiscan_algorithms::inspect::analysis::coverage`]:
 //! design-surface samples with a measured point within the radius,
 //! weighted by triangle area).
 //!
@@ -20,8 +20,8 @@
 //!   of each region × 255 (rounded). Replaced with every coverage update.
 //!
 //! ```
-//! use mobiscan_processing::inspect::analysis::coverage;
-//! use mobiscan_processing::mesh::TriangleMesh;
+//! use mobiscan_algorithms::inspect::analysis::coverage;
+//! use mobiscan_algorithms::mesh::TriangleMesh;
 //! use mobiscan_processing::operator::coverage::{CoverageRegions, decode_coverage};
 //! // A 1 m square of two triangles; points on its lower-left half.
 //! let mesh = TriangleMesh::try_new(
@@ -43,8 +43,8 @@
 //! assert!((regions.fraction_of(&per_region) - c.fraction).abs() < 1.0 / 255.0);
 //! ```
 
-use crate::inspect::analysis::Coverage;
-use crate::mesh::TriangleMesh;
+use mobiscan_algorithms::inspect::analysis::Coverage;
+use mobiscan_algorithms::mesh::TriangleMesh;
 use std::collections::HashMap;
 
 /// Region map magic (`MSR1`).
@@ -286,7 +286,7 @@ mod tests {
 
     /// The unit square [0, 1]² at z = 0, `n` × `n` cells of two triangles.
     fn grid(n: usize) -> TriangleMesh {
-        let mut mesh = crate::mesh::shapes::grid_plane(1.0, 1.0, n, n);
+        let mut mesh = mobiscan_algorithms::mesh::shapes::grid_plane(1.0, 1.0, n, n);
         mesh.map_vertices(|[x, y, z]| [x + 0.5, y + 0.5, z]);
         mesh
     }

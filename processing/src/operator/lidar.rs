@@ -41,7 +41,7 @@ use std::collections::HashMap;
 pub const POSE_HISTORY: usize = 256;
 /// Robot states further apart than this do not bracket a scan, ns (the
 /// survey's default).
-pub const MAX_GAP_NS: u64 = crate::survey::DEFAULT_MAX_GAP_NS;
+pub const MAX_GAP_NS: u64 = mobiscan_algorithms::survey::DEFAULT_MAX_GAP_NS;
 /// Binary LiDAR magic (`MSL1`, `u32` scan points, `u32` map points, then
 /// (scan + map) × 3 `f32`, world, m).
 pub const LIDAR_MAGIC: &[u8; 4] = b"MSL1";
@@ -142,7 +142,7 @@ impl PoseHistory {
             return Some(b.1);
         }
         let a = self.get(lo.checked_sub(1)?)?;
-        crate::survey::interpolate_base_pose(*a, *b, t, MAX_GAP_NS)
+        mobiscan_algorithms::survey::interpolate_base_pose(*a, *b, t, MAX_GAP_NS)
     }
 }
 

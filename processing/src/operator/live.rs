@@ -60,10 +60,10 @@
 use super::coverage::{CoverageRegions, MAX_REGIONS};
 use super::lidar::{LidarWorld, MAX_GAP_NS, MAX_MAP_TURN_RATE, PoseHistory};
 use super::state::{Counters, LiveState, MAX_CLOUD_POINTS, StageCounter};
-use crate::inspect::analysis::coverage;
-use crate::mesh::TriangleMesh;
 use crate::pipeline::stats::PipelineStats;
 use crossbeam::channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
+use mobiscan_algorithms::inspect::analysis::coverage;
+use mobiscan_algorithms::mesh::TriangleMesh;
 use mobiscan_shared::command::phase;
 use mobiscan_shared::frame::{FrameHeader, LidarScanMsg, RobotState, ScanPoint, flags};
 use nalgebra::Point3;
@@ -127,7 +127,7 @@ pub struct LiveOptions {
     /// A design-surface sample counts as covered with a preview point this close, m.
     pub coverage_radius_m: f64,
     /// Design-surface samples for the live coverage, at most (the
-    /// report's definition, [`crate::inspect::analysis::coverage`]).
+    /// report's definition, [`mobiscan_algorithms::inspect::analysis::coverage`]).
     pub coverage_samples: usize,
     /// Most coverage regions sent per update ([`CoverageRegions`]).
     pub max_coverage_regions: usize,

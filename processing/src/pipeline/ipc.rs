@@ -87,8 +87,8 @@ impl ServiceNames {
             return Self::default();
         }
         Self {
-            frames: format!("{prefix}/{}", service::FRAMES),
-            events: format!("{prefix}/{}", service::MISSION_EVENTS),
+            frames: mobiscan_shared::ipc::under_prefix(prefix, service::FRAMES),
+            events: mobiscan_shared::ipc::under_prefix(prefix, service::MISSION_EVENTS),
         }
     }
 }

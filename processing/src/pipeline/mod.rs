@@ -66,6 +66,7 @@ use std::thread::JoinHandle;
 use std::time::Instant;
 
 use crossbeam::channel::{self, Sender};
+use mobiscan_shared::clock::monotonic_ns;
 use mobiscan_shared::config::PipelineConfig;
 use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, NO_STEP, ScanPoint, flags, service};
 use nalgebra::{Point3, Vector3};
@@ -102,17 +103,6 @@ impl FrameData for OwnedFrame {
     fn points(&self) -> &[ScanPoint] {
         &self.points
     }
-}
-
-/// `CLOCK_MONOTONIC` in ns: the clock rt-control stamps `host_time_ns` on.
-pub fn mono_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    (ts.tv_sec as u64) * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// Pipeline parameters.
@@ -723,7 +713,7 @@ impl<F: FrameData> Pipeline<F> {
                         // Only on the host's clock: a lockstep run stamps
                         // simulated time, which no wall-clock latency is
                         // measured against.
-                        let now = mono_ns();
+                        let now = monotonic_ns();
                         if tf.host_time_ns <= now && now - tf.host_time_ns < 60_000_000_000 {
                             stats.latency.record_ns(now - tf.host_time_ns);
                         }

@@ -19,9 +19,9 @@ use std::path::{Path, PathBuf};
 
 use serde_json::{Value, json};
 
-use crate::cloud::PointCloud;
-use crate::denoise::{self, AutoSorConfig};
-use crate::io::{self, Encoding, WriteOptions};
+use mobiscan_algorithms::cloud::PointCloud;
+use mobiscan_algorithms::denoise::{self, AutoSorConfig};
+use mobiscan_algorithms::io::{self, Encoding, WriteOptions};
 
 use super::Fusion;
 use super::voxel::VoxelMap;

@@ -1,107 +1,19 @@
-//! Pipeline counters shared by the stage threads (atomics, no locks) and a
-//! fixed-size latency histogram.
+//! Pipeline counters shared by the stage threads (atomics, no locks); the
+//! frame latency is a [`mobiscan_shared::histogram::AtomicHistogram`].
 //!
 //! ```
-//! use mobiscan_processing::pipeline::stats::LatencyHistogram;
-//! let h = LatencyHistogram::new();
-//! for us in 1..=1000 {
-//!     h.record_ns(us * 1000);
-//! }
-//! let p50 = h.quantile_ms(0.5).unwrap();
-//! assert!((p50 - 0.5).abs() < 0.02, "{p50}");
+//! use mobiscan_processing::pipeline::stats::PipelineStats;
+//! let stats = PipelineStats::default();
+//! stats.latency.record_ns(2_000_000);
+//! assert_eq!(stats.latency.count(), 1);
 //! ```
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use mobiscan_shared::histogram::AtomicHistogram;
 use serde_json::{Value, json};
 
 use super::validate::Rejection;
-
-/// Sub-buckets per power of two (≈1.1 % relative resolution).
-const SUB: usize = 64;
-/// Powers of two covered, from 1 µs (2⁰) to ~2⁴⁰ µs.
-const OCTAVES: usize = 40;
-
-/// A log-linear histogram of latencies in microseconds (fixed memory).
-#[derive(Debug)]
-pub struct LatencyHistogram {
-    buckets: Vec<AtomicU64>,
-    count: AtomicU64,
-    max_ns: AtomicU64,
-}
-
-impl Default for LatencyHistogram {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl LatencyHistogram {
-    /// Empty.
-    pub fn new() -> Self {
-        Self {
-            buckets: (0..SUB * OCTAVES).map(|_| AtomicU64::new(0)).collect(),
-            count: AtomicU64::new(0),
-            max_ns: AtomicU64::new(0),
-        }
-    }
-
-    fn bucket(us: u64) -> usize {
-        if us < SUB as u64 {
-            return us as usize;
-        }
-        let octave = 63 - us.leading_zeros() as usize; // >= 6
-        let shift = octave - 6;
-        let sub = ((us >> shift) as usize) - SUB; // 0..SUB
-        ((octave - 5) * SUB + sub).min(SUB * OCTAVES - 1)
-    }
-
-    fn lower_us(bucket: usize) -> f64 {
-        if bucket < SUB {
-            return bucket as f64;
-        }
-        let octave = bucket / SUB + 5;
-        let sub = bucket % SUB;
-        ((SUB + sub) as f64) * 2f64.powi(octave as i32 - 6)
-    }
-
-    /// Records one latency.
-    pub fn record_ns(&self, ns: u64) {
-        let b = Self::bucket(ns / 1000);
-        self.buckets[b].fetch_add(1, Ordering::Relaxed);
-        self.count.fetch_add(1, Ordering::Relaxed);
-        self.max_ns.fetch_max(ns, Ordering::Relaxed);
-    }
-
-    /// Samples recorded.
-    pub fn count(&self) -> u64 {
-        self.count.load(Ordering::Relaxed)
-    }
-
-    /// The `q` quantile in ms (bucket midpoint), `None` when empty.
-    pub fn quantile_ms(&self, q: f64) -> Option<f64> {
-        let n = self.count();
-        if n == 0 {
-            return None;
-        }
-        let rank = ((q.clamp(0.0, 1.0) * n as f64).ceil() as u64).max(1);
-        let mut seen = 0;
-        for (i, b) in self.buckets.iter().enumerate() {
-            seen += b.load(Ordering::Relaxed);
-            if seen >= rank {
-                let lo = Self::lower_us(i);
-                let hi = Self::lower_us(i + 1);
-                return Some((lo + hi) / 2.0 / 1000.0);
-            }
-        }
-        Some(self.max_ns.load(Ordering::Relaxed) as f64 / 1e6)
-    }
-
-    /// Largest latency recorded, ms.
-    pub fn max_ms(&self) -> f64 {
-        self.max_ns.load(Ordering::Relaxed) as f64 / 1e6
-    }
-}
 
 /// One stage's counters.
 #[derive(Debug, Default)]
@@ -224,7 +136,7 @@ pub struct PipelineStats {
     /// Accumulate.
     pub accumulate: StageStats,
     /// Exposure midpoint (host clock) to accumulated.
-    pub latency: LatencyHistogram,
+    pub latency: AtomicHistogram,
 }
 
 impl PipelineStats {
@@ -340,33 +252,5 @@ impl PipelineStats {
                 "max": self.latency.max_ms(),
             },
         })
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn histogram_buckets_are_monotone_and_tight() {
-        let mut prev = 0;
-        for us in 0..2_000_000u64 {
-            let b = LatencyHistogram::bucket(us);
-            assert!(b >= prev);
-            assert!(LatencyHistogram::lower_us(b) <= us as f64);
-            assert!(LatencyHistogram::lower_us(b + 1) > us as f64);
-            prev = b;
-        }
-        let h = LatencyHistogram::new();
-        assert_eq!(h.quantile_ms(0.5), None);
-        for _ in 0..99 {
-            h.record_ns(1_000_000);
-        }
-        h.record_ns(50_000_000);
-        let p50 = h.quantile_ms(0.5).unwrap();
-        assert!((p50 - 1.0).abs() < 0.02, "{p50}");
-        let p100 = h.quantile_ms(1.0).unwrap();
-        assert!((p100 - 50.0).abs() < 0.6, "{p100}");
-        assert_eq!(h.max_ms(), 50.0);
     }
 }

@@ -26,7 +26,7 @@
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
 
-use crate::cloud::PointCloud;
+use mobiscan_algorithms::cloud::PointCloud;
 
 /// Fixed-point bits of a point's offset inside its voxel.
 pub const OFFSET_BITS: u32 = 24;

@@ -13,6 +13,8 @@
 //! - [`stamp`]: interpolation / extrapolation / loss decisions (pure).
 //! - [`tracker`], [`scanner`]: the receiver threads.
 //! - [`janitor`]: removes dead iceoryx2 peers' ports, off the scanner thread.
+//! - [`frame_tags`]: the mission state the cycle hands the scanner thread
+//!   (the frames' step or station tag, scanner off, mission over).
 //! - [`gate`]: the receivers' time (host monotonic, or the lockstep tick's)
 //!   and the lockstep handshake that makes a simulated run deterministic.
 //!
@@ -28,6 +30,7 @@
 //! assert_eq!(c.to_json()["frames_published"], 0);
 //! ```
 
+pub mod frame_tags;
 pub mod gate;
 pub mod history;
 pub mod janitor;
@@ -36,10 +39,9 @@ pub mod stamp;
 pub mod tracker;
 
 use mobiscan_shared::config::RobotConfig;
-use mobiscan_shared::frame::NO_STEP;
 use mobiscan_shared::pose::Pose3;
 use mobiscan_shared::timesync::ClockMapConfig;
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Everything the receivers need from the configuration.
 #[derive(Debug, Clone)]
@@ -100,15 +102,6 @@ macro_rules! counters {
         #[derive(Debug, Default)]
         pub struct SensorCounters {
             $($(#[$m])* pub $name: AtomicU64,)*
-            /// Mission step frames are tagged with ([`NO_STEP`] outside steps).
-            pub step: AtomicU32,
-            /// Set when the mission completed (before its event goes out):
-            /// later profiles are not part of it and are not published, so
-            /// a serve that starts the next mission never gets this one's tail.
-            pub mission_over: AtomicBool,
-            /// With a plan: each step's frame tag (station id, or
-            /// [`NO_STEP`] while the scanner is off). Set once at start-up.
-            pub plan_tags: std::sync::OnceLock<Box<[u32]>>,
         }
 
         impl SensorCounters {
@@ -192,8 +185,6 @@ counters! {
     frames_waited,
     /// Frames decided early because the hold queue was full.
     frames_forced,
-    /// Messages the recorder queue refused (recording overflow).
-    record_dropped,
     /// Profiles received while a plan had the scanner off (not published).
     frames_scanner_off,
     /// Profiles received after the mission completed (not published).
@@ -208,11 +199,9 @@ counters! {
 }
 
 impl SensorCounters {
-    /// Counters with the step set to [`NO_STEP`].
+    /// All counters at zero.
     pub fn new() -> Self {
-        let c = Self::default();
-        c.step.store(NO_STEP, Ordering::Relaxed);
-        c
+        Self::default()
     }
 
     /// Adds one to a counter.

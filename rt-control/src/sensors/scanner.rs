@@ -22,15 +22,13 @@
 //! **The one allocation per frame.** After start-up this thread allocates
 //! exactly one 48-byte block per frame, and it is iceoryx2 0.10's: every
 //! loan (`loan_slice_uninit`, and equally `loan_uninit` for a fixed-size
-//! payload and the flatbuffer loan, `iceoryx2-0.10.0/src/port/publisher.rs`
-//! lines 757, 808, 935) builds the sample through `SampleMutUninit::new`
-//! (`src/sample_mut_uninit.rs:326`), which creates a
-//! `ChunkMutSharedState` (`src/port/details/chunk_mut_shared_state.rs:102`)
-//! with `Service::ArcThreadSafetyPolicy::new`; for the `ipc` flavour that
-//! is `SingleThreaded`, an `Rc::new` (`iceoryx2-cal-0.10.0/src/
-//! arc_sync_policy/single_threaded.rs:69`, a 48-byte `RcBox`; the
+//! payload and the flatbuffer loan, in iceoryx2 0.10's `port::publisher`)
+//! builds the sample through `SampleMutUninit::new`, which creates a
+//! `ChunkMutSharedState` with `Service::ArcThreadSafetyPolicy::new`; for
+//! the `ipc` flavour that is `SingleThreaded`, an `Rc::new` (a 48-byte
+//! `RcBox`, in iceoryx2-cal's `arc_sync_policy::single_threaded`; the
 //! thread-safe flavour allocates an `Arc` and a mutex handle instead,
-//! `mutex_protected.rs:84`). No builder option reaches it: the allocation
+//! `arc_sync_policy::mutex_protected`). No builder option reaches it: the allocation
 //! strategy, `initial_max_slice_len` and `max_loaned_samples` size the
 //! shared-memory segment, not this bookkeeping, and a sample cannot be
 //! loaned ahead and reused (`send` consumes it). The block is freed when
@@ -62,6 +60,7 @@
 //! assert!(header.flags & flags::POSE_LOST != 0 && !header.fusable());
 //! ```
 
+use super::frame_tags::{FrameTag, FrameTags};
 use super::gate::{ReceiveClock, SensorGate};
 use super::history::{ArmHistory, PoseHistory};
 use super::stamp::{Stamp, arm_pose, stamp};
@@ -73,7 +72,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::BackpressureStrategy;
 use iceoryx2::sample_mut::SampleMut;
-use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, NO_STEP, ScanPoint, flags, service};
+use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, ScanPoint, flags, service};
 use mobiscan_shared::ipc::{self, Ipc};
 use mobiscan_shared::pose::Pose3;
 use mobiscan_shared::sensors::{PROFILE_MAX_LEN, ProfilePoint, ProfileView};
@@ -99,6 +98,7 @@ pub struct ScannerReceiver {
     marker_from_scanner: Isometry3<f64>,
     history: Arc<PoseHistory>,
     arm: Option<Arc<ArmHistory>>,
+    tags: Arc<FrameTags>,
     counters: Arc<SensorCounters>,
     clock: ClockMap,
     recent: [u32; RECENT],
@@ -166,6 +166,7 @@ impl ScannerReceiver {
             setup,
             history,
             arm: None,
+            tags: Arc::new(FrameTags::new()),
             counters,
             recent: [0; RECENT],
             recent_n: 0,
@@ -180,6 +181,14 @@ impl ScannerReceiver {
     /// processing checks the tracker's against.
     pub fn with_arm_history(mut self, arm: Arc<ArmHistory>) -> Self {
         self.arm = Some(arm);
+        self
+    }
+
+    /// Tags frames with the mission state the cycle keeps in `tags` (its
+    /// step or station; none published while the scanner is off or after
+    /// the mission). Without it every frame is untagged ([`NO_STEP`]).
+    pub fn with_frame_tags(mut self, tags: Arc<FrameTags>) -> Self {
+        self.tags = tags;
         self
     }
 
@@ -231,14 +240,17 @@ impl ScannerReceiver {
             .unwrap_or(recv_ns);
         // The clock map keeps learning while the scanner is "off" between
         // a plan's sweeps; the frames themselves are not published.
-        if c.plan_tags.get().is_some() && c.step.load(Ordering::Relaxed) == NO_STEP {
-            SensorCounters::inc(&c.frames_scanner_off);
-            return None;
-        }
-        if c.mission_over.load(Ordering::Acquire) {
-            SensorCounters::inc(&c.frames_after_mission);
-            return None;
-        }
+        let step = match self.tags.for_new_frame() {
+            FrameTag::Tagged(step) => step,
+            FrameTag::ScannerOff => {
+                SensorCounters::inc(&c.frames_scanner_off);
+                return None;
+            }
+            FrameTag::MissionOver => {
+                SensorCounters::inc(&c.frames_after_mission);
+                return None;
+            }
+        };
         let count = usize::from(view.header.count);
         if count > MAX_POINTS {
             fl |= flags::TRUNCATED;
@@ -252,7 +264,7 @@ impl ScannerReceiver {
             received_ns: recv_ns,
             exposure_ns: view.header.exposure_ns,
             point_count: count.min(MAX_POINTS) as u32,
-            step: c.step.load(Ordering::Relaxed),
+            step,
             ..FrameHeader::default()
         };
         self.next_frame_id += 1;
@@ -565,7 +577,7 @@ impl ScannerReceiver {
                 }
                 Ok(_) => {
                     SensorCounters::inc(&self.counters.frames_published);
-                    if self.counters.mission_over.load(Ordering::Acquire) {
+                    if self.tags.mission_over() {
                         SensorCounters::inc(&self.counters.frames_published_after_mission);
                     }
                     // Wake waiting subscribers. Non-blocking (a datagram

@@ -13,7 +13,7 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 
-use mobiscan_processing::inspect::artefacts::{
+use mobiscan_algorithms::inspect::artefacts::{
     AccuracyConfig, AccuracyReport, ArtefactFigure, run_accuracy_test,
 };
 

@@ -17,7 +17,7 @@
 
 use anyhow::{Result, bail};
 use clap::Parser;
-use mobiscan_processing::spatial::knn::KdTreeSearch;
+use mobiscan_algorithms::spatial::knn::KdTreeSearch;
 use mobiscan_tools::launch::{Running, SimLaunch, SimRig};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
@@ -120,15 +120,7 @@ fn baseline_latencies(seconds: f64, period: Duration, fifo: bool) -> (Vec<u64>, 
             // SAFETY: plain syscall on the calling thread with a valid param.
             granted = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
         }
-        let now = || {
-            let mut ts = libc::timespec {
-                tv_sec: 0,
-                tv_nsec: 0,
-            };
-            // SAFETY: valid pointer to a timespec.
-            unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-            ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-        };
+        let now = mobiscan_shared::clock::monotonic_ns;
         let period_ns = period.as_nanos() as u64;
         let cycles = (seconds * 1e9 / period_ns as f64) as usize;
         let mut latencies = Vec::with_capacity(cycles);

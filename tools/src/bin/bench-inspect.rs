@@ -31,14 +31,14 @@ use clap::Parser;
 use rayon::prelude::*;
 use serde_json::{Value, json};
 
-use mobiscan_processing::cloud::PointCloud;
-use mobiscan_processing::inspect::distance::SignedDistance;
-use mobiscan_processing::inspect::{InspectConfig, inspect};
-use mobiscan_processing::io::{ReadOptions, WriteOptions, read_cloud, write_cloud};
-use mobiscan_processing::mesh::shapes::{BladeSpec, turbine_blade};
-use mobiscan_processing::mesh::{TriangleMesh, write_stl};
-use mobiscan_processing::spatial::morton::MortonFrame;
-use mobiscan_processing::synth::{ScanConfig, scan_mesh};
+use mobiscan_algorithms::cloud::PointCloud;
+use mobiscan_algorithms::inspect::distance::SignedDistance;
+use mobiscan_algorithms::inspect::{InspectConfig, inspect};
+use mobiscan_algorithms::io::{ReadOptions, WriteOptions, read_cloud, write_cloud};
+use mobiscan_algorithms::mesh::shapes::{BladeSpec, turbine_blade};
+use mobiscan_algorithms::mesh::{TriangleMesh, write_stl};
+use mobiscan_algorithms::spatial::morton::MortonFrame;
+use mobiscan_algorithms::synth::{ScanConfig, scan_mesh};
 use mobiscan_shared::data::DataDir;
 
 #[derive(Parser, Debug)]

@@ -32,9 +32,9 @@
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use iceoryx2::prelude::*;
-use mobiscan_processing::pipeline::mono_ns;
-use mobiscan_processing::pipeline::stats::LatencyHistogram;
+use mobiscan_shared::clock::monotonic_ns;
 use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, ScanPoint, flags, service};
+use mobiscan_shared::histogram::AtomicHistogram;
 use mobiscan_shared::ipc;
 use mobiscan_shared::pose::Pose3;
 use mobiscan_tools::launch::{Running, SimLaunch, SimRig};
@@ -469,7 +469,7 @@ fn touch(points: &[ScanPoint]) -> u64 {
 /// Receiver process: counts frames, latency from `published_ns`, touches
 /// every point; prints one JSON object.
 fn receiver(kind: &str, endpoint: &str, frames: usize) -> Result<()> {
-    let hist = LatencyHistogram::new();
+    let hist = AtomicHistogram::new();
     let mut checksum = 0u64;
     let mut first: Option<Instant> = None;
     let mut got = 0usize;
@@ -496,7 +496,7 @@ fn receiver(kind: &str, endpoint: &str, frames: usize) -> Result<()> {
                 {
                     Some(sample) => {
                         checksum = checksum.wrapping_add(touch(sample.payload()));
-                        let now = mono_ns();
+                        let now = monotonic_ns();
                         hist.record_ns(now.saturating_sub(sample.user_header().published_ns));
                         first.get_or_insert_with(Instant::now);
                         got += 1;
@@ -532,7 +532,7 @@ fn receiver(kind: &str, endpoint: &str, frames: usize) -> Result<()> {
                 };
                 stream.read_exact(dst)?;
                 checksum = checksum.wrapping_add(touch(&points[..n]));
-                hist.record_ns(mono_ns().saturating_sub(h.published_ns));
+                hist.record_ns(monotonic_ns().saturating_sub(h.published_ns));
                 first.get_or_insert_with(Instant::now);
                 got += 1;
             }
@@ -628,7 +628,7 @@ fn compare_one(cli: &Cli, kind: &str, paced: bool, frames: usize) -> Result<Valu
                 // The same bytes the socket sender writes: one copy of the
                 // profile into shared memory, as rt-control fills a frame.
                 let mut sample = sample.write_from_slice(&source);
-                sample.user_header_mut().published_ns = mono_ns();
+                sample.user_header_mut().published_ns = monotonic_ns();
                 sample.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
                 let _ = notifier.notify();
             }
@@ -648,7 +648,7 @@ fn compare_one(cli: &Cli, kind: &str, paced: bool, frames: usize) -> Result<Valu
                     sleep_until(started + period * k as u32);
                 }
                 let mut h = header(k as u64, n, 0, cli.hz);
-                h.published_ns = mono_ns();
+                h.published_ns = monotonic_ns();
                 stream.write_all(header_bytes(&h))?;
                 stream.write_all(points_bytes(&source))?;
             }

@@ -33,21 +33,21 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use serde_json::{Value, json};
 
-use mobiscan_processing::cloud::PointCloud;
-use mobiscan_processing::geometry::normals::{self, NormalConfig};
-use mobiscan_processing::geometry::search::PointIndex;
-use mobiscan_processing::geometry::voxel;
-use mobiscan_processing::io::{ReadOptions, WriteOptions, read_cloud, write_cloud};
-use mobiscan_processing::mesh::TriangleMesh;
-use mobiscan_processing::register::eval::{
+use mobiscan_algorithms::cloud::PointCloud;
+use mobiscan_algorithms::geometry::normals::{self, NormalConfig};
+use mobiscan_algorithms::geometry::search::PointIndex;
+use mobiscan_algorithms::geometry::voxel;
+use mobiscan_algorithms::io::{ReadOptions, WriteOptions, read_cloud, write_cloud};
+use mobiscan_algorithms::mesh::TriangleMesh;
+use mobiscan_algorithms::register::eval::{
     PoseError, StudyPart, about_center, centroid, parse_bun_conf, random_rigid, study_barrel,
     study_pair, transformed,
 };
-use mobiscan_processing::register::icp::{self, IcpConfig, IcpMode, IcpTarget, Neighbours};
-use mobiscan_processing::register::transform::{
+use mobiscan_algorithms::register::icp::{self, IcpConfig, IcpMode, IcpTarget, Neighbours};
+use mobiscan_algorithms::register::transform::{
     Rigid, from_matrix, from_rotation_vector, to_matrix,
 };
-use mobiscan_processing::register::{Method, RegisterConfig, Status, register};
+use mobiscan_algorithms::register::{Method, RegisterConfig, Status, register};
 use mobiscan_shared::data::DataDir;
 
 #[derive(Parser, Debug)]
@@ -329,9 +329,9 @@ fn main() -> Result<()> {
             ok_f += usize::from(o.ok);
             ours_fpfh.push(o);
             // The same fine clouds the pipeline uses, for the peers.
-            let spacing_s = mobiscan_processing::geometry::resolution::estimate(moved.positions())?;
+            let spacing_s = mobiscan_algorithms::geometry::resolution::estimate(moved.positions())?;
             let spacing_t =
-                mobiscan_processing::geometry::resolution::estimate(target.positions())?;
+                mobiscan_algorithms::geometry::resolution::estimate(target.positions())?;
             let fine_source = voxel::downsample(moved.positions(), FINE_SOURCE_VOXEL * spacing_s)?;
             let fine_target = voxel::downsample(target.positions(), FINE_TARGET_VOXEL * spacing_t)?;
             let tag = format!("{src}_{tgt}_{trial}");

@@ -26,10 +26,10 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use serde_json::{Value, json};
 
-use mobiscan_processing::cloud::PointCloud;
-use mobiscan_processing::io::{ReadOptions, WriteOptions, read_cloud, write_cloud};
-use mobiscan_processing::mesh::shapes::{BladeSpec, turbine_blade};
-use mobiscan_processing::synth::{ScanConfig, scan_mesh};
+use mobiscan_algorithms::cloud::PointCloud;
+use mobiscan_algorithms::io::{ReadOptions, WriteOptions, read_cloud, write_cloud};
+use mobiscan_algorithms::mesh::shapes::{BladeSpec, turbine_blade};
+use mobiscan_algorithms::synth::{ScanConfig, scan_mesh};
 use mobiscan_shared::data::DataDir;
 
 #[derive(Parser, Debug)]

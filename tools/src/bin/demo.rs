@@ -36,8 +36,8 @@ use clap::Parser;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 use serde_json::{Value, json};
 
-use mobiscan_processing::mesh::shapes::{BladeSpec, turbine_blade};
-use mobiscan_processing::mesh::{TriangleMesh, write_stl};
+use mobiscan_algorithms::mesh::shapes::{BladeSpec, turbine_blade};
+use mobiscan_algorithms::mesh::{TriangleMesh, write_stl};
 use mobiscan_shared::ipc::PREFIX_ENV;
 use mobiscan_shared::mission::{BuiltinPart, Mission, ModelSource};
 

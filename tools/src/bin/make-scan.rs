@@ -11,9 +11,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 
-use mobiscan_processing::cloud::PointCloud;
-use mobiscan_processing::io::{WriteOptions, write_atomically, write_cloud};
-use mobiscan_processing::synth::{ScanConfig, scan_mesh};
+use mobiscan_algorithms::cloud::PointCloud;
+use mobiscan_algorithms::io::{WriteOptions, write_atomically, write_cloud};
+use mobiscan_algorithms::synth::{ScanConfig, scan_mesh};
 use mobiscan_tools::parts::load_part;
 
 #[derive(Parser, Debug)]

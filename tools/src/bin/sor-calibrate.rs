@@ -7,7 +7,7 @@
 //! ```
 //!
 //! Each part is scaled to a 1 m bounding diagonal and scanned by the
-//! simulated line scanner (`mobiscan_processing::synth`) from 14 views with
+//! simulated line scanner (`mobiscan_algorithms::synth`) from 14 views with
 //! range noise, incidence dropouts, 1 % isolated outliers (in the beam, a few
 //! spacings off the surface, anywhere in the box) and 1 % dust-cluster
 //! points (clusters of 3–8). For every k in the grid the mean neighbour
@@ -19,10 +19,10 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use serde_json::json;
 
-use mobiscan_processing::denoise::auto::{AutoSorConfig, CALIBRATED, Scores, choose, score};
-use mobiscan_processing::denoise::sor::{SorMode, SorParams, classify, mean_neighbour_distances};
-use mobiscan_processing::spatial::knn::NeighbourSearch;
-use mobiscan_processing::synth::{ScanConfig, scan_mesh};
+use mobiscan_algorithms::denoise::auto::{AutoSorConfig, CALIBRATED, Scores, choose, score};
+use mobiscan_algorithms::denoise::sor::{SorMode, SorParams, classify, mean_neighbour_distances};
+use mobiscan_algorithms::spatial::knn::NeighbourSearch;
+use mobiscan_algorithms::synth::{ScanConfig, scan_mesh};
 use mobiscan_shared::data::DataDir;
 use mobiscan_tools::parts::load_part;
 
@@ -93,7 +93,7 @@ fn main() -> Result<()> {
         let mut grid = Vec::new();
         for &k in KS {
             let d = mean_neighbour_distances(&search, k, SorMode::Paper, &|_| {})?;
-            let (median, spread) = mobiscan_processing::denoise::auto::robust_log_spread(&d);
+            let (median, spread) = mobiscan_algorithms::denoise::auto::robust_log_spread(&d);
             eprintln!(
                 "  k={k}: median d {:.3e}, 1.4826 MAD of ln d {spread:.4}",
                 median.exp()

@@ -8,7 +8,7 @@ use clap::Args;
 use nalgebra::Isometry3;
 use serde_json::{Value, json};
 
-use mobiscan_processing::calib::{
+use mobiscan_algorithms::calib::{
     CalibData, SimOptions, SolveOptions, pose_difference, simulate, solve,
 };
 

@@ -7,8 +7,8 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde_json::json;
 
-use mobiscan_processing::denoise::{self, AutoSorConfig, SorMode, SorParams};
-use mobiscan_processing::io::{self, Encoding, ReadOptions, WriteOptions};
+use mobiscan_algorithms::denoise::{self, AutoSorConfig, SorMode, SorParams};
+use mobiscan_algorithms::io::{self, Encoding, ReadOptions, WriteOptions};
 
 use crate::progress_bar;
 

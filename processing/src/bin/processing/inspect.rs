@@ -7,10 +7,10 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Args;
 
-use mobiscan_processing::inspect::report::write_report;
-use mobiscan_processing::inspect::{InspectConfig, LengthUnit, inspect};
-use mobiscan_processing::io::{ReadOptions, read_cloud};
-use mobiscan_processing::mesh::TriangleMesh;
+use mobiscan_algorithms::inspect::report::write_report;
+use mobiscan_algorithms::inspect::{InspectConfig, LengthUnit, inspect};
+use mobiscan_algorithms::io::{ReadOptions, read_cloud};
+use mobiscan_algorithms::mesh::TriangleMesh;
 
 #[derive(Args, Debug)]
 pub(crate) struct InspectArgs {

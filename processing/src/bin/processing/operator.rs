@@ -11,12 +11,12 @@ use std::sync::Arc;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
+use mobiscan_algorithms::io::{ReadOptions, read_cloud};
+use mobiscan_algorithms::mesh::TriangleMesh;
+use mobiscan_algorithms::plan::load_part;
 use mobiscan_processing::foxglove::{FoxgloveStream, Scene};
-use mobiscan_processing::io::{ReadOptions, read_cloud};
-use mobiscan_processing::mesh::{TriangleMesh, read_obj, read_stl};
 use mobiscan_processing::operator::live::{LiveFeed, LiveOptions};
 use mobiscan_processing::operator::{LiveState, OperatorServer, StationSpan};
-use mobiscan_processing::plan::load_part;
 use mobiscan_shared::mission::Mission;
 use mobiscan_shared::plan::{Plan, PlanStep};
 
@@ -91,14 +91,7 @@ pub(crate) fn run(args: &OperatorArgs) -> Result<()> {
     state.update(|s| s.mission.name.clone_from(&args.mission));
     state.refresh_stations();
     if let Some(part) = &args.part {
-        let is_obj = part
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("obj"));
-        let mesh = if is_obj {
-            read_obj(part)?
-        } else {
-            read_stl(part)?
-        };
+        let mesh = TriangleMesh::read(part)?;
         state.set_part(mesh.vertices(), mesh.triangles());
     }
     if let Some(cloud) = &args.cloud {
@@ -164,17 +157,6 @@ pub(crate) struct LiveView {
     foxglove: Option<FoxgloveStream>,
 }
 
-fn read_part(path: &Path) -> Result<TriangleMesh> {
-    let is_obj = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("obj"));
-    Ok(if is_obj {
-        read_obj(path)?
-    } else {
-        read_stl(path)?
-    })
-}
-
 /// Station spans of a plan: the mission steps each station contributes
 /// (rt-control runs every plan step but the scanner switches and station
 /// markers as one mission step).
@@ -202,7 +184,7 @@ impl LiveView {
     /// `base_from_lidar` is the robot configuration's LiDAR mounting.
     pub(crate) fn start(args: &LiveArgs, out: &Path, base_from_lidar: [f64; 3]) -> Result<Self> {
         let part = match (&args.part, &args.mission) {
-            (Some(p), _) => Some(Arc::new(read_part(p)?)),
+            (Some(p), _) => Some(Arc::new(TriangleMesh::read(p)?)),
             (None, Some(m)) => {
                 let mission = Mission::load(m)?;
                 Some(Arc::new(load_part(&mission, &m.display().to_string())?))

@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use serde_json::json;
 
-use mobiscan_processing::plan::plan_mission;
+use mobiscan_algorithms::plan::plan_mission;
 use mobiscan_shared::mission::Mission;
 
 #[derive(Args, Debug)]

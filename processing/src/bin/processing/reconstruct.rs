@@ -9,9 +9,9 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde_json::json;
 
-use mobiscan_processing::io::{Encoding, ReadOptions, read_cloud};
-use mobiscan_processing::mesh::{write_ply_mesh, write_stl};
-use mobiscan_processing::reconstruct::{ReconstructConfig, Viewpoints, reconstruct};
+use mobiscan_algorithms::io::{Encoding, ReadOptions, read_cloud};
+use mobiscan_algorithms::mesh::{write_ply_mesh, write_stl};
+use mobiscan_algorithms::reconstruct::{ReconstructConfig, Viewpoints, reconstruct};
 
 #[derive(Args, Debug)]
 pub(crate) struct ReconstructArgs {

@@ -9,11 +9,11 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde_json::json;
 
-use mobiscan_processing::cloud::PointCloud;
-use mobiscan_processing::io::{self, ReadOptions, WriteOptions};
-use mobiscan_processing::register::icp::IcpMode;
-use mobiscan_processing::register::transform::{self, Rigid};
-use mobiscan_processing::register::{
+use mobiscan_algorithms::cloud::PointCloud;
+use mobiscan_algorithms::io::{self, ReadOptions, WriteOptions};
+use mobiscan_algorithms::register::icp::IcpMode;
+use mobiscan_algorithms::register::transform::{self, Rigid};
+use mobiscan_algorithms::register::{
     self as reg, Keypoints, Method, RegisterConfig, RegisterError, Registration, Status,
 };
 

@@ -15,11 +15,11 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde_json::json;
 
-use mobiscan_processing::io::{self, ReadOptions, WriteOptions};
-use mobiscan_processing::register::icp::IcpMode;
-use mobiscan_processing::register::multi::{MultiConfig, MultiError, merge, register_multi};
-use mobiscan_processing::register::transform;
-use mobiscan_processing::register::{Method, RegisterConfig};
+use mobiscan_algorithms::io::{self, ReadOptions, WriteOptions};
+use mobiscan_algorithms::register::icp::IcpMode;
+use mobiscan_algorithms::register::multi::{MultiConfig, MultiError, merge, register_multi};
+use mobiscan_algorithms::register::transform;
+use mobiscan_algorithms::register::{Method, RegisterConfig};
 
 use crate::register::write_transform;
 
@@ -118,9 +118,9 @@ pub(crate) fn run(args: &RegisterMultiArgs) -> Result<()> {
     let merged = merge(&views, &result.world_from_view, result.reference);
     let merged = match args.merged_voxel {
         Some(v) => {
-            let points = mobiscan_processing::geometry::voxel::downsample(merged.positions(), v)
+            let points = mobiscan_algorithms::geometry::voxel::downsample(merged.positions(), v)
                 .context("cannot downsample the merged cloud")?;
-            let mut out = mobiscan_processing::cloud::PointCloud::with_origin(merged.origin());
+            let mut out = mobiscan_algorithms::cloud::PointCloud::with_origin(merged.origin());
             for p in points {
                 out.push_local(p);
             }
@@ -145,7 +145,7 @@ pub(crate) fn run(args: &RegisterMultiArgs) -> Result<()> {
         .zip(&views)
         .map(|(pose, view)| match pose {
             Some(p) => {
-                let c = nalgebra::Point3::from(mobiscan_processing::register::eval::centroid(view));
+                let c = nalgebra::Point3::from(mobiscan_algorithms::register::eval::centroid(view));
                 json!({
                     "rotation_deg": transform::rotation_error_deg(p, &transform::Rigid::identity()),
                     "translation_mm_at_centroid": (p * c - c).norm() * 1e3,

@@ -11,7 +11,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -55,26 +55,6 @@ pub(crate) struct ServeArgs {
     max_seconds: Option<f64>,
     #[command(flatten)]
     live: LiveArgs,
-}
-
-static TERMINATE: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_terminate(_sig: libc::c_int) {
-    TERMINATE.store(true, Ordering::Relaxed);
-}
-
-fn install_signal_handlers() {
-    // SAFETY: the handler only stores to an atomic (async-signal-safe).
-    unsafe {
-        libc::signal(
-            libc::SIGTERM,
-            on_terminate as *const () as libc::sighandler_t,
-        );
-        libc::signal(
-            libc::SIGINT,
-            on_terminate as *const () as libc::sighandler_t,
-        );
-    }
 }
 
 /// Finishes a pipeline, writes the outputs and reports (shared with replay).
@@ -175,7 +155,7 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(&config.pipeline.out_dir));
-    install_signal_handlers();
+    mobiscan_shared::signals::install_termination_handlers();
     let names = ServiceNames::with_prefix(&args.service_prefix);
     let receiver = FrameReceiver::try_open(&names)?;
     let (cleaned, cleanup_failed) = receiver.cleanup();
@@ -230,8 +210,8 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
                 .offer(FrameData::header(&frame), FrameData::points(&frame));
             pipeline.submit(frame)?;
         }
-        let stop =
-            TERMINATE.load(Ordering::Relaxed) || deadline.is_some_and(|d| started.elapsed() >= d);
+        let stop = mobiscan_shared::signals::termination_requested()
+            || deadline.is_some_and(|d| started.elapsed() >= d);
         if complete || stop {
             missions += u64::from(complete);
             let extra = json!({

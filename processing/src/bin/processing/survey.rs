@@ -8,7 +8,7 @@ use std::io::Write;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use mobiscan_processing::survey::{SurveyOptions, survey_from_items};
+use mobiscan_algorithms::survey::{SurveyOptions, survey_from_items};
 use mobiscan_shared::record::read_log;
 
 #[derive(Args, Debug)]
@@ -42,7 +42,7 @@ pub fn run(args: &SurveyArgs) -> Result<()> {
         );
     }
     let text = serde_saphyr::to_string(&log).context("cannot encode the survey log")?;
-    mobiscan_processing::io::write_atomically(&args.out, |w| w.write_all(text.as_bytes()))
+    mobiscan_algorithms::io::write_atomically(&args.out, |w| w.write_all(text.as_bytes()))
         .with_context(|| format!("cannot write {}", args.out.display()))?;
     if args.json {
         println!(
