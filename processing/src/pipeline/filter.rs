@@ -29,7 +29,14 @@
 //! assert_eq!(keep.count(), 19);
 //! ```
 
+use std::sync::atomic::Ordering;
+use std::time::Instant;
+
+use crossbeam::channel::{Receiver, Sender};
 use mobiscan_shared::frame::{MAX_POINTS, ScanPoint, point_flags};
+
+use super::stats::PipelineStats;
+use super::{FrameData, Filtered, Validated, elapsed_ns};
 
 /// Filter thresholds (from `pipeline.*` in the robot configuration).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -198,6 +205,57 @@ pub fn filter_profile(
     }
     counts.kept = keep.count() as u32;
     counts
+}
+
+
+/// The filter stage (one of several workers): marks which points of each
+/// frame to keep ([`filter_profile`]) in a mask from the `masks` pool and
+/// counts what it drops. Runs until `input` or `output` closes.
+pub(super) fn run<F: FrameData>(
+    input: &Receiver<Validated<F>>,
+    masks: &Receiver<Box<KeepMask>>,
+    output: &Sender<Filtered<F>>,
+    params: &FilterParams,
+    stats: &PipelineStats,
+) {
+    for Validated {
+        frame,
+        seq,
+        station,
+    } in input
+    {
+        let Ok(mut keep) = masks.recv() else { break };
+        let t = Instant::now();
+        let c = filter_profile(frame.points(), params, &mut keep);
+        stats
+            .points_in
+            .fetch_add(u64::from(c.input), Ordering::Relaxed);
+        stats
+            .points_invalid
+            .fetch_add(u64::from(c.invalid), Ordering::Relaxed);
+        stats
+            .points_range
+            .fetch_add(u64::from(c.range), Ordering::Relaxed);
+        stats
+            .points_weak
+            .fetch_add(u64::from(c.weak), Ordering::Relaxed);
+        stats
+            .points_isolated
+            .fetch_add(u64::from(c.isolated), Ordering::Relaxed);
+        stats.filter.done(elapsed_ns(t));
+        if output
+            .send(Filtered {
+                frame,
+                seq,
+                station,
+                keep,
+            })
+            .is_err()
+        {
+            break;
+        }
+        stats.transform.note_depth(output.len());
+    }
 }
 
 #[cfg(test)]

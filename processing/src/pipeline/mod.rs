@@ -3,6 +3,18 @@
 //! voxel-hashed map, each stage its own thread(s) on crossbeam bounded
 //! channels, with per-stage counters and queue depths.
 //!
+//! One file per stage, each a `run(input, output, …, stats)` loop on its
+//! own thread(s); this file only builds the queues and buffer pools and
+//! wires them:
+//!
+//! - [`validate`]: header and point checks, ids, the validated order.
+//! - [`filter`]: per-point masks (range, intensity, isolated points).
+//! - `transform`: kept points to the world, voxel-keyed.
+//! - `accumulate`: validated order again, sweeps, the [`pose_check`] and
+//!   the [`map_check`], fusion into the [`voxel`] map.
+//! - [`output`]: the files of a finished pipeline; [`ipc`]: the live
+//!   frame source; [`stats`]: the counters every stage writes.
+//!
 //! The pipeline is generic over where frames come from ([`FrameData`]): a
 //! live iceoryx2 sample is processed in place, straight from shared memory,
 //! and released as soon as the transform stage is done with it; a replayed
@@ -50,12 +62,14 @@
 //! assert_eq!(fusion.map.points(), 1000);
 //! ```
 
+mod accumulate;
 pub mod filter;
 pub mod ipc;
 pub mod map_check;
 pub mod output;
 pub mod pose_check;
 pub mod stats;
+mod transform;
 pub mod validate;
 pub mod voxel;
 
@@ -71,6 +85,7 @@ use mobiscan_shared::config::PipelineConfig;
 use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, NO_STEP, ScanPoint, flags, service};
 use nalgebra::{Point3, Vector3};
 
+use accumulate::{Accumulated, Accumulator};
 use filter::{FilterParams, KeepMask, filter_profile};
 use map_check::{MapCheck, MapCheckParams, Verdict as MapVerdict};
 use pose_check::{ArmPose, PoseCheck, PoseCheckParams};
@@ -278,176 +293,6 @@ impl<F: FrameData> std::fmt::Debug for Pipeline<F> {
     }
 }
 
-struct Accumulated {
-    map: VoxelMap,
-    stations: BTreeMap<u32, VoxelMap>,
-    fused_ids: Vec<u64>,
-}
-
-/// One frame of the sweep in progress: where its points are in the sweep
-/// buffer and what the checks said of it so far.
-struct SweepFrame {
-    frame_id: u64,
-    start: usize,
-    len: usize,
-    host_time_ns: u64,
-    map_verdict: MapVerdict,
-    arm: Option<ArmPose>,
-    /// The frame's index in the pose check's station evidence.
-    evidence: Option<usize>,
-}
-
-/// The accumulate stage's state: the map, the current sweep's frames (held
-/// back from the map until the sweep ends, so that each of its frames is
-/// judged against the sweeps before it, not against itself, and against
-/// its station's agreement of tracker and arm), the checks.
-struct Accumulator {
-    map: VoxelMap,
-    stations: BTreeMap<u32, VoxelMap>,
-    stations_on: bool,
-    voxel_m: f64,
-    fused_ids: Vec<u64>,
-    sweep: Vec<VoxelPoint>,
-    sweep_frames: Vec<SweepFrame>,
-    sweep_station: u32,
-    last_host_ns: Option<u64>,
-    check: MapCheck,
-    pose_check: PoseCheck,
-    /// Point buffers done with, for the transform stage's pool.
-    spent: Vec<Vec<VoxelPoint>>,
-}
-
-impl Accumulator {
-    fn new(
-        voxel_m: f64,
-        stations_on: bool,
-        check: MapCheckParams,
-        pose_check: PoseCheckParams,
-    ) -> Self {
-        Self {
-            map: VoxelMap::new(voxel_m),
-            stations: BTreeMap::new(),
-            stations_on,
-            voxel_m,
-            fused_ids: Vec::new(),
-            sweep: Vec::with_capacity(1 << 20),
-            sweep_frames: Vec::new(),
-            sweep_station: NO_STEP,
-            last_host_ns: None,
-            check: MapCheck::new(check),
-            pose_check: PoseCheck::new(pose_check),
-            spent: Vec::new(),
-        }
-    }
-
-    /// One frame, in order.
-    fn take(&mut self, tf: Transformed, stats: &PipelineStats) {
-        let new_sweep = tf.station != self.sweep_station
-            || self
-                .last_host_ns
-                .is_some_and(|t| tf.host_time_ns.abs_diff(t) > self.check.params().sweep_gap_ns);
-        if new_sweep {
-            self.commit_sweep(stats);
-            self.sweep_station = tf.station;
-        }
-        self.last_host_ns = Some(tf.host_time_ns);
-        let map_verdict = if self.check.params().enabled {
-            self.check.judge(&self.map, &tf.points)
-        } else {
-            MapVerdict::Unchecked
-        };
-        self.sweep_frames.push(SweepFrame {
-            frame_id: tf.frame_id,
-            start: self.sweep.len(),
-            len: tf.points.len(),
-            host_time_ns: tf.host_time_ns,
-            map_verdict,
-            arm: tf.arm,
-            evidence: None,
-        });
-        self.sweep.extend_from_slice(&tf.points);
-        self.spent.push(tf.points);
-    }
-
-    /// The current sweep goes into the map: first its frames join their
-    /// station's evidence of where the base stands, then each frame the
-    /// pose check or the map check rejects is left out and counted.
-    fn commit_sweep(&mut self, stats: &PipelineStats) {
-        let station = self.sweep_station;
-        let pose_on = self.pose_check.params().enabled && station != NO_STEP;
-        let mut reference = None;
-        if pose_on {
-            for f in &mut self.sweep_frames {
-                if let Some(arm) = &f.arm {
-                    f.evidence = Some(self.pose_check.observe(station, f.host_time_ns, arm));
-                }
-            }
-            reference = self.pose_check.reference();
-            if let Some(r) = &reference {
-                stats.note_pose_lag(r.lag_s);
-            }
-        }
-        let max_pose_offset_m = self.pose_check.params().max_offset_m;
-        let voxel_m = self.voxel_m;
-        let mut station_map = (self.stations_on && station != NO_STEP).then(|| {
-            self.stations
-                .entry(station)
-                .or_insert_with(|| VoxelMap::new(voxel_m))
-        });
-        for f in self.sweep_frames.drain(..) {
-            let pose_offset_m = match (&reference, &f.arm, f.evidence) {
-                (Some(r), Some(arm), Some(k)) => Some(self.pose_check.offset_m(r, k, arm)),
-                _ => None,
-            };
-            // Each frame is counted once: the map check's figures are of
-            // the frames the pose check passed.
-            match pose_offset_m {
-                Some(off) if off > max_pose_offset_m => {
-                    stats.note_pose_rejected(off);
-                    continue;
-                }
-                Some(off) => stats.note_pose_agrees(off),
-                None => {
-                    stats.frames_pose_unchecked.fetch_add(1, Ordering::Relaxed);
-                }
-            }
-            match f.map_verdict {
-                MapVerdict::Misposed { offset_m } => {
-                    stats.note_misposed(offset_m);
-                    continue;
-                }
-                MapVerdict::Consistent { offset_m } => stats.note_on_map(offset_m),
-                MapVerdict::Unchecked => {
-                    stats.frames_unchecked.fetch_add(1, Ordering::Relaxed);
-                }
-            }
-            let Some(points) = self.sweep.get(f.start..f.start + f.len) else {
-                continue;
-            };
-            self.map.extend(points);
-            if let Some(m) = station_map.as_deref_mut() {
-                m.extend(points);
-            }
-            self.fused_ids.push(f.frame_id);
-            stats.frames_fused.fetch_add(1, Ordering::Relaxed);
-            stats
-                .points_fused
-                .fetch_add(points.len() as u64, Ordering::Relaxed);
-        }
-        self.sweep.clear();
-    }
-
-    fn finish(mut self, stats: &PipelineStats) -> Accumulated {
-        self.commit_sweep(stats);
-        self.fused_ids.sort_unstable();
-        Accumulated {
-            map: self.map,
-            stations: self.stations,
-            fused_ids: self.fused_ids,
-        }
-    }
-}
-
 fn spawn<T: Send + 'static>(
     stage: &'static str,
     body: impl FnOnce() -> T + Send + 'static,
@@ -501,56 +346,7 @@ impl<F: FrameData> Pipeline<F> {
             let window = params.id_window;
             let stations = params.stations;
             spawn("validate", move || {
-                let mut validator = Validator::new(window);
-                let mut seq = 0u64;
-                for frame in in_rx {
-                    let t = Instant::now();
-                    let h = *frame.header();
-                    stats.frames_in.fetch_add(1, Ordering::Relaxed);
-                    stats
-                        .points_received
-                        .fetch_add(frame.points().len() as u64, Ordering::Relaxed);
-                    if h.flags & flags::SEQ_GAP != 0 {
-                        stats.scanner_gaps.fetch_add(1, Ordering::Relaxed);
-                    }
-                    if h.flags & flags::TRUNCATED != 0 {
-                        stats.truncated.fetch_add(1, Ordering::Relaxed);
-                    }
-                    match validator.check(&h, frame.points().len()) {
-                        Verdict::Reject(why) => {
-                            stats.reject(why);
-                            stats.validate.done(elapsed_ns(t));
-                            // `frame` drops here: a sample goes back at once.
-                        }
-                        Verdict::Fuse {
-                            out_of_order,
-                            missing_before,
-                        } => {
-                            stats.frames_valid.fetch_add(1, Ordering::Relaxed);
-                            if out_of_order {
-                                stats.out_of_order.fetch_add(1, Ordering::Relaxed);
-                            }
-                            stats
-                                .missing_ids
-                                .fetch_add(missing_before, Ordering::Relaxed);
-                            let station = if stations { h.step } else { NO_STEP };
-                            stats.validate.done(elapsed_ns(t));
-                            if val_tx
-                                .send(Validated {
-                                    frame,
-                                    seq,
-                                    station,
-                                })
-                                .is_err()
-                            {
-                                break;
-                            }
-                            seq += 1;
-                            stats.filter.note_depth(val_tx.len());
-                        }
-                    }
-                }
-                validator.restarts()
+                validate::run(in_rx, &val_tx, window, stations, &stats)
             })?
         };
         for _ in 0..workers {
@@ -562,44 +358,7 @@ impl<F: FrameData> Pipeline<F> {
             threads.push((
                 "filter",
                 spawn("filter", move || {
-                    for Validated {
-                        frame,
-                        seq,
-                        station,
-                    } in val_rx
-                    {
-                        let Ok(mut keep) = mask_rx.recv() else { break };
-                        let t = Instant::now();
-                        let c = filter_profile(frame.points(), &fparams, &mut keep);
-                        stats
-                            .points_in
-                            .fetch_add(u64::from(c.input), Ordering::Relaxed);
-                        stats
-                            .points_invalid
-                            .fetch_add(u64::from(c.invalid), Ordering::Relaxed);
-                        stats
-                            .points_range
-                            .fetch_add(u64::from(c.range), Ordering::Relaxed);
-                        stats
-                            .points_weak
-                            .fetch_add(u64::from(c.weak), Ordering::Relaxed);
-                        stats
-                            .points_isolated
-                            .fetch_add(u64::from(c.isolated), Ordering::Relaxed);
-                        stats.filter.done(elapsed_ns(t));
-                        if fil_tx
-                            .send(Filtered {
-                                frame,
-                                seq,
-                                station,
-                                keep,
-                            })
-                            .is_err()
-                        {
-                            break;
-                        }
-                        stats.transform.note_depth(fil_tx.len());
-                    }
+                    filter::run(&val_rx, &mask_rx, &fil_tx, &fparams, &stats);
                 })?,
             ));
         }
@@ -615,73 +374,7 @@ impl<F: FrameData> Pipeline<F> {
             threads.push((
                 "transform",
                 spawn("transform", move || {
-                    for Filtered {
-                        frame,
-                        seq,
-                        station,
-                        keep,
-                    } in fil_rx
-                    {
-                        let Ok(mut out) = pool_rx.recv() else { break };
-                        let t = Instant::now();
-                        out.clear();
-                        let h = *frame.header();
-                        let world_from_scanner = h.world_from_scanner.to_isometry();
-                        let scanner_in_world = world_from_scanner.translation.vector;
-                        let scanner_in_world =
-                            [scanner_in_world.x, scanner_in_world.y, scanner_in_world.z];
-                        let points = frame.points();
-                        let mut out_of_map = 0u64;
-                        // The two ends of the kept line, for the pose check.
-                        let mut ends: Option<[Vector3<f64>; 2]> = None;
-                        for i in keep.iter() {
-                            let Some(p) = points.get(i) else { break };
-                            let [x, y, z] = p.point_in_scanner.map(f64::from);
-                            let here = Vector3::new(x, y, z);
-                            let e = ends.get_or_insert([here, here]);
-                            if x < e[0].x {
-                                e[0] = here;
-                            }
-                            if x > e[1].x {
-                                e[1] = here;
-                            }
-                            let point_in_world = world_from_scanner * Point3::new(x, y, z);
-                            let point_in_world =
-                                [point_in_world.x, point_in_world.y, point_in_world.z];
-                            match VoxelPoint::try_from_world(point_in_world, voxel_m, p.intensity) {
-                                Some(v) => out.push(v.seen_from(point_in_world, scanner_in_world)),
-                                None => out_of_map += 1,
-                            }
-                        }
-                        // Done with the source memory: release the sample
-                        // before anything else can wait.
-                        drop(frame);
-                        let _ = mask_tx.try_send(keep);
-                        stats
-                            .points_out_of_map
-                            .fetch_add(out_of_map, Ordering::Relaxed);
-                        stats.transform.done(elapsed_ns(t));
-                        if tr_tx
-                            .send(Transformed {
-                                frame_id: h.frame_id,
-                                seq,
-                                station,
-                                host_time_ns: h.host_time_ns,
-                                points: out,
-                                arm: ends.filter(|_| h.flags & flags::ARM_POSE != 0).map(
-                                    |probes_in_scanner| ArmPose {
-                                        world_from_scanner,
-                                        base_from_scanner: h.base_from_scanner.to_isometry(),
-                                        probes_in_scanner,
-                                    },
-                                ),
-                            })
-                            .is_err()
-                        {
-                            break;
-                        }
-                        stats.accumulate.note_depth(tr_tx.len());
-                    }
+                    transform::run(&fil_rx, &pool_rx, &mask_tx, &tr_tx, voxel_m, &stats);
                 })?,
             ));
         }
@@ -695,59 +388,8 @@ impl<F: FrameData> Pipeline<F> {
             let check_params = params.map_check;
             let pose_params = params.pose_check;
             spawn("accumulate", move || {
-                let mut acc = Accumulator::new(voxel_m, stations_on, check_params, pose_params);
-                // Frames in validated order: the frame-to-map check judges
-                // each against the sweeps before it, the same in every run.
-                let mut reorder: BTreeMap<u64, Transformed> = BTreeMap::new();
-                // A frame held back for its predecessors must not keep a
-                // pool buffer: the predecessor may still need one in
-                // transform, and with every buffer parked here the stages
-                // would wait on each other for ever. Held frames move into
-                // spare buffers instead, which are reused, so the spares
-                // grow only to the widest reordering seen.
-                let mut spares: Vec<Vec<VoxelPoint>> = Vec::new();
-                let mut next_seq = 0u64;
-                for mut tf in tr_rx {
-                    let t = Instant::now();
-                    if latency_on && tf.host_time_ns != 0 {
-                        // Only on the host's clock: a lockstep run stamps
-                        // simulated time, which no wall-clock latency is
-                        // measured against.
-                        let now = monotonic_ns();
-                        if tf.host_time_ns <= now && now - tf.host_time_ns < 60_000_000_000 {
-                            stats.latency.record_ns(now - tf.host_time_ns);
-                        }
-                    }
-                    if tf.seq != next_seq {
-                        let mut spare = spares.pop().unwrap_or_default();
-                        spare.clear();
-                        spare.extend_from_slice(&tf.points);
-                        let pooled = std::mem::replace(&mut tf.points, spare);
-                        if let Err(channel::TrySendError::Full(b)) = pool_tx.try_send(pooled) {
-                            spares.push(b);
-                        }
-                    }
-                    reorder.insert(tf.seq, tf);
-                    while let Some(tf) = reorder.remove(&next_seq) {
-                        next_seq += 1;
-                        acc.take(tf, &stats);
-                    }
-                    stats.accumulate.done(elapsed_ns(t));
-                    // Buffers go back to the pool once their points are
-                    // copied into the sweep; a spare finds the pool full
-                    // and waits for the next held frame.
-                    for b in acc.spent.drain(..) {
-                        if let Err(channel::TrySendError::Full(b)) = pool_tx.try_send(b) {
-                            spares.push(b);
-                        }
-                    }
-                }
-                // Frames whose predecessors never came (a stage ended
-                // early): in order all the same.
-                for (_, tf) in std::mem::take(&mut reorder) {
-                    acc.take(tf, &stats);
-                }
-                acc.finish(&stats)
+                let acc = Accumulator::new(voxel_m, stations_on, check_params, pose_params);
+                accumulate::run(tr_rx, &pool_tx, acc, latency_on, &stats)
             })?
         };
         Ok(Self {

@@ -18,7 +18,14 @@
 //! assert_eq!(v.check(&lost, 0), Verdict::Reject(Rejection::PoseLost));
 //! ```
 
-use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, flags};
+use std::sync::atomic::Ordering;
+use std::time::Instant;
+
+use crossbeam::channel::{Receiver, Sender};
+use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, NO_STEP, flags};
+
+use super::stats::PipelineStats;
+use super::{FrameData, Validated, elapsed_ns};
 
 /// Why a frame is not fused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -215,6 +222,71 @@ impl Validator {
         self.seen[w] |= b;
         self.newest = Some(id);
     }
+}
+
+
+/// The validate stage: checks each frame's header and points, counts what
+/// it sees, and numbers the frames it passes in the order they came
+/// (`seq`), by which the accumulate stage later restores that order.
+/// Runs until `input` closes or `output` does; returns how often the frame
+/// ids restarted (a new rt-control run).
+pub(super) fn run<F: FrameData>(
+    input: Receiver<F>,
+    output: &Sender<Validated<F>>,
+    id_window: usize,
+    stations: bool,
+    stats: &PipelineStats,
+) -> u64 {
+    let mut validator = Validator::new(id_window);
+    let mut seq = 0u64;
+    for frame in input {
+        let t = Instant::now();
+        let h = *frame.header();
+        stats.frames_in.fetch_add(1, Ordering::Relaxed);
+        stats
+            .points_received
+            .fetch_add(frame.points().len() as u64, Ordering::Relaxed);
+        if h.flags & flags::SEQ_GAP != 0 {
+            stats.scanner_gaps.fetch_add(1, Ordering::Relaxed);
+        }
+        if h.flags & flags::TRUNCATED != 0 {
+            stats.truncated.fetch_add(1, Ordering::Relaxed);
+        }
+        match validator.check(&h, frame.points().len()) {
+            Verdict::Reject(why) => {
+                stats.reject(why);
+                stats.validate.done(elapsed_ns(t));
+                // `frame` drops here: a sample goes back at once.
+            }
+            Verdict::Fuse {
+                out_of_order,
+                missing_before,
+            } => {
+                stats.frames_valid.fetch_add(1, Ordering::Relaxed);
+                if out_of_order {
+                    stats.out_of_order.fetch_add(1, Ordering::Relaxed);
+                }
+                stats
+                    .missing_ids
+                    .fetch_add(missing_before, Ordering::Relaxed);
+                let station = if stations { h.step } else { NO_STEP };
+                stats.validate.done(elapsed_ns(t));
+                if output
+                    .send(Validated {
+                        frame,
+                        seq,
+                        station,
+                    })
+                    .is_err()
+                {
+                    break;
+                }
+                seq += 1;
+                stats.filter.note_depth(output.len());
+            }
+        }
+    }
+    validator.restarts()
 }
 
 #[cfg(test)]

@@ -456,12 +456,507 @@ fn bounds_message(lo: [f64; 3], hi: [f64; 3]) -> String {
     )
 }
 
-/// Plans a mission; `file` names the mission in errors.
-///
-/// # Errors
-/// [`PlanError`], each naming the key to change.
-#[allow(clippy::too_many_lines)] // one pipeline, read top to bottom
-pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanError> {
+/// Which of the `n` surface samples the views `allowed` see.
+fn covered_by(seen: &[Vec<u32>], allowed: &[usize], n: usize) -> Vec<bool> {
+    let mut union = vec![false; n];
+    for &i in allowed {
+        for &k in &seen[i] {
+            union[k as usize] = true;
+        }
+    }
+    union
+}
+
+/// The number of surface samples the plan must cover
+/// (`planning.coverage_target`), or an error naming where the reachable
+/// sweeps (`union`) fall short and what to change.
+fn coverage_target(
+    mission: &Mission,
+    file: &str,
+    surface: &Surface,
+    union: &[bool],
+    (lo, hi): ([f64; 3], [f64; 3]),
+) -> Result<usize, PlanError> {
+    let bad = |key: &str, message: String| PlanError::Mission {
+        file: file.into(),
+        key: key.into(),
+        message,
+    };
+    let p = &mission.planning;
+    let n = union.len();
+    #[allow(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        clippy::cast_precision_loss
+    )]
+    let target = (p.coverage_target * n as f64).ceil() as usize;
+    let coverable_count = union.iter().filter(|&&c| c).count();
+    #[allow(clippy::cast_precision_loss)]
+    let coverable = coverable_count as f64 / n as f64;
+    if coverable_count < target {
+        let (ulo, uhi) = (0..n).filter(|&k| !union[k]).fold(
+            ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
+            |(lo, hi), k| {
+                let q = surface.points[k];
+                (
+                    [lo[0].min(q.x), lo[1].min(q.y), lo[2].min(q.z)],
+                    [hi[0].max(q.x), hi[1].max(q.y), hi[2].max(q.z)],
+                )
+            },
+        );
+        return Err(bad(
+            "planning.coverage_target",
+            format!(
+                "the robot can cover at most {:.1} % of the part's surface ({:.2} m²), the target is {:.1} %: the part (spans {}) is larger than the stations can cover; the uncovered area lies within {}. Move or turn the part (part.pose) so that area faces open floor within reach, use a scanner with a longer stand-off or line, or lower planning.coverage_target",
+                100.0 * coverable,
+                surface.area,
+                100.0 * p.coverage_target,
+                bounds_message(lo, hi),
+                bounds_message(ulo, uhi)
+            ),
+        ));
+    }
+    Ok(target)
+}
+
+/// The surface samples, the candidate sweeps over them and what each sees,
+/// and the part as an obstacle for the arm.
+struct Candidates {
+    surface: Surface,
+    views: Vec<View>,
+    seen: Vec<Vec<u32>>,
+    collider: Collider,
+}
+
+/// Samples the part's surface and proposes sweeps over it.
+fn candidates(mission: &Mission, file: &str, part: &TriangleMesh) -> Result<Candidates, PlanError> {
+    let s = &mission.scanner;
+    let model = SweepModel {
+        standoff: s.standoff,
+        depth_of_field: s.depth_of_field,
+        line_length: s.line_length,
+        sweep_length: s.sweep_length,
+        max_incidence_deg: s.max_incidence_deg,
+    };
+    let p = &mission.planning;
+    let surface = Surface::sample(&part, p.samples, p.seed);
+    let query = part.to_query().map_err(|e| PlanError::Model {
+        file: file.into(),
+        message: e.to_string(),
+    })?;
+    let collider = Collider::new(&part).ok_or_else(|| PlanError::Model {
+        file: file.into(),
+        message: "the design model has no triangles".into(),
+    })?;
+    let spacing = p.candidate_spacing.unwrap_or(0.5 * s.line_length);
+    let views = coverage::candidate_views(&surface, &model, spacing, p.tilt_deg);
+    let seen = coverage::visible_all(&views, &surface, &query, &model);
+    Ok(Candidates {
+        surface,
+        views,
+        seen,
+        collider,
+    })
+}
+
+/// For each picked view, every candidate station that can sweep it, with
+/// the arm's solution there.
+fn solve_picks(
+    picks: &[usize],
+    views: &[View],
+    robot: &RobotModel,
+    stations: &[[f64; 3]],
+    collider: &Collider,
+) -> Vec<Vec<(usize, SweepSolution)>> {
+    let shoulders: Vec<_> = stations.iter().map(|st| robot.shoulder(*st)).collect();
+    picks
+        .par_iter()
+        .map(|&v| {
+            stations_in_reach(&views[v], robot, &shoulders)
+                .into_iter()
+                .filter_map(|i| {
+                    robot
+                        .solve_sweep(stations[i], &views[v], collider)
+                        .map(|s| (i, s))
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The picked views assigned to `station`, with its solution for each.
+fn sweeps_of_station<'a>(
+    station: usize,
+    assigned: &[Option<usize>],
+    solutions: &'a [Vec<(usize, SweepSolution)>],
+    picks: &[usize],
+) -> Vec<(usize, &'a SweepSolution)> {
+    assigned
+        .iter()
+        .enumerate()
+        .filter(|(_, a)| **a == Some(station))
+        .filter_map(|(k, _)| {
+            solutions[k]
+                .iter()
+                .find(|(i, _)| *i == station)
+                .map(|(_, s)| (picks[k], s))
+        })
+        .collect()
+}
+
+/// The planned tour: its stations in execution order and what they add up to.
+struct Tour {
+    stations: Vec<Station>,
+    totals: Totals,
+    /// Base path length, m.
+    path_length: f64,
+}
+
+/// How many candidates each planning stage had, for the report.
+struct CandidateCounts {
+    samples: usize,
+    surface_area_m2: f64,
+    candidates: usize,
+    reachable_candidates: usize,
+    candidate_stations: usize,
+    coverable: f64,
+}
+
+/// The plan and its report from the tour.
+fn assemble(
+    mission: &Mission,
+    setting: Setting,
+    seen: &[Vec<u32>],
+    tour: Tour,
+    counts: &CandidateCounts,
+) -> PlanOutcome {
+    let limits = setting.robot.arm.limits();
+    #[allow(clippy::cast_precision_loss)]
+    let predicted = tour.totals.covered.iter().filter(|&&c| c).count() as f64 / counts.samples as f64;
+    let min_overlap = coverage::overlaps(seen, &tour.totals.picks, counts.samples)
+        .into_iter()
+        .fold(1.0, f64::min);
+    let views_total: usize = tour.stations.iter().map(|st| st.sweeps.len()).sum();
+    let plan = Plan {
+        version: PLAN_VERSION,
+        mission: mission.name.clone(),
+        robot_config: setting.robot_path.display().to_string(),
+        joint_limits: PlanJointLimits {
+            min: limits.min,
+            max: limits.max,
+        },
+        start: mission.cell.start,
+        home: setting.robot.home,
+        summary: PlanSummary {
+            views: views_total,
+            stations: tour.stations.len(),
+            predicted_coverage: predicted,
+            coverage_target: mission.planning.coverage_target,
+            min_view_overlap: min_overlap,
+            base_path_length_m: tour.path_length,
+            sweep_length_m: tour.totals.sweep_length,
+            predicted_time_s: tour.totals.time,
+        },
+        stations: tour.stations,
+    };
+    let (free, occupied, part_cells, unknown) = setting.grid.counts();
+    let report = PlanReport {
+        mission: mission.name.clone(),
+        surface_area_m2: counts.surface_area_m2,
+        samples: counts.samples,
+        candidates: counts.candidates,
+        reachable_candidates: counts.reachable_candidates,
+        candidate_stations: counts.candidate_stations,
+        coverable: counts.coverable,
+        views: views_total,
+        stations: plan.stations.len(),
+        predicted_coverage: predicted,
+        min_view_overlap: min_overlap,
+        base_path_length_m: tour.path_length,
+        predicted_time_s: tour.totals.time,
+        survey_scans: setting.survey_scans,
+        grid_cells: [free, occupied, part_cells, unknown],
+    };
+    PlanOutcome {
+        plan,
+        report,
+        grid: setting.grid,
+        part: setting.part,
+        robot: setting.robot,
+        drive_radius: setting.drive,
+    }
+}
+
+/// What the plan adds up as it goes: time, sweep length, and which surface
+/// samples and views its sweeps cover.
+struct Totals {
+    /// Predicted mission time, s.
+    time: f64,
+    /// Length swept, m.
+    sweep_length: f64,
+    /// Surface samples seen by a planned sweep.
+    covered: Vec<bool>,
+    /// The views planned, in execution order.
+    picks: Vec<usize>,
+}
+
+/// Turns a station's sweep solutions into the plan's sweeps: in joint-space
+/// order from home, each approached directly when the transit is clear and
+/// via home otherwise.
+struct Sweeper<'a> {
+    robot: &'a RobotModel,
+    views: &'a [View],
+    seen: &'a [Vec<u32>],
+    collider: &'a Collider,
+    sweep_speed: f64,
+}
+
+impl Sweeper<'_> {
+    /// Time for the arm's joint move from `a` to `b`, s.
+    fn joint_time(&self, a: &Joints, b: &Joints) -> f64 {
+        JointMove::try_new(a, b, self.robot.arm.limits()).map_or(0.0, |m| m.duration())
+    }
+
+    /// The sweeps `mine` (view index, solution) at the station `pose`,
+    /// ending back at home; their time, length and coverage go to `totals`.
+    fn sweeps_at(
+        &self,
+        pose: [f64; 3],
+        mine: &[(usize, &SweepSolution)],
+        totals: &mut Totals,
+    ) -> Vec<Sweep> {
+        let ends: Vec<(Joints, Joints)> = mine
+            .iter()
+            .filter_map(|(_, s)| Some((*s.joints.first()?, *s.joints.last()?)))
+            .collect();
+    let robot = self.robot;
+    let world_from_arm = robot.world_from_arm(pose);
+    let mut q_now = robot.home;
+    let mut sweeps = Vec::with_capacity(mine.len());
+    for (k, reversed) in order::order_sweeps(&robot.home, &ends) {
+        let (view_index, sol) = mine[k];
+        let view = &self.views[view_index];
+        let mut joints = sol.joints.clone();
+        let (mut from, mut to) = (
+            view.world_from_scanner_at(0.0),
+            view.world_from_scanner_at(1.0),
+        );
+        if reversed {
+            joints.reverse();
+            std::mem::swap(&mut from, &mut to);
+        }
+        let (Some(first), Some(last)) = (joints.first().copied(), joints.last().copied())
+        else {
+            continue;
+        };
+        // Straight to the start when that is clear, else back via home.
+        let approach = if robot.transit_is_clear(&world_from_arm, &q_now, &first, self.collider) {
+            Vec::new()
+        } else {
+            vec![robot.home]
+        };
+        let mut q = q_now;
+        for a in approach.iter().chain(std::iter::once(&first)) {
+            totals.time += self.joint_time(&q, a);
+            q = *a;
+        }
+        totals.time += view.length / self.sweep_speed;
+        totals.sweep_length += view.length;
+        let flange_end = robot.arm.base_from_flange(&last).translation.vector;
+        for &k in &self.seen[view_index] {
+            totals.covered[k as usize] = true;
+        }
+        totals.picks.push(view_index);
+        #[allow(clippy::cast_precision_loss)]
+        let share = self.seen[view_index].len() as f64 / totals.covered.len() as f64;
+        sweeps.push(Sweep {
+            view: view_index,
+            approach,
+            joints,
+            flange_end_in_arm: [flange_end.x, flange_end.y, flange_end.z],
+            world_from_scanner_start: xyz_rpy(&from),
+            world_from_scanner_end: xyz_rpy(&to),
+            speed_m_s: self.sweep_speed,
+            coverage: share,
+        });
+        q_now = last;
+    }
+    totals.time += self.joint_time(&q_now, &robot.home);
+    sweeps
+    }
+}
+
+/// The base's drives between stations: paths on the grid and their
+/// duration, at the speeds rt-control will use (slowed wherever its warning
+/// field would see the part or an obstacle).
+struct BaseMotion<'a> {
+    grid: &'a OccupancyGrid,
+    robot: &'a RobotModel,
+    /// Base clearance for paths, m.
+    drive: f64,
+}
+
+/// One drive from a station (or the start) to the next station.
+struct Leg {
+    /// Waypoints with headings, from `at` to the station's pose.
+    path: Vec<[f64; 3]>,
+    /// Driving and turning time, s (settling not included).
+    time: f64,
+    /// Path length, m.
+    length: f64,
+}
+
+/// Time for a trapezoidal move over `d` at speed `v`, acceleration `a`.
+fn trapezoid(d: f64, v: f64, a: f64) -> f64 {
+    if d <= 1e-9 {
+        0.0
+    } else {
+        Trapezoid::try_new(d, v, a).map_or(d / v, |t| t.duration())
+    }
+}
+
+impl BaseMotion<'_> {
+    /// The speed factor rt-control applies along `points` (a segment, or a
+    /// turn in place at one point).
+    fn speed_scale(&self, points: &[[f64; 2]]) -> f64 {
+        let slow_zone = self.robot.slow_zone_radius();
+        let near = match points {
+            [a, b] => !self.grid.segment_is_clear(*a, *b, slow_zone),
+            _ => points.iter().any(|p| self.grid.clearance(*p) < slow_zone),
+        };
+        if near {
+            self.robot.warning_speed_scale
+        } else {
+            1.0
+        }
+    }
+
+    /// The drive from `at` to the station pose `pose`.
+    fn drive_to(&self, at: [f64; 3], pose: [f64; 3]) -> Result<Leg, GridError> {
+    let raw = self
+        .grid
+        .find_path([at[0], at[1]], [pose[0], pose[1]], self.drive)?;
+    let [v_lin, a_lin, v_ang, a_ang] = self.robot.base_limits;
+    let (mut time, mut length) = (0.0, 0.0);
+    let mut base_path = vec![at];
+    let mut heading = at[2];
+    for w in raw.windows(2) {
+        let len = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+        if len < 1e-6 {
+            continue;
+        }
+        // rt-control caps the speeds while its warning field sees
+        // anything: the segment (and a turn at its start) runs slow
+        // wherever it comes that close to the part or an obstacle.
+        let drive_scale = self.speed_scale(&[w[0], w[1]]);
+        if self.robot.holonomic {
+            // Turns to the station's heading while it drives the first
+            // segment, then keeps it.
+            let turn = wrap_angle(pose[2] - heading).abs();
+            time += trapezoid(len, v_lin * drive_scale, a_lin).max(trapezoid(
+                turn,
+                v_ang * drive_scale,
+                a_ang,
+            ));
+            heading = pose[2];
+        } else {
+            // Turns in place towards each waypoint, then drives.
+            let h = (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]);
+            time += trapezoid(
+                wrap_angle(h - heading).abs(),
+                v_ang * self.speed_scale(&[w[0]]),
+                a_ang,
+            ) + trapezoid(len, v_lin * drive_scale, a_lin);
+            heading = h;
+        }
+        length += len;
+        base_path.push([w[1][0], w[1][1], heading]);
+    }
+    time += trapezoid(
+        wrap_angle(pose[2] - heading).abs(),
+        v_ang * self.speed_scale(&[[pose[0], pose[1]]]),
+        a_ang,
+    );
+    if base_path.len() > 1 {
+        let last = base_path.len() - 1;
+        base_path[last] = pose;
+    } else {
+        base_path.push(pose);
+    }
+        Ok(Leg {
+            path: base_path,
+            time,
+            length,
+        })
+    }
+}
+
+/// Chooses stations until every picked sweep has one that reaches it:
+/// each round takes the station that reaches the most unassigned sweeps
+/// (the mission's station hints, the first `hints` candidates, win ties).
+/// Returns each sweep's station and the stations in the order chosen.
+fn cover_with_stations(
+    solutions: &[Vec<(usize, SweepSolution)>],
+    station_count: usize,
+    hints: usize,
+) -> (Vec<Option<usize>>, Vec<usize>) {
+    let mut assigned: Vec<Option<usize>> = vec![None; solutions.len()];
+    let mut chosen: Vec<usize> = Vec::new();
+    loop {
+        let mut count = vec![0.0f64; station_count];
+        for (k, sols) in solutions.iter().enumerate() {
+            if assigned[k].is_none() {
+                for (i, _) in sols {
+                    count[*i] += 1.0;
+                }
+            }
+        }
+        for c in count.iter_mut().take(hints) {
+            if *c > 0.0 {
+                *c += 0.5; // a hint wins ties
+            }
+        }
+        let Some((best, &c)) = count
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))
+        else {
+            break;
+        };
+        if c <= 0.0 {
+            break;
+        }
+        chosen.push(best);
+        for (k, sols) in solutions.iter().enumerate() {
+            if assigned[k].is_none() && sols.iter().any(|(i, _)| *i == best) {
+                assigned[k] = Some(best);
+            }
+        }
+    }
+    (assigned, chosen)
+}
+
+/// What the plan is made in: the robot, the placed part and the cell's
+/// occupancy grid, each checked against the mission before any view is
+/// planned.
+struct Setting {
+    robot_path: std::path::PathBuf,
+    robot: RobotModel,
+    part: TriangleMesh,
+    /// The part's bounds in the world.
+    lo: [f64; 3],
+    hi: [f64; 3],
+    grid: OccupancyGrid,
+    survey_scans: usize,
+    /// Base clearance for paths, m.
+    drive: f64,
+    /// The base's start on the floor.
+    start2: [f64; 2],
+}
+
+/// Loads the robot and the part, builds the grid, and checks that the part
+/// fits the cell and the base can leave its start.
+fn load_setting(mission: &Mission, file: &str) -> Result<Setting, PlanError> {
     let bad = |key: &str, message: String| PlanError::Mission {
         file: file.into(),
         key: key.into(),
@@ -530,30 +1025,44 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
             ),
         ));
     }
+    Ok(Setting {
+        robot_path,
+        robot,
+        part,
+        lo,
+        hi,
+        grid,
+        survey_scans,
+        drive,
+        start2,
+    })
+}
+
+/// Plans a mission; `file` names the mission in errors.
+///
+/// # Errors
+/// [`PlanError`], each naming the key to change.
+pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanError> {
+    let bad = |key: &str, message: String| PlanError::Mission {
+        file: file.into(),
+        key: key.into(),
+        message,
+    };
+    let setting = load_setting(mission, file)?;
+    let (robot, part, grid) = (&setting.robot, &setting.part, &setting.grid);
+    let (lo, hi, drive) = (setting.lo, setting.hi, setting.drive);
+    let cell = &mission.cell;
 
     // Coverage candidates.
     let s = &mission.scanner;
-    let model = SweepModel {
-        standoff: s.standoff,
-        depth_of_field: s.depth_of_field,
-        line_length: s.line_length,
-        sweep_length: s.sweep_length,
-        max_incidence_deg: s.max_incidence_deg,
-    };
     let p = &mission.planning;
-    let surface = Surface::sample(&part, p.samples, p.seed);
+    let Candidates {
+        surface,
+        views,
+        seen,
+        collider,
+    } = candidates(mission, file, part)?;
     let n = surface.len();
-    let query = part.to_query().map_err(|e| PlanError::Model {
-        file: file.into(),
-        message: e.to_string(),
-    })?;
-    let collider = Collider::new(&part).ok_or_else(|| PlanError::Model {
-        file: file.into(),
-        message: "the design model has no triangles".into(),
-    })?;
-    let spacing = p.candidate_spacing.unwrap_or(0.5 * s.line_length);
-    let views = coverage::candidate_views(&surface, &model, spacing, p.tilt_deg);
-    let seen = coverage::visible_all(&views, &surface, &query, &model);
 
     // Stations and reachability.
     let stations = candidate_stations(mission, &grid, &robot, &part);
@@ -579,12 +1088,7 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
         })
         .collect();
     let allowed: Vec<usize> = (0..views.len()).filter(|&i| reachable[i]).collect();
-    let mut union = vec![false; n];
-    for &i in &allowed {
-        for &k in &seen[i] {
-            union[k as usize] = true;
-        }
-    }
+    let union = covered_by(&seen, &allowed, n);
     let coverable_count = union.iter().filter(|&&c| c).count();
     #[allow(clippy::cast_precision_loss)]
     let coverable = coverable_count as f64 / n as f64;
@@ -600,86 +1104,14 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
             ),
         ));
     }
-    #[allow(
-        clippy::cast_possible_truncation,
-        clippy::cast_sign_loss,
-        clippy::cast_precision_loss
-    )]
-    let target = (p.coverage_target * n as f64).ceil() as usize;
-    if coverable_count < target {
-        let (ulo, uhi) = (0..n).filter(|&k| !union[k]).fold(
-            ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
-            |(lo, hi), k| {
-                let q = surface.points[k];
-                (
-                    [lo[0].min(q.x), lo[1].min(q.y), lo[2].min(q.z)],
-                    [hi[0].max(q.x), hi[1].max(q.y), hi[2].max(q.z)],
-                )
-            },
-        );
-        return Err(bad(
-            "planning.coverage_target",
-            format!(
-                "the robot can cover at most {:.1} % of the part's surface ({:.2} m²), the target is {:.1} %: the part (spans {}) is larger than the stations can cover; the uncovered area lies within {}. Move or turn the part (part.pose) so that area faces open floor within reach, use a scanner with a longer stand-off or line, or lower planning.coverage_target",
-                100.0 * coverable,
-                surface.area,
-                100.0 * p.coverage_target,
-                bounds_message(lo, hi),
-                bounds_message(ulo, uhi)
-            ),
-        ));
-    }
+    let target = coverage_target(mission, file, &surface, &union, (lo, hi))?;
     let (picks, _) = coverage::greedy_cover(&seen, &allowed, n, target);
     let picks = coverage::ensure_overlap(&seen, &allowed, picks, n, p.overlap);
 
     // Every station that reaches each picked sweep, then a station cover.
-    let solutions: Vec<Vec<(usize, SweepSolution)>> = picks
-        .par_iter()
-        .map(|&v| {
-            stations_in_reach(&views[v], &robot, &shoulders)
-                .into_iter()
-                .filter_map(|i| {
-                    robot
-                        .solve_sweep(stations[i], &views[v], &collider)
-                        .map(|s| (i, s))
-                })
-                .collect()
-        })
-        .collect();
-    let hints = mission.stations.len();
-    let mut assigned: Vec<Option<usize>> = vec![None; picks.len()];
-    let mut chosen: Vec<usize> = Vec::new();
-    loop {
-        let mut count = vec![0.0f64; stations.len()];
-        for (k, sols) in solutions.iter().enumerate() {
-            if assigned[k].is_none() {
-                for (i, _) in sols {
-                    count[*i] += 1.0;
-                }
-            }
-        }
-        for c in count.iter_mut().take(hints) {
-            if *c > 0.0 {
-                *c += 0.5; // a hint wins ties
-            }
-        }
-        let Some((best, &c)) = count
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0)))
-        else {
-            break;
-        };
-        if c <= 0.0 {
-            break;
-        }
-        chosen.push(best);
-        for (k, sols) in solutions.iter().enumerate() {
-            if assigned[k].is_none() && sols.iter().any(|(i, _)| *i == best) {
-                assigned[k] = Some(best);
-            }
-        }
-    }
+    let solutions = solve_picks(&picks, &views, robot, &stations, &collider);
+    let (assigned, chosen) =
+        cover_with_stations(&solutions, stations.len(), mission.stations.len());
 
     // Station tour and base paths.
     let points: Vec<[f64; 2]> = chosen
@@ -688,157 +1120,46 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
         .collect();
     let tour = order::open_tour(start2, &points);
     let limits = robot.arm.limits();
-    let [v_lin, a_lin, v_ang, a_ang] = robot.base_limits;
-    let trapezoid = |d: f64, v: f64, a: f64| {
-        if d <= 1e-9 {
-            0.0
-        } else {
-            Trapezoid::try_new(d, v, a).map_or(d / v, |t| t.duration())
-        }
-    };
-    let joint_time =
-        |a: &Joints, b: &Joints| JointMove::try_new(a, b, limits).map_or(0.0, |m| m.duration());
-    let slow_zone = robot.slow_zone_radius();
-    let speed_scale = |points: &[[f64; 2]]| {
-        let near = match points {
-            [a, b] => !grid.segment_is_clear(*a, *b, slow_zone),
-            _ => points.iter().any(|p| grid.clearance(*p) < slow_zone),
-        };
-        if near { robot.warning_speed_scale } else { 1.0 }
+    let motion = BaseMotion {
+        grid: &grid,
+        robot: &robot,
+        drive,
     };
     let mut plan_stations = Vec::with_capacity(tour.len());
     let mut at = cell.start;
     let mut path_length = 0.0;
-    let mut time = 0.0;
-    let mut sweep_length = 0.0;
-    let mut covered = vec![false; n];
-    let mut plan_picks: Vec<usize> = Vec::new();
+    let mut totals = Totals {
+        time: 0.0,
+        sweep_length: 0.0,
+        covered: vec![false; n],
+        picks: Vec::new(),
+    };
+    let sweeper = Sweeper {
+        robot: &robot,
+        views: &views,
+        seen: &seen,
+        collider: &collider,
+        sweep_speed: s.sweep_speed,
+    };
     for (order_index, &t) in tour.iter().enumerate() {
         let station_index = chosen[t];
         let pose = stations[station_index];
-        let raw = grid
-            .find_path([at[0], at[1]], [pose[0], pose[1]], drive)
+        let leg = motion
+            .drive_to(at, pose)
             .map_err(|cause| PlanError::NoPath {
                 file: file.into(),
                 station: order_index,
                 at: [pose[0], pose[1]],
                 cause,
             })?;
-        let mut base_path = vec![at];
-        let mut heading = at[2];
-        for w in raw.windows(2) {
-            let len = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
-            if len < 1e-6 {
-                continue;
-            }
-            // rt-control caps the speeds while its warning field sees
-            // anything: the segment (and a turn at its start) runs slow
-            // wherever it comes that close to the part or an obstacle.
-            let drive_scale = speed_scale(&[w[0], w[1]]);
-            if robot.holonomic {
-                // Turns to the station's heading while it drives the first
-                // segment, then keeps it.
-                let turn = wrap_angle(pose[2] - heading).abs();
-                time += trapezoid(len, v_lin * drive_scale, a_lin).max(trapezoid(
-                    turn,
-                    v_ang * drive_scale,
-                    a_ang,
-                ));
-                heading = pose[2];
-            } else {
-                // Turns in place towards each waypoint, then drives.
-                let h = (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]);
-                time += trapezoid(
-                    wrap_angle(h - heading).abs(),
-                    v_ang * speed_scale(&[w[0]]),
-                    a_ang,
-                ) + trapezoid(len, v_lin * drive_scale, a_lin);
-                heading = h;
-            }
-            path_length += len;
-            base_path.push([w[1][0], w[1][1], heading]);
-        }
-        time += trapezoid(
-            wrap_angle(pose[2] - heading).abs(),
-            v_ang * speed_scale(&[[pose[0], pose[1]]]),
-            a_ang,
-        );
-        if base_path.len() > 1 {
-            let last = base_path.len() - 1;
-            base_path[last] = pose;
-        } else {
-            base_path.push(pose);
-        }
-        time += mission.robot.settle_s;
+        path_length += leg.length;
+        totals.time += leg.time;
+        let base_path = leg.path;
+        totals.time += mission.robot.settle_s;
 
         // Sweeps at this station, nearest first in joint space.
-        let mine: Vec<(usize, &SweepSolution)> = assigned
-            .iter()
-            .enumerate()
-            .filter(|(_, a)| **a == Some(station_index))
-            .filter_map(|(k, _)| {
-                solutions[k]
-                    .iter()
-                    .find(|(i, _)| *i == station_index)
-                    .map(|(_, s)| (picks[k], s))
-            })
-            .collect();
-        let ends: Vec<(Joints, Joints)> = mine
-            .iter()
-            .filter_map(|(_, s)| Some((*s.joints.first()?, *s.joints.last()?)))
-            .collect();
-        let world_from_arm = robot.world_from_arm(pose);
-        let mut q_now = robot.home;
-        let mut sweeps = Vec::with_capacity(mine.len());
-        for (k, reversed) in order::order_sweeps(&robot.home, &ends) {
-            let (view_index, sol) = mine[k];
-            let view = &views[view_index];
-            let mut joints = sol.joints.clone();
-            let (mut from, mut to) = (
-                view.world_from_scanner_at(0.0),
-                view.world_from_scanner_at(1.0),
-            );
-            if reversed {
-                joints.reverse();
-                std::mem::swap(&mut from, &mut to);
-            }
-            let (Some(first), Some(last)) = (joints.first().copied(), joints.last().copied())
-            else {
-                continue;
-            };
-            // Straight to the start when that is clear, else back via home.
-            let approach = if robot.transit_is_clear(&world_from_arm, &q_now, &first, &collider) {
-                Vec::new()
-            } else {
-                vec![robot.home]
-            };
-            let mut q = q_now;
-            for a in approach.iter().chain(std::iter::once(&first)) {
-                time += joint_time(&q, a);
-                q = *a;
-            }
-            time += view.length / s.sweep_speed;
-            sweep_length += view.length;
-            let flange_end = robot.arm.base_from_flange(&last).translation.vector;
-            for &k in &seen[view_index] {
-                covered[k as usize] = true;
-            }
-            plan_picks.push(view_index);
-            #[allow(clippy::cast_precision_loss)]
-            let share = seen[view_index].len() as f64 / n as f64;
-            sweeps.push(Sweep {
-                view: view_index,
-                approach,
-                joints,
-                flange_end_in_arm: [flange_end.x, flange_end.y, flange_end.z],
-                world_from_scanner_start: xyz_rpy(&from),
-                world_from_scanner_end: xyz_rpy(&to),
-                speed_m_s: s.sweep_speed,
-                coverage: share,
-            });
-            q_now = last;
-        }
-        time += joint_time(&q_now, &robot.home);
+        let mine = sweeps_of_station(station_index, &assigned, &solutions, &picks);
+        let sweeps = sweeper.sweeps_at(pose, &mine, &mut totals);
         plan_stations.push(Station {
             id: order_index,
             pose,
@@ -848,58 +1169,23 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
         });
         at = pose;
     }
-    #[allow(clippy::cast_precision_loss)]
-    let predicted = covered.iter().filter(|&&c| c).count() as f64 / n as f64;
-    let min_overlap = coverage::overlaps(&seen, &plan_picks, n)
-        .into_iter()
-        .fold(1.0, f64::min);
-    let views_total: usize = plan_stations.iter().map(|st| st.sweeps.len()).sum();
-    let plan = Plan {
-        version: PLAN_VERSION,
-        mission: mission.name.clone(),
-        robot_config: robot_path.display().to_string(),
-        joint_limits: PlanJointLimits {
-            min: limits.min,
-            max: limits.max,
-        },
-        start: cell.start,
-        home: robot.home,
-        summary: PlanSummary {
-            views: views_total,
-            stations: plan_stations.len(),
-            predicted_coverage: predicted,
-            coverage_target: p.coverage_target,
-            min_view_overlap: min_overlap,
-            base_path_length_m: path_length,
-            sweep_length_m: sweep_length,
-            predicted_time_s: time,
-        },
-        stations: plan_stations,
-    };
-    let (free, occupied, part_cells, unknown) = grid.counts();
-    let report = PlanReport {
-        mission: mission.name.clone(),
-        surface_area_m2: surface.area,
+    let counts = CandidateCounts {
         samples: n,
+        surface_area_m2: surface.area,
         candidates: views.len(),
         reachable_candidates: allowed.len(),
         candidate_stations: stations.len(),
         coverable,
-        views: views_total,
-        stations: plan.stations.len(),
-        predicted_coverage: predicted,
-        min_view_overlap: min_overlap,
-        base_path_length_m: path_length,
-        predicted_time_s: time,
-        survey_scans,
-        grid_cells: [free, occupied, part_cells, unknown],
     };
-    Ok(PlanOutcome {
-        plan,
-        report,
-        grid,
-        part,
-        robot,
-        drive_radius: drive,
-    })
+    Ok(assemble(
+        mission,
+        setting,
+        &seen,
+        Tour {
+            stations: plan_stations,
+            totals,
+            path_length,
+        },
+        &counts,
+    ))
 }
