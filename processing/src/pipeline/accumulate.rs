@@ -196,7 +196,7 @@ pub(super) fn run(
     latency: bool,
     stats: &PipelineStats,
 ) -> Accumulated {
-        // Frames in validated order: the frame-to-map check judges
+    // Frames in validated order: the frame-to-map check judges
     // each against the sweeps before it, the same in every run.
     let mut reorder: BTreeMap<u64, Transformed> = BTreeMap::new();
     // A frame held back for its predecessors must not keep a

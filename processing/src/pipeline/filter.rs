@@ -36,7 +36,7 @@ use crossbeam::channel::{Receiver, Sender};
 use mobiscan_shared::frame::{MAX_POINTS, ScanPoint, point_flags};
 
 use super::stats::PipelineStats;
-use super::{FrameData, Filtered, Validated, elapsed_ns};
+use super::{Filtered, FrameData, Validated, elapsed_ns};
 
 /// Filter thresholds (from `pipeline.*` in the robot configuration).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -206,7 +206,6 @@ pub fn filter_profile(
     counts.kept = keep.count() as u32;
     counts
 }
-
 
 /// The filter stage (one of several workers): marks which points of each
 /// frame to keep ([`filter_profile`]) in a mask from the `masks` pool and

@@ -75,22 +75,18 @@ pub mod voxel;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
 use std::thread::JoinHandle;
 use std::time::Instant;
 
 use crossbeam::channel::{self, Sender};
-use mobiscan_shared::clock::monotonic_ns;
 use mobiscan_shared::config::PipelineConfig;
-use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, NO_STEP, ScanPoint, flags, service};
-use nalgebra::{Point3, Vector3};
+use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, ScanPoint, service};
 
 use accumulate::{Accumulated, Accumulator};
-use filter::{FilterParams, KeepMask, filter_profile};
-use map_check::{MapCheck, MapCheckParams, Verdict as MapVerdict};
-use pose_check::{ArmPose, PoseCheck, PoseCheckParams};
+use filter::{FilterParams, KeepMask};
+use map_check::MapCheckParams;
+use pose_check::{ArmPose, PoseCheckParams};
 use stats::PipelineStats;
-use validate::{Validator, Verdict};
 use voxel::{VoxelMap, VoxelPoint};
 
 /// One scanner frame as the pipeline sees it: a header and its points,
@@ -467,7 +463,9 @@ impl<F: FrameData> Pipeline<F> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mobiscan_shared::frame::flags;
     use mobiscan_shared::pose::Pose3;
+    use nalgebra::Vector3;
 
     fn frame(id: u64, y: f64, f: u32) -> OwnedFrame {
         let points: Vec<ScanPoint> = (0..400)

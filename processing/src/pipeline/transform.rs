@@ -1,9 +1,9 @@
 //! The transform stage (one of several workers): each frame's kept points
-//! from the scanner frame to the world (`point_in_world = world_from_scanner
-//! * point_in_scanner`), as voxel-keyed points seen from the scanner, into a
-//! buffer from the pool; the frame's source memory (a live shared-memory
-//! sample) is released as soon as that is done. It also picks the ends of
-//! the kept line, the probes of the pose check.
+//! from the scanner frame to the world, as voxel-keyed points seen from
+//! the scanner (`point_in_world = world_from_scanner · point_in_scanner`),
+//! into a buffer from the pool. The frame's source memory (a live
+//! shared-memory sample) is released as soon as that is done. It also picks
+//! the ends of the kept line, the probes of the pose check.
 
 use std::sync::atomic::Ordering;
 use std::time::Instant;
@@ -16,7 +16,7 @@ use super::filter::KeepMask;
 use super::pose_check::ArmPose;
 use super::stats::PipelineStats;
 use super::voxel::VoxelPoint;
-use super::{FrameData, Filtered, Transformed, elapsed_ns};
+use super::{Filtered, FrameData, Transformed, elapsed_ns};
 
 /// Runs until `input` or `output` closes. `buffers` lends the output point
 /// buffers, `masks` takes the filter's masks back.
@@ -41,8 +41,7 @@ pub(super) fn run<F: FrameData>(
         let h = *frame.header();
         let world_from_scanner = h.world_from_scanner.to_isometry();
         let scanner_in_world = world_from_scanner.translation.vector;
-        let scanner_in_world =
-            [scanner_in_world.x, scanner_in_world.y, scanner_in_world.z];
+        let scanner_in_world = [scanner_in_world.x, scanner_in_world.y, scanner_in_world.z];
         let points = frame.points();
         let mut out_of_map = 0u64;
         // The two ends of the kept line, for the pose check.
@@ -59,8 +58,7 @@ pub(super) fn run<F: FrameData>(
                 e[1] = here;
             }
             let point_in_world = world_from_scanner * Point3::new(x, y, z);
-            let point_in_world =
-                [point_in_world.x, point_in_world.y, point_in_world.z];
+            let point_in_world = [point_in_world.x, point_in_world.y, point_in_world.z];
             match VoxelPoint::try_from_world(point_in_world, voxel_m, p.intensity) {
                 Some(v) => out.push(v.seen_from(point_in_world, scanner_in_world)),
                 None => out_of_map += 1,
@@ -81,13 +79,13 @@ pub(super) fn run<F: FrameData>(
                 station,
                 host_time_ns: h.host_time_ns,
                 points: out,
-                arm: ends.filter(|_| h.flags & flags::ARM_POSE != 0).map(
-                    |probes_in_scanner| ArmPose {
+                arm: ends
+                    .filter(|_| h.flags & flags::ARM_POSE != 0)
+                    .map(|probes_in_scanner| ArmPose {
                         world_from_scanner,
                         base_from_scanner: h.base_from_scanner.to_isometry(),
                         probes_in_scanner,
-                    },
-                ),
+                    }),
             })
             .is_err()
         {

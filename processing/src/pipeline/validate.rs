@@ -224,7 +224,6 @@ impl Validator {
     }
 }
 
-
 /// The validate stage: checks each frame's header and points, counts what
 /// it sees, and numbers the frames it passes in the order they came
 /// (`seq`), by which the accumulate stage later restores that order.

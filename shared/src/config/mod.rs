@@ -743,7 +743,7 @@ fn default_min_points() -> u16 {
 
 impl RobotConfig {
     /// The checked-in example (`config/robot.yaml` content at build time).
-    pub const EXAMPLE_YAML: &'static str = include_str!("../../config/robot.yaml");
+    pub const EXAMPLE_YAML: &'static str = include_str!("../../../config/robot.yaml");
 
     /// Loads and validates a file.
     ///

@@ -166,6 +166,7 @@ impl RobotConfig {
     }
 
     fn validate_base(&self, check: &Checks<'_>) -> Result<(), ConfigError> {
+        let can = &self.can;
         let b = &self.base;
         check.positive("base.wheel_radius", b.wheel_radius)?;
         check.positive("base.gear_ratio", b.gear_ratio)?;
@@ -271,10 +272,7 @@ impl RobotConfig {
             ));
         }
         if a.dh.len() != 6 {
-            return Err(check.bad(
-                "arm.dh",
-                format!("six rows expected, got {}", a.dh.len()),
-            ));
+            return Err(check.bad("arm.dh", format!("six rows expected, got {}", a.dh.len())));
         }
         check.positive(
             "arm.cartesian.max_linear_speed",
@@ -324,10 +322,7 @@ impl RobotConfig {
         check.non_negative("safety.warning_margin", s.warning_margin)?;
         check.non_negative("safety.warning_time", s.warning_time)?;
         if !(s.warning_speed_scale > 0.0 && s.warning_speed_scale <= 1.0) {
-            return Err(check.bad(
-                "safety.warning_speed_scale",
-                "must be in (0, 1]".into(),
-            ));
+            return Err(check.bad("safety.warning_speed_scale", "must be in (0, 1]".into()));
         }
         Ok(())
     }

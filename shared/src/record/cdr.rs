@@ -70,7 +70,6 @@ pub(super) fn laser_scan_msg() -> String {
     )
 }
 
-
 /// CDR (XCDR1 little-endian, the ROS 2 default) encoder into a reused buffer.
 struct Cdr<'a> {
     buf: &'a mut Vec<u8>,

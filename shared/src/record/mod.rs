@@ -107,7 +107,10 @@ mod tests {
     use super::cdr::*;
     use super::reader::*;
     use super::writer::*;
-    use super::*;
+    use crate::frame::{FrameHeader, LidarScanMsg, MissionEvent, RobotState, ScanPoint};
+    use crate::pose::Pose3;
+    use std::path::Path;
+
     use crate::frame::{event_kind, flags};
 
     fn frame(i: u64, n: usize) -> (FrameHeader, Vec<ScanPoint>) {

@@ -91,7 +91,7 @@ pub enum ReadLogError {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Topic {
+pub(super) enum Topic {
     Points,
     Header,
     ScannerPose,

@@ -539,12 +539,12 @@ fn candidates(mission: &Mission, file: &str, part: &TriangleMesh) -> Result<Cand
         max_incidence_deg: s.max_incidence_deg,
     };
     let p = &mission.planning;
-    let surface = Surface::sample(&part, p.samples, p.seed);
+    let surface = Surface::sample(part, p.samples, p.seed);
     let query = part.to_query().map_err(|e| PlanError::Model {
         file: file.into(),
         message: e.to_string(),
     })?;
-    let collider = Collider::new(&part).ok_or_else(|| PlanError::Model {
+    let collider = Collider::new(part).ok_or_else(|| PlanError::Model {
         file: file.into(),
         message: "the design model has no triangles".into(),
     })?;
@@ -632,7 +632,8 @@ fn assemble(
 ) -> PlanOutcome {
     let limits = setting.robot.arm.limits();
     #[allow(clippy::cast_precision_loss)]
-    let predicted = tour.totals.covered.iter().filter(|&&c| c).count() as f64 / counts.samples as f64;
+    let predicted =
+        tour.totals.covered.iter().filter(|&&c| c).count() as f64 / counts.samples as f64;
     let min_overlap = coverage::overlaps(seen, &tour.totals.picks, counts.samples)
         .into_iter()
         .fold(1.0, f64::min);
@@ -729,60 +730,61 @@ impl Sweeper<'_> {
             .iter()
             .filter_map(|(_, s)| Some((*s.joints.first()?, *s.joints.last()?)))
             .collect();
-    let robot = self.robot;
-    let world_from_arm = robot.world_from_arm(pose);
-    let mut q_now = robot.home;
-    let mut sweeps = Vec::with_capacity(mine.len());
-    for (k, reversed) in order::order_sweeps(&robot.home, &ends) {
-        let (view_index, sol) = mine[k];
-        let view = &self.views[view_index];
-        let mut joints = sol.joints.clone();
-        let (mut from, mut to) = (
-            view.world_from_scanner_at(0.0),
-            view.world_from_scanner_at(1.0),
-        );
-        if reversed {
-            joints.reverse();
-            std::mem::swap(&mut from, &mut to);
+        let robot = self.robot;
+        let world_from_arm = robot.world_from_arm(pose);
+        let mut q_now = robot.home;
+        let mut sweeps = Vec::with_capacity(mine.len());
+        for (k, reversed) in order::order_sweeps(&robot.home, &ends) {
+            let (view_index, sol) = mine[k];
+            let view = &self.views[view_index];
+            let mut joints = sol.joints.clone();
+            let (mut from, mut to) = (
+                view.world_from_scanner_at(0.0),
+                view.world_from_scanner_at(1.0),
+            );
+            if reversed {
+                joints.reverse();
+                std::mem::swap(&mut from, &mut to);
+            }
+            let (Some(first), Some(last)) = (joints.first().copied(), joints.last().copied())
+            else {
+                continue;
+            };
+            // Straight to the start when that is clear, else back via home.
+            let approach = if robot.transit_is_clear(&world_from_arm, &q_now, &first, self.collider)
+            {
+                Vec::new()
+            } else {
+                vec![robot.home]
+            };
+            let mut q = q_now;
+            for a in approach.iter().chain(std::iter::once(&first)) {
+                totals.time += self.joint_time(&q, a);
+                q = *a;
+            }
+            totals.time += view.length / self.sweep_speed;
+            totals.sweep_length += view.length;
+            let flange_end = robot.arm.base_from_flange(&last).translation.vector;
+            for &k in &self.seen[view_index] {
+                totals.covered[k as usize] = true;
+            }
+            totals.picks.push(view_index);
+            #[allow(clippy::cast_precision_loss)]
+            let share = self.seen[view_index].len() as f64 / totals.covered.len() as f64;
+            sweeps.push(Sweep {
+                view: view_index,
+                approach,
+                joints,
+                flange_end_in_arm: [flange_end.x, flange_end.y, flange_end.z],
+                world_from_scanner_start: xyz_rpy(&from),
+                world_from_scanner_end: xyz_rpy(&to),
+                speed_m_s: self.sweep_speed,
+                coverage: share,
+            });
+            q_now = last;
         }
-        let (Some(first), Some(last)) = (joints.first().copied(), joints.last().copied())
-        else {
-            continue;
-        };
-        // Straight to the start when that is clear, else back via home.
-        let approach = if robot.transit_is_clear(&world_from_arm, &q_now, &first, self.collider) {
-            Vec::new()
-        } else {
-            vec![robot.home]
-        };
-        let mut q = q_now;
-        for a in approach.iter().chain(std::iter::once(&first)) {
-            totals.time += self.joint_time(&q, a);
-            q = *a;
-        }
-        totals.time += view.length / self.sweep_speed;
-        totals.sweep_length += view.length;
-        let flange_end = robot.arm.base_from_flange(&last).translation.vector;
-        for &k in &self.seen[view_index] {
-            totals.covered[k as usize] = true;
-        }
-        totals.picks.push(view_index);
-        #[allow(clippy::cast_precision_loss)]
-        let share = self.seen[view_index].len() as f64 / totals.covered.len() as f64;
-        sweeps.push(Sweep {
-            view: view_index,
-            approach,
-            joints,
-            flange_end_in_arm: [flange_end.x, flange_end.y, flange_end.z],
-            world_from_scanner_start: xyz_rpy(&from),
-            world_from_scanner_end: xyz_rpy(&to),
-            speed_m_s: self.sweep_speed,
-            coverage: share,
-        });
-        q_now = last;
-    }
-    totals.time += self.joint_time(&q_now, &robot.home);
-    sweeps
+        totals.time += self.joint_time(&q_now, &robot.home);
+        sweeps
     }
 }
 
@@ -833,56 +835,56 @@ impl BaseMotion<'_> {
 
     /// The drive from `at` to the station pose `pose`.
     fn drive_to(&self, at: [f64; 3], pose: [f64; 3]) -> Result<Leg, GridError> {
-    let raw = self
-        .grid
-        .find_path([at[0], at[1]], [pose[0], pose[1]], self.drive)?;
-    let [v_lin, a_lin, v_ang, a_ang] = self.robot.base_limits;
-    let (mut time, mut length) = (0.0, 0.0);
-    let mut base_path = vec![at];
-    let mut heading = at[2];
-    for w in raw.windows(2) {
-        let len = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
-        if len < 1e-6 {
-            continue;
+        let raw = self
+            .grid
+            .find_path([at[0], at[1]], [pose[0], pose[1]], self.drive)?;
+        let [v_lin, a_lin, v_ang, a_ang] = self.robot.base_limits;
+        let (mut time, mut length) = (0.0, 0.0);
+        let mut base_path = vec![at];
+        let mut heading = at[2];
+        for w in raw.windows(2) {
+            let len = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+            if len < 1e-6 {
+                continue;
+            }
+            // rt-control caps the speeds while its warning field sees
+            // anything: the segment (and a turn at its start) runs slow
+            // wherever it comes that close to the part or an obstacle.
+            let drive_scale = self.speed_scale(&[w[0], w[1]]);
+            if self.robot.holonomic {
+                // Turns to the station's heading while it drives the first
+                // segment, then keeps it.
+                let turn = wrap_angle(pose[2] - heading).abs();
+                time += trapezoid(len, v_lin * drive_scale, a_lin).max(trapezoid(
+                    turn,
+                    v_ang * drive_scale,
+                    a_ang,
+                ));
+                heading = pose[2];
+            } else {
+                // Turns in place towards each waypoint, then drives.
+                let h = (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]);
+                time += trapezoid(
+                    wrap_angle(h - heading).abs(),
+                    v_ang * self.speed_scale(&[w[0]]),
+                    a_ang,
+                ) + trapezoid(len, v_lin * drive_scale, a_lin);
+                heading = h;
+            }
+            length += len;
+            base_path.push([w[1][0], w[1][1], heading]);
         }
-        // rt-control caps the speeds while its warning field sees
-        // anything: the segment (and a turn at its start) runs slow
-        // wherever it comes that close to the part or an obstacle.
-        let drive_scale = self.speed_scale(&[w[0], w[1]]);
-        if self.robot.holonomic {
-            // Turns to the station's heading while it drives the first
-            // segment, then keeps it.
-            let turn = wrap_angle(pose[2] - heading).abs();
-            time += trapezoid(len, v_lin * drive_scale, a_lin).max(trapezoid(
-                turn,
-                v_ang * drive_scale,
-                a_ang,
-            ));
-            heading = pose[2];
+        time += trapezoid(
+            wrap_angle(pose[2] - heading).abs(),
+            v_ang * self.speed_scale(&[[pose[0], pose[1]]]),
+            a_ang,
+        );
+        if base_path.len() > 1 {
+            let last = base_path.len() - 1;
+            base_path[last] = pose;
         } else {
-            // Turns in place towards each waypoint, then drives.
-            let h = (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]);
-            time += trapezoid(
-                wrap_angle(h - heading).abs(),
-                v_ang * self.speed_scale(&[w[0]]),
-                a_ang,
-            ) + trapezoid(len, v_lin * drive_scale, a_lin);
-            heading = h;
+            base_path.push(pose);
         }
-        length += len;
-        base_path.push([w[1][0], w[1][1], heading]);
-    }
-    time += trapezoid(
-        wrap_angle(pose[2] - heading).abs(),
-        v_ang * self.speed_scale(&[[pose[0], pose[1]]]),
-        a_ang,
-    );
-    if base_path.len() > 1 {
-        let last = base_path.len() - 1;
-        base_path[last] = pose;
-    } else {
-        base_path.push(pose);
-    }
         Ok(Leg {
             path: base_path,
             time,
@@ -1065,7 +1067,7 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
     let n = surface.len();
 
     // Stations and reachability.
-    let stations = candidate_stations(mission, &grid, &robot, &part);
+    let stations = candidate_stations(mission, grid, robot, part);
     if stations.is_empty() {
         return Err(bad(
             "part.pose",
@@ -1082,7 +1084,7 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
         .zip(&seen)
         .map(|(v, sn)| {
             !sn.is_empty()
-                && stations_in_reach(v, &robot, &shoulders)
+                && stations_in_reach(v, robot, &shoulders)
                     .into_iter()
                     .any(|i| robot.solve_sweep(stations[i], v, &collider).is_some())
         })
@@ -1118,13 +1120,9 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
         .iter()
         .map(|&i| [stations[i][0], stations[i][1]])
         .collect();
-    let tour = order::open_tour(start2, &points);
-    let limits = robot.arm.limits();
-    let motion = BaseMotion {
-        grid: &grid,
-        robot: &robot,
-        drive,
-    };
+    let tour = order::open_tour(setting.start2, &points);
+    let _limits = robot.arm.limits();
+    let motion = BaseMotion { grid, robot, drive };
     let mut plan_stations = Vec::with_capacity(tour.len());
     let mut at = cell.start;
     let mut path_length = 0.0;
@@ -1135,7 +1133,7 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
         picks: Vec::new(),
     };
     let sweeper = Sweeper {
-        robot: &robot,
+        robot,
         views: &views,
         seen: &seen,
         collider: &collider,

@@ -17,37 +17,8 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use mobiscan_rt_control::alloc_count::CountingAlloc;
-use mobiscan_rt_control::arm::ArmLink;
-use mobiscan_rt_control::arm::serial::SerialLink;
-use mobiscan_rt_control::can::CanBus;
-use mobiscan_rt_control::can::replay::ReplayBus;
-use mobiscan_rt_control::can::sim_bus::SimBus;
-use mobiscan_rt_control::can::socketcan_bus::SocketCanBus;
-use mobiscan_rt_control::clock::{Clock, MonotonicClock, SimClock};
-use mobiscan_rt_control::controller::{Controller, CycleOutput, RunOptions, Step};
-use mobiscan_rt_control::executive::{
-    Executive, ExecutiveConfig, RunSummary, TimedEvent, TrackerSource,
-};
-use mobiscan_rt_control::lockstep::{LockstepClock, LockstepCounters, LockstepLink};
-use mobiscan_rt_control::recorder::{Recorder, RecorderTx};
-use mobiscan_rt_control::report::Event;
-use mobiscan_rt_control::rt::{self, RtReport, RtRequest};
-use mobiscan_rt_control::sensors::frame_tags::FrameTags;
-use mobiscan_rt_control::sensors::gate::{ReceiveClock, SensorGate};
-use mobiscan_rt_control::sensors::history::{ArmHistory, PoseHistory};
-use mobiscan_rt_control::sensors::janitor::Janitor;
-use mobiscan_rt_control::sensors::scanner::ScannerReceiver;
-use mobiscan_rt_control::sensors::tracker::TrackerReceiver;
-use mobiscan_rt_control::sensors::{SensorCounters, SensorSetup};
-use mobiscan_rt_control::telemetry::{EventSink, Telemetry};
-use mobiscan_rt_control::trace::{TraceReader, TraceWriter};
-use mobiscan_shared::config::{CanBackendKind, RobotConfig};
-use mobiscan_shared::mobile::Pose2;
-use mobiscan_shared::systemd::{Notifier, Watchdog};
-use serde_json::json;
+use mobiscan_shared::config::RobotConfig;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 mod listen;
 mod log_stats;
@@ -147,7 +118,7 @@ fn main() {
 /// error): the mission itself ran to its end and its summary was printed,
 /// but the log lacks its tail, which an unattended caller must notice. The
 /// systemd unit does not restart on it (`RestartPreventExitStatus=3`).
-const EXIT_RECORDING_FAILED: i32 = 3;
+pub(crate) const EXIT_RECORDING_FAILED: i32 = 3;
 
 /// How a command that did not fail ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -3,9 +3,9 @@
 //! executive around the controller on the chosen clock (monotonic, or the
 //! simulator's lockstep) and runs it to the end; prints the summary.
 
+use crate::streams::start_streams;
+use crate::{EXIT_RECORDING_FAILED, RunEnd};
 use anyhow::{Context, Result, bail};
-use clap::{Parser, Subcommand};
-use mobiscan_rt_control::alloc_count::CountingAlloc;
 use mobiscan_rt_control::arm::ArmLink;
 use mobiscan_rt_control::arm::serial::SerialLink;
 use mobiscan_rt_control::can::CanBus;
@@ -13,30 +13,26 @@ use mobiscan_rt_control::can::replay::ReplayBus;
 use mobiscan_rt_control::can::sim_bus::SimBus;
 use mobiscan_rt_control::can::socketcan_bus::SocketCanBus;
 use mobiscan_rt_control::clock::{Clock, MonotonicClock, SimClock};
-use mobiscan_rt_control::controller::{Controller, CycleOutput, RunOptions, Step};
+use mobiscan_rt_control::controller::{Controller, RunOptions, Step};
 use mobiscan_rt_control::executive::{
     Executive, ExecutiveConfig, RunSummary, TimedEvent, TrackerSource,
 };
 use mobiscan_rt_control::lockstep::{LockstepClock, LockstepCounters, LockstepLink};
-use mobiscan_rt_control::recorder::{Recorder, RecorderTx};
+use mobiscan_rt_control::recorder::RecorderTx;
 use mobiscan_rt_control::report::Event;
 use mobiscan_rt_control::rt::{self, RtReport, RtRequest};
 use mobiscan_rt_control::sensors::frame_tags::FrameTags;
 use mobiscan_rt_control::sensors::gate::{ReceiveClock, SensorGate};
-use mobiscan_rt_control::sensors::history::{ArmHistory, PoseHistory};
-use mobiscan_rt_control::sensors::janitor::Janitor;
-use mobiscan_rt_control::sensors::scanner::ScannerReceiver;
-use mobiscan_rt_control::sensors::tracker::TrackerReceiver;
-use mobiscan_rt_control::sensors::{SensorCounters, SensorSetup};
+use mobiscan_rt_control::sensors::history::ArmHistory;
 use mobiscan_rt_control::telemetry::{EventSink, Telemetry};
-use mobiscan_rt_control::trace::{TraceReader, TraceWriter};
+use mobiscan_rt_control::trace::TraceWriter;
 use mobiscan_shared::config::{CanBackendKind, RobotConfig};
 use mobiscan_shared::mobile::Pose2;
 use mobiscan_shared::systemd::{Notifier, Watchdog};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::AtomicU64;
 
 #[derive(clap::Args, Debug)]
 pub(crate) struct RunArgs {
@@ -644,8 +640,14 @@ pub(crate) fn run(args: &RunArgs) -> Result<RunEnd> {
         ecfg,
         progress,
     };
-    let (summary, json_value, trace) =
-        execute_on_clock(args, parts, backends, sensor_gate.as_ref(), &events, &rt_report)?;
+    let (summary, json_value, trace) = execute_on_clock(
+        args,
+        parts,
+        backends,
+        sensor_gate.as_ref(),
+        &events,
+        &rt_report,
+    )?;
     // A failed notification only matters to systemd, which then times out.
     let _ = notifier.stopping();
     drop(events);

@@ -2,38 +2,20 @@
 //! telemetry, the MCAP recorder and the iceoryx2 janitor; stopped and
 //! summed up when the run ends.
 
-use anyhow::{Context, Result, bail};
-use clap::{Parser, Subcommand};
-use mobiscan_rt_control::alloc_count::CountingAlloc;
-use mobiscan_rt_control::arm::ArmLink;
-use mobiscan_rt_control::arm::serial::SerialLink;
-use mobiscan_rt_control::can::CanBus;
-use mobiscan_rt_control::can::replay::ReplayBus;
-use mobiscan_rt_control::can::sim_bus::SimBus;
-use mobiscan_rt_control::can::socketcan_bus::SocketCanBus;
-use mobiscan_rt_control::clock::{Clock, MonotonicClock, SimClock};
-use mobiscan_rt_control::controller::{Controller, CycleOutput, RunOptions, Step};
-use mobiscan_rt_control::executive::{
-    Executive, ExecutiveConfig, RunSummary, TimedEvent, TrackerSource,
-};
-use mobiscan_rt_control::lockstep::{LockstepClock, LockstepCounters, LockstepLink};
+use crate::run::RunArgs;
+use anyhow::{Context, Result};
+use mobiscan_rt_control::executive::TrackerSource;
 use mobiscan_rt_control::recorder::{Recorder, RecorderTx};
-use mobiscan_rt_control::report::Event;
-use mobiscan_rt_control::rt::{self, RtReport, RtRequest};
 use mobiscan_rt_control::sensors::frame_tags::FrameTags;
-use mobiscan_rt_control::sensors::gate::{ReceiveClock, SensorGate};
+use mobiscan_rt_control::sensors::gate::ReceiveClock;
 use mobiscan_rt_control::sensors::history::{ArmHistory, PoseHistory};
 use mobiscan_rt_control::sensors::janitor::Janitor;
 use mobiscan_rt_control::sensors::scanner::ScannerReceiver;
 use mobiscan_rt_control::sensors::tracker::TrackerReceiver;
 use mobiscan_rt_control::sensors::{SensorCounters, SensorSetup};
-use mobiscan_rt_control::telemetry::{EventSink, Telemetry};
-use mobiscan_rt_control::trace::{TraceReader, TraceWriter};
-use mobiscan_shared::config::{CanBackendKind, RobotConfig};
-use mobiscan_shared::mobile::Pose2;
-use mobiscan_shared::systemd::{Notifier, Watchdog};
+use mobiscan_rt_control::telemetry::Telemetry;
+use mobiscan_shared::config::RobotConfig;
 use serde_json::json;
-use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 

@@ -2,12 +2,12 @@
 //! Kept as the reference [`super::NeighbourSearch`] is tested against, and as
 //! the baseline in the benchmarks.
 
-use kiddo::SquaredEuclidean;
 use rayon::prelude::*;
 
 use std::num::NonZero;
 
 use super::{KnnError, Real, check_points, squared};
+use crate::spatial::morton::MortonFrame;
 
 /// The plain engine: one kiddo k-d tree query per point, in Morton order.
 pub struct KdTreeSearch<'a, S: Real> {

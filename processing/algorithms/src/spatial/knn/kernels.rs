@@ -4,7 +4,7 @@
 //! fallback of the same results otherwise), and choosing and sorting the k
 //! smallest in fixed scratch buffers.
 
-use super::{Real, squared};
+use super::{HINT_GROWTH, HINT_TRIES, Real, squared};
 
 /// Writes the squared distances from `p` to the points `(x, y, z)` into
 /// `out` (all five the same length). Compiled for several instruction sets
@@ -27,7 +27,14 @@ pub(super) fn count_at_most<S: Real>(distances: &[S], tau: S) -> usize {
 /// long as `x`) and returns how many: [`distances_to`] and
 /// [`compact_at_most`] in one pass, without storing the distances.
 #[inline]
-pub(super) fn scan_within<S: Real>(p: [S; 3], x: &[S], y: &[S], z: &[S], tau: S, out: &mut [u64]) -> usize {
+pub(super) fn scan_within<S: Real>(
+    p: [S; 3],
+    x: &[S],
+    y: &[S],
+    z: &[S],
+    tau: S,
+    out: &mut [u64],
+) -> usize {
     #[cfg(target_arch = "x86_64")]
     if out.len() >= x.len()
         && y.len() == x.len()

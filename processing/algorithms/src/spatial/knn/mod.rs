@@ -257,9 +257,9 @@ const LEAF_POINTS_PER_K: f64 = 1.5;
 /// k-th squared distance, ...
 const HINT_START: f64 = 1.0;
 /// ... the factor each retry widens it by, ...
-const HINT_GROWTH: f64 = 1.25;
+pub(super) const HINT_GROWTH: f64 = 1.25;
 /// ... and how many radii are tried before all candidates are sorted.
-const HINT_TRIES: usize = 4;
+pub(super) const HINT_TRIES: usize = 4;
 /// The one-pass scan gathers the candidates within this multiple of the
 /// previous point's k-th squared distance (wider: fewer points fall back
 /// to the counting passes, more values to select from).
