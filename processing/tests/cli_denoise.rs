@@ -3,6 +3,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
+use common::processing;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -11,10 +15,6 @@ use mobiscan_algorithms::io::{ReadOptions, WriteOptions, read_cloud, write_cloud
 use mobiscan_algorithms::mesh::shapes::{BladeSpec, turbine_blade};
 use mobiscan_algorithms::synth::{ScanConfig, scan_mesh};
 use mobiscan_shared::data::DataDir;
-
-fn processing() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_processing"))
-}
 
 fn sample(dir: &Path) -> PathBuf {
     let scan = scan_mesh(
@@ -42,25 +42,19 @@ fn json_summary_and_kept_indices_describe_the_output() {
     let input = sample(dir.path());
     let output = dir.path().join("clean.pcd");
     let kept = dir.path().join("kept.txt");
-    let run = processing()
-        .args([
-            "denoise",
-            input.to_str().unwrap(),
-            output.to_str().unwrap(),
-            "--k",
-            "12",
-            "--std-ratio",
-            "1.5",
-        ])
-        .args(["--kept-indices", kept.to_str().unwrap(), "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    let summary: serde_json::Value = common::json(
+        processing()
+            .args([
+                "denoise",
+                input.to_str().unwrap(),
+                output.to_str().unwrap(),
+                "--k",
+                "12",
+                "--std-ratio",
+                "1.5",
+            ])
+            .args(["--kept-indices", kept.to_str().unwrap(), "--json"]),
     );
-    let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     for key in [
         "points_in",
         "points_out",
@@ -97,22 +91,13 @@ fn auto_reports_the_parameters_it_chose() {
     let dir = tempfile::tempdir().unwrap();
     let input = sample(dir.path());
     let output = dir.path().join("auto.xyz");
-    let run = processing()
-        .args([
-            "denoise",
-            input.to_str().unwrap(),
-            output.to_str().unwrap(),
-            "--auto",
-            "--json",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    let summary: serde_json::Value = common::json(processing().args([
+        "denoise",
+        input.to_str().unwrap(),
+        output.to_str().unwrap(),
+        "--auto",
+        "--json",
+    ]));
     assert_eq!(summary["auto"], true);
     assert!(summary["std_ratio"].as_f64().unwrap().is_finite());
     assert!(summary["points_out"].as_u64().unwrap() > 0);
@@ -166,25 +151,20 @@ fn have(program: &str, args: &[&str]) -> bool {
 fn kept_indices(input: &Path, dir: &Path, mode: &str, k: &str, ratio: &str) -> Vec<u32> {
     let kept = dir.join(format!("kept-{mode}.txt"));
     let out = dir.join(format!("out-{mode}.ply"));
-    let run = processing()
-        .args([
-            "denoise",
-            input.to_str().unwrap(),
-            out.to_str().unwrap(),
-            "--mode",
-            mode,
-            "--k",
-            k,
-            "--std-ratio",
-            ratio,
-        ])
-        .args(["--kept-indices", kept.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    common::succeeds(
+        processing()
+            .args([
+                "denoise",
+                input.to_str().unwrap(),
+                out.to_str().unwrap(),
+                "--mode",
+                mode,
+                "--k",
+                k,
+                "--std-ratio",
+                ratio,
+            ])
+            .args(["--kept-indices", kept.to_str().unwrap()]),
     );
     std::fs::read_to_string(kept)
         .unwrap()
@@ -278,15 +258,8 @@ fn open3d_mode_reproduces_open3d_point_for_point() {
         };
         let ours = kept_indices(&path, dir.path(), "open3d", "20", "2.0");
         let script = "import sys, open3d as o3d\npc = o3d.io.read_point_cloud(sys.argv[1], remove_nan_points=True, remove_infinite_points=True)\n_, ind = pc.remove_statistical_outlier(20, 2.0)\nprint('\\n'.join(map(str, ind)))\n";
-        let run = Command::new("python3")
-            .args(["-c", script, path.to_str().unwrap()])
-            .output()
-            .unwrap();
-        assert!(
-            run.status.success(),
-            "{}",
-            String::from_utf8_lossy(&run.stderr)
-        );
+        let run =
+            common::succeeds(Command::new("python3").args(["-c", script, path.to_str().unwrap()]));
         let theirs: Vec<u32> = String::from_utf8_lossy(&run.stdout)
             .lines()
             .filter(|l| !l.is_empty())

@@ -5,6 +5,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
+use common::processing;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -13,10 +17,6 @@ use mobiscan_algorithms::io::{WriteOptions, write_cloud};
 use mobiscan_algorithms::mesh::shapes::{BladeSpec, turbine_blade};
 use mobiscan_algorithms::mesh::write_stl;
 use mobiscan_algorithms::synth::{ScanConfig, scan_mesh};
-
-fn processing() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_processing"))
-}
 
 /// A clean partial scan of the built-in blade and its design model.
 fn blade_case(dir: &Path, scale: f32) -> (PathBuf, PathBuf) {
@@ -48,24 +48,16 @@ fn inspect_writes_every_file_and_the_figures() {
     let dir = tempfile::tempdir().unwrap();
     let (cloud, cad) = blade_case(dir.path(), 1.0);
     let report = dir.path().join("report");
-    let run = processing()
-        .args([
-            "inspect",
-            cloud.to_str().unwrap(),
-            cad.to_str().unwrap(),
-            "--tolerance",
-            "0.5",
-            "--report",
-            report.to_str().unwrap(),
-            "--json",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    let stdout: serde_json::Value = common::json(processing().args([
+        "inspect",
+        cloud.to_str().unwrap(),
+        cad.to_str().unwrap(),
+        "--tolerance",
+        "0.5",
+        "--report",
+        report.to_str().unwrap(),
+        "--json",
+    ]));
     for file in [
         "report.html",
         "report.json",
@@ -100,7 +92,6 @@ fn inspect_writes_every_file_and_the_figures() {
         coverage > 0.5 && coverage < 1.0,
         "partial scan, coverage {coverage}"
     );
-    let stdout: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     assert_eq!(stdout["pass"], json["pass"]);
     // The coloured cloud is a valid PLY with one vertex per point.
     let ply = std::fs::read(report.join("deviation.ply")).unwrap();

@@ -3,28 +3,22 @@
 //! naming the file and line.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::process::Command;
+mod common;
 
-fn processing() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_processing"))
-}
+use common::processing;
 
 #[test]
 fn simulated_calibration_is_within_tracker_noise_of_the_truth() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("he.txt");
-    let out = processing()
-        .arg("calibrate-hand-eye")
-        .arg(&data)
-        .args(["--simulate", "30", "--seed", "7", "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v: serde_json::Value =
+        common::json(processing().arg("calibrate-hand-eye").arg(&data).args([
+            "--simulate",
+            "30",
+            "--seed",
+            "7",
+            "--json",
+        ]));
     assert_eq!(v["stations"], 30);
     // Tracker noise 0.05 mm / 0.1 mrad per axis over 30 stations.
     let e = &v["error_vs_truth"];

@@ -4,8 +4,12 @@
 //! `processing replay` of that log reproducing serve's fused cloud bit for bit.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
+use common::processing;
+
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
@@ -178,7 +182,7 @@ fn serve_live_and_replay_of_the_recording_fuse_the_same_cloud() {
     let prefix = format!("test-{}-serve", std::process::id());
     let names = ServiceNames::with_prefix(&prefix);
     let live_dir = dir.path().join("live");
-    let mut serve = Command::new(env!("CARGO_BIN_EXE_processing"))
+    let mut serve = processing()
         .args(["serve", "--config"])
         .arg(&config)
         .arg("--out")
@@ -245,22 +249,16 @@ fn serve_live_and_replay_of_the_recording_fuse_the_same_cloud() {
     assert_eq!(summary["mission_complete"], true);
 
     let replay_dir = dir.path().join("replay");
-    let replay = Command::new(env!("CARGO_BIN_EXE_processing"))
-        .arg("replay")
-        .arg(&log)
-        .arg("--out")
-        .arg(&replay_dir)
-        .arg("--frames")
-        .arg(live_dir.join("fused_frames.txt"))
-        .arg("--json")
-        .output()
-        .unwrap();
-    assert!(
-        replay.status.success(),
-        "{}",
-        String::from_utf8_lossy(&replay.stderr)
+    let rs: serde_json::Value = common::json(
+        processing()
+            .arg("replay")
+            .arg(&log)
+            .arg("--out")
+            .arg(&replay_dir)
+            .arg("--frames")
+            .arg(live_dir.join("fused_frames.txt"))
+            .arg("--json"),
     );
-    let rs: serde_json::Value = serde_json::from_slice(&replay.stdout).unwrap();
     assert_eq!(rs["frames"]["fused"].as_u64().unwrap(), fused.len() as u64);
     let a = std::fs::read(live_dir.join("fused.ply")).unwrap();
     let b = std::fs::read(replay_dir.join("fused.ply")).unwrap();
@@ -292,7 +290,7 @@ fn serve_killed_with_sigkill_restarts_cleans_up_and_reconnects() {
         .unwrap();
     let events = events_service.publisher_builder().create().unwrap();
     let start_serve = |out: &Path| {
-        Command::new(env!("CARGO_BIN_EXE_processing"))
+        processing()
             .args(["serve", "--config"])
             .arg(&config)
             .arg("--out")

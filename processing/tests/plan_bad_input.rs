@@ -2,8 +2,11 @@
 //! with a one-line message naming the file and the key to change.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
+use common::processing;
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use mobiscan_algorithms::plan::{PlanError, plan_mission};
 use mobiscan_shared::mission::Mission;
@@ -165,7 +168,7 @@ fn hand_edited_plans_are_refused() {
 }
 
 fn run_cli(mission: &Path, out: &Path) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_processing"))
+    processing()
         .arg("plan")
         .arg(mission)
         .arg("--out")
@@ -206,18 +209,12 @@ fn cli_refuses_with_one_line_and_writes_nothing() {
 fn cli_plans_the_default_mission() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("plan.yaml");
-    let result = Command::new(env!("CARGO_BIN_EXE_processing"))
-        .args(["plan", "--json", "--out"])
-        .arg(&out)
-        .arg(missions_dir().join("default-blade.yaml"))
-        .output()
-        .unwrap();
-    assert!(
-        result.status.success(),
-        "{}",
-        String::from_utf8_lossy(&result.stderr)
+    let v: serde_json::Value = common::json(
+        processing()
+            .args(["plan", "--json", "--out"])
+            .arg(&out)
+            .arg(missions_dir().join("default-blade.yaml")),
     );
-    let v: serde_json::Value = serde_json::from_slice(&result.stdout).unwrap();
     assert!(v["predicted_coverage"].as_f64().unwrap() >= 0.98);
     assert!(v["views"].as_u64().unwrap() > 0);
     assert!(v["base_path_length_m"].as_f64().unwrap() > 0.0);

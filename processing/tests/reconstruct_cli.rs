@@ -1,17 +1,15 @@
 //! `processing reconstruct CLOUD --out MESH`: writes PLY or STL, prints one
 //! JSON object with `--json`, and refuses bad input with a one-line message.
 
-use std::process::Command;
+mod common;
+
+use common::processing;
 
 use mobiscan_algorithms::cloud::PointCloud;
 use mobiscan_algorithms::io::{WriteOptions, write_cloud};
 use mobiscan_algorithms::mesh::read_stl;
 use mobiscan_algorithms::mesh::shapes::icosphere;
 use mobiscan_algorithms::synth::{ScanConfig, scan_mesh};
-
-fn processing() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_processing"))
-}
 
 #[test]
 fn reconstructs_to_ply_and_stl_and_refuses_bad_input() {
@@ -36,18 +34,12 @@ fn reconstructs_to_ply_and_stl_and_refuses_bad_input() {
     .unwrap();
 
     let ply = dir.path().join("mesh.ply");
-    let out = processing()
-        .args(["reconstruct", cloud.to_str().unwrap(), "--out"])
-        .arg(&ply)
-        .arg("--json")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let json: serde_json::Value = common::json(
+        processing()
+            .args(["reconstruct", cloud.to_str().unwrap(), "--out"])
+            .arg(&ply)
+            .arg("--json"),
     );
-    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let stats = &json["stats"];
     assert!(stats["triangles"].as_u64().unwrap() > 1000, "{json}");
     assert_eq!(stats["boundary_edges"], 0, "{json}");
@@ -58,21 +50,16 @@ fn reconstructs_to_ply_and_stl_and_refuses_bad_input() {
     );
 
     let stl = dir.path().join("mesh.stl");
-    let out = processing()
-        .args([
-            "reconstruct",
-            cloud.to_str().unwrap(),
-            "--voxel",
-            "0.01",
-            "--out",
-        ])
-        .arg(&stl)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    common::succeeds(
+        processing()
+            .args([
+                "reconstruct",
+                cloud.to_str().unwrap(),
+                "--voxel",
+                "0.01",
+                "--out",
+            ])
+            .arg(&stl),
     );
     assert!(read_stl(&stl).unwrap().triangles().len() > 1000);
 

@@ -9,10 +9,13 @@
 //! (the registration error itself, independent of where the scan's frame
 //! origin happens to lie). The acceptance is ≥ 95 % of trials per pair.
 
+mod common;
+
 #[cfg(test)]
 mod tests {
     use std::path::{Path, PathBuf};
-    use std::process::Command;
+
+    use crate::common::{self, processing};
 
     use mobiscan_algorithms::cloud::PointCloud;
     use mobiscan_algorithms::io::{ReadOptions, read_cloud};
@@ -202,10 +205,6 @@ mod tests {
         assert!(result.failure.unwrap().contains("coarse registration"));
     }
 
-    fn processing() -> Command {
-        Command::new(env!("CARGO_BIN_EXE_processing"))
-    }
-
     fn temp() -> tempfile::TempDir {
         tempfile::tempdir().unwrap()
     }
@@ -222,22 +221,16 @@ mod tests {
         let dir = temp();
         let t_out = dir.path().join("t.txt");
         let aligned = dir.path().join("aligned.ply");
-        let out = processing()
-            .args(["register"])
-            .arg(bunny.path("bun000"))
-            .arg(bunny.path("bun045"))
-            .args(["--json", "--transform-out"])
-            .arg(&t_out)
-            .arg("--aligned-out")
-            .arg(&aligned)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+        let json: serde_json::Value = common::json(
+            processing()
+                .args(["register"])
+                .arg(bunny.path("bun000"))
+                .arg(bunny.path("bun045"))
+                .args(["--json", "--transform-out"])
+                .arg(&t_out)
+                .arg("--aligned-out")
+                .arg(&aligned),
         );
-        let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         for key in [
             "transform",
             "fitness",
@@ -266,20 +259,14 @@ mod tests {
         let moved = read_cloud(&aligned, &ReadOptions::default()).unwrap().cloud;
         assert_eq!(moved.len(), bunny.cloud("bun000").len());
         // --init from the written transform: ICP only, same answer.
-        let again = processing()
-            .args(["register"])
-            .arg(bunny.path("bun000"))
-            .arg(bunny.path("bun045"))
-            .args(["--json", "--icp", "point", "--init"])
-            .arg(&t_out)
-            .output()
-            .unwrap();
-        assert!(
-            again.status.success(),
-            "{}",
-            String::from_utf8_lossy(&again.stderr)
+        let json: serde_json::Value = common::json(
+            processing()
+                .args(["register"])
+                .arg(bunny.path("bun000"))
+                .arg(bunny.path("bun045"))
+                .args(["--json", "--icp", "point", "--init"])
+                .arg(&t_out),
         );
-        let json: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
         assert!(json["coarse"].is_null());
         let m: Vec<Vec<f64>> = serde_json::from_value(json["transform"].clone()).unwrap();
         let rows: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|k| m[r][k]));

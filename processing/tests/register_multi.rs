@@ -2,9 +2,11 @@
 //! seeded random rigid transform, against the published poses; and the
 //! `register-multi` command line.
 
+mod common;
+
 #[cfg(test)]
 mod tests {
-    use std::process::Command;
+    use crate::common::{self, processing};
 
     use mobiscan_algorithms::cloud::PointCloud;
     use mobiscan_algorithms::io::{ReadOptions, read_cloud};
@@ -150,20 +152,14 @@ mod tests {
         let dir = conf.parent().unwrap();
         let out = tempfile::tempdir().unwrap();
         let names = ["bun000", "bun045", "bun315"];
-        let status = Command::new(env!("CARGO_BIN_EXE_processing"))
-            .arg("register-multi")
-            .args(names.iter().map(|n| dir.join(format!("{n}.ply"))))
-            .arg("--out")
-            .arg(out.path())
-            .arg("--json")
-            .output()
-            .unwrap();
-        assert!(
-            status.status.success(),
-            "{}",
-            String::from_utf8_lossy(&status.stderr)
+        let json: serde_json::Value = common::json(
+            processing()
+                .arg("register-multi")
+                .args(names.iter().map(|n| dir.join(format!("{n}.ply"))))
+                .arg("--out")
+                .arg(out.path())
+                .arg("--json"),
         );
-        let json: serde_json::Value = serde_json::from_slice(&status.stdout).unwrap();
         assert_eq!(json["views"].as_array().unwrap().len(), 3);
         let poses = parse_bun_conf(&std::fs::read_to_string(&conf).unwrap()).unwrap();
         let world_from = |name: &str| {

@@ -9,6 +9,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::Path;
@@ -222,20 +224,13 @@ fn denoise_of_a_real_scan_succeeds_within_the_ceilings() {
     };
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("clean.ply");
-    let run = cmd
-        .arg("denoise")
-        .arg(&scan)
-        .arg(&out)
-        .arg("--auto")
-        .arg("--json")
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+    let summary: serde_json::Value = common::json(
+        cmd.arg("denoise")
+            .arg(&scan)
+            .arg(&out)
+            .arg("--auto")
+            .arg("--json"),
     );
-    let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     assert!(summary.is_object(), "{summary}");
     assert!(out.exists());
 }
