@@ -329,76 +329,11 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 let _scope = CycleScope::enter();
                 // ---- read
                 self.bus.begin_cycle(woke);
-                can_rx.clear();
-                while !can_rx.is_full() {
-                    match self.bus.recv() {
-                        Ok(Some(f)) => {
-                            let _ = can_rx.push(RxCan::Frame(f));
-                        }
-                        Ok(None) => break,
-                        Err(RecvError::Malformed(FrameError::ErrorFrame(class))) => {
-                            let _ = can_rx.push(RxCan::ErrorFrame(class));
-                        }
-                        Err(RecvError::Malformed(_)) => {
-                            let _ = can_rx.push(RxCan::Malformed);
-                        }
-                        Err(RecvError::Io(_)) => {
-                            let _ = can_rx.push(RxCan::RecvError);
-                            break;
-                        }
-                    }
-                }
-                let mut arm_len = 0usize;
-                let mut arm_error = core::mem::take(&mut arm_short);
-                while arm_len < arm_rx.len() {
-                    match self.link.read(&mut arm_rx[arm_len..]) {
-                        Ok(0) => break,
-                        Ok(n) => arm_len += n,
-                        Err(LinkError::Disconnected | LinkError::Io(_)) => {
-                            arm_error = true;
-                            break;
-                        }
-                    }
-                }
-                lidar_rx.clear();
-                if let Some(sock) = &self.lidar {
-                    let mut buf = [0u8; mobiscan_shared::lidar::MAX_DATAGRAM + 1];
-                    while !lidar_rx.is_full() {
-                        match sock.recv(&mut buf) {
-                            Ok(n) => {
-                                let mut d = LidarBuf::new();
-                                // Oversized datagrams become an invalid (empty) one.
-                                let _ = d.extend_from_slice(&buf[..n.min(d.capacity())]);
-                                if n > d.capacity() {
-                                    d.clear();
-                                }
-                                let _ = lidar_rx.push(d);
-                            }
-                            Err(_) => break,
-                        }
-                    }
-                }
-                cmds.clear();
-                if mobiscan_shared::signals::take_termination_request() {
-                    let _ = cmds.push(Command::Quit);
-                }
-                if let Some(sock) = &self.ctl {
-                    let mut buf = [0u8; 64];
-                    while !cmds.is_full() {
-                        match sock.recv(&mut buf) {
-                            Ok(n) => {
-                                let _ = cmds.push(Command::parse(&buf[..n]));
-                            }
-                            Err(_) => break,
-                        }
-                    }
-                }
-                if let Some(op) = &self.operator {
-                    while !cmds.is_full() {
-                        let Some(c) = op.take() else { break };
-                        let _ = cmds.push(c);
-                    }
-                }
+                self.read_can(&mut can_rx);
+                let (arm_len, arm_error) =
+                    self.read_arm(&mut arm_rx, core::mem::take(&mut arm_short));
+                self.read_lidar(&mut lidar_rx);
+                self.read_commands(&mut cmds);
                 let input = CycleInput {
                     cycle,
                     now_ns: woke,
@@ -414,31 +349,8 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
                 // ---- update
                 self.controller.step(&input, &mut out);
                 // ---- write
-                for f in &out.can {
-                    if self.bus.send(f).is_err() {
-                        send_errors += 1;
-                    }
-                }
-                send_errors += self.bus.flush() as u32;
-                if !out.arm.is_empty() {
-                    match self.link.write(&out.arm) {
-                        Ok(n) if n == out.arm.len() => {}
-                        _ => arm_short = true,
-                    }
-                }
-                if let Some(h) = &self.arm_poses
-                    && let Some((at, base_from_scanner)) =
-                        self.controller.measured_base_from_scanner()
-                    && arm_pose_ns != Some(at)
-                {
-                    arm_pose_ns = Some(at);
-                    h.push(&crate::sensors::history::ArmSample {
-                        host_ns: at,
-                        base_from_scanner: mobiscan_shared::pose::Pose3::from_isometry(
-                            &base_from_scanner,
-                        ),
-                    });
-                }
+                self.write_outputs(&out, &mut send_errors, &mut arm_short);
+                self.publish_arm_pose(&mut arm_pose_ns);
                 if let Some(t) = &mut self.trace {
                     t.record(&input, out.hash());
                 }
@@ -477,5 +389,133 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
             dropped_events: dropped + self.controller.report().dropped_events(),
             trace_truncated: self.trace.as_ref().is_some_and(TraceWriter::truncated),
         })
+    }
+
+    // ---- read: everything a cycle takes in, without waiting.
+
+    /// The CAN frames (and error frames) received since the last cycle.
+    fn read_can(&mut self, can_rx: &mut HVec<RxCan, MAX_CAN_RX>) {
+        can_rx.clear();
+        while !can_rx.is_full() {
+            match self.bus.recv() {
+                Ok(Some(f)) => {
+                    let _ = can_rx.push(RxCan::Frame(f));
+                }
+                Ok(None) => break,
+                Err(RecvError::Malformed(FrameError::ErrorFrame(class))) => {
+                    let _ = can_rx.push(RxCan::ErrorFrame(class));
+                }
+                Err(RecvError::Malformed(_)) => {
+                    let _ = can_rx.push(RxCan::Malformed);
+                }
+                Err(RecvError::Io(_)) => {
+                    let _ = can_rx.push(RxCan::RecvError);
+                    break;
+                }
+            }
+        }
+    }
+
+    /// The arm bytes received since the last cycle into `arm_rx`: how many,
+    /// and whether the link failed (now, or on the last cycle's write).
+    fn read_arm(&mut self, arm_rx: &mut [u8; MAX_ARM_RX], link_failed_last_cycle: bool) -> (usize, bool) {
+        let mut arm_len = 0usize;
+        let mut arm_error = link_failed_last_cycle;
+        while arm_len < arm_rx.len() {
+            match self.link.read(&mut arm_rx[arm_len..]) {
+                Ok(0) => break,
+                Ok(n) => arm_len += n,
+                Err(LinkError::Disconnected | LinkError::Io(_)) => {
+                    arm_error = true;
+                    break;
+                }
+            }
+        }
+        (arm_len, arm_error)
+    }
+
+    /// The LiDAR datagrams received since the last cycle.
+    fn read_lidar(&self, lidar_rx: &mut HVec<LidarBuf, MAX_LIDAR_RX>) {
+        lidar_rx.clear();
+        if let Some(sock) = &self.lidar {
+            let mut buf = [0u8; mobiscan_shared::lidar::MAX_DATAGRAM + 1];
+            while !lidar_rx.is_full() {
+                match sock.recv(&mut buf) {
+                    Ok(n) => {
+                        let mut d = LidarBuf::new();
+                        // Oversized datagrams become an invalid (empty) one.
+                        let _ = d.extend_from_slice(&buf[..n.min(d.capacity())]);
+                        if n > d.capacity() {
+                            d.clear();
+                        }
+                        let _ = lidar_rx.push(d);
+                    }
+                    Err(_) => break,
+                }
+            }
+        }
+    }
+
+    /// Commands: a pending SIGTERM/SIGINT, the control socket's, the
+    /// operator's.
+    fn read_commands(&self, cmds: &mut HVec<Command, 4>) {
+        cmds.clear();
+        if mobiscan_shared::signals::take_termination_request() {
+            let _ = cmds.push(Command::Quit);
+        }
+        if let Some(sock) = &self.ctl {
+            let mut buf = [0u8; 64];
+            while !cmds.is_full() {
+                match sock.recv(&mut buf) {
+                    Ok(n) => {
+                        let _ = cmds.push(Command::parse(&buf[..n]));
+                    }
+                    Err(_) => break,
+                }
+            }
+        }
+        if let Some(op) = &self.operator {
+            while !cmds.is_full() {
+                let Some(c) = op.take() else { break };
+                let _ = cmds.push(c);
+            }
+        }
+    }
+
+    // ---- write
+
+    /// The cycle's CAN frames and arm bytes; failures are counted for the
+    /// next cycle's input.
+    fn write_outputs(&mut self, out: &CycleOutput, send_errors: &mut u32, arm_short: &mut bool) {
+        for f in &out.can {
+            if self.bus.send(f).is_err() {
+                *send_errors += 1;
+            }
+        }
+        *send_errors += self.bus.flush() as u32;
+        if !out.arm.is_empty() {
+            match self.link.write(&out.arm) {
+                Ok(n) if n == out.arm.len() => {}
+                _ => *arm_short = true,
+            }
+        }
+    }
+
+    /// The arm's measured pose, once per new arm state, for the scanner
+    /// thread's frames.
+    fn publish_arm_pose(&self, last_ns: &mut Option<u64>) {
+        if let Some(h) = &self.arm_poses
+            && let Some((at, base_from_scanner)) =
+                self.controller.measured_base_from_scanner()
+            && *last_ns != Some(at)
+        {
+            *last_ns = Some(at);
+            h.push(&crate::sensors::history::ArmSample {
+                host_ns: at,
+                base_from_scanner: mobiscan_shared::pose::Pose3::from_isometry(
+                    &base_from_scanner,
+                ),
+            });
+        }
     }
 }

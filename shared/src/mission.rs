@@ -27,7 +27,7 @@ use std::path::{Path, PathBuf};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::config::ConfigError;
+use crate::config::{Checks, ConfigError};
 
 /// A whole mission.
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
@@ -468,53 +468,28 @@ impl Mission {
     }
 
     fn validate(&self, file: &str) -> Result<(), ConfigError> {
-        let bad = |key: &str, message: String| ConfigError::Invalid {
-            file: file.to_string(),
-            key: key.to_string(),
-            message,
-        };
-        let positive = |key: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(bad(key, format!("must be a positive number, got {v}")))
-            }
-        };
-        let non_negative = |key: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                Err(bad(key, format!("must be a non-negative number, got {v}")))
-            }
-        };
-        let finite = |key: &str, v: &[f64]| {
-            if v.iter().all(|x| x.is_finite()) {
-                Ok(())
-            } else {
-                Err(bad(key, "must be finite numbers".into()))
-            }
-        };
+        let check = Checks::new(file);
         if let ModelSource::File(path) = &self.part.model {
             let ext = Path::new(path)
                 .extension()
                 .map(|e| e.to_string_lossy().to_ascii_lowercase());
             if !matches!(ext.as_deref(), Some("stl" | "obj")) {
-                return Err(bad(
+                return Err(check.bad(
                     "part.model.file",
                     format!("{path:?}: give an .stl or .obj file"),
                 ));
             }
         }
-        positive("part.scale", self.part.scale)?;
-        finite("part.pose", &self.part.pose)?;
-        positive("tolerances.surface", self.tolerances.surface)?;
-        non_negative("tolerances.placement", self.tolerances.placement)?;
+        check.positive("part.scale", self.part.scale)?;
+        check.finite("part.pose", &self.part.pose)?;
+        check.positive("tolerances.surface", self.tolerances.surface)?;
+        check.non_negative("tolerances.placement", self.tolerances.placement)?;
         let s = &self.scanner;
-        positive("scanner.standoff", s.standoff)?;
-        positive("scanner.line_length", s.line_length)?;
-        positive("scanner.depth_of_field", s.depth_of_field)?;
+        check.positive("scanner.standoff", s.standoff)?;
+        check.positive("scanner.line_length", s.line_length)?;
+        check.positive("scanner.depth_of_field", s.depth_of_field)?;
         if s.depth_of_field >= 2.0 * s.standoff {
-            return Err(bad(
+            return Err(check.bad(
                 "scanner.depth_of_field",
                 format!(
                     "{} m reaches behind the scanner: keep it below twice scanner.standoff ({} m)",
@@ -526,42 +501,42 @@ impl Mission {
             && s.max_incidence_deg > 0.0
             && s.max_incidence_deg < 90.0)
         {
-            return Err(bad(
+            return Err(check.bad(
                 "scanner.max_incidence_deg",
                 format!("must be in (0, 90) degrees, got {}", s.max_incidence_deg),
             ));
         }
-        positive("scanner.point_spacing", s.point_spacing)?;
+        check.positive("scanner.point_spacing", s.point_spacing)?;
         if s.point_spacing >= s.line_length {
-            return Err(bad(
+            return Err(check.bad(
                 "scanner.point_spacing",
                 "must be smaller than scanner.line_length".into(),
             ));
         }
-        positive("scanner.sweep_length", s.sweep_length)?;
-        positive("scanner.sweep_speed", s.sweep_speed)?;
-        positive("scanner.body_radius", s.body_radius)?;
+        check.positive("scanner.sweep_length", s.sweep_length)?;
+        check.positive("scanner.sweep_speed", s.sweep_speed)?;
+        check.positive("scanner.body_radius", s.body_radius)?;
         let r = &self.robot;
         if r.config.is_empty() {
-            return Err(bad(
+            return Err(check.bad(
                 "robot.config",
                 "give the robot configuration file".into(),
             ));
         }
-        positive("robot.link_radius", r.link_radius)?;
-        non_negative("robot.clearance", r.clearance)?;
-        non_negative("robot.settle_s", r.settle_s)?;
-        finite("robot.home", &r.home)?;
+        check.positive("robot.link_radius", r.link_radius)?;
+        check.non_negative("robot.clearance", r.clearance)?;
+        check.non_negative("robot.settle_s", r.settle_s)?;
+        check.finite("robot.home", &r.home)?;
         let c = &self.cell;
-        finite("cell.min", &c.min)?;
-        finite("cell.max", &c.max)?;
-        finite("cell.start", &c.start)?;
+        check.finite("cell.min", &c.min)?;
+        check.finite("cell.max", &c.max)?;
+        check.finite("cell.start", &c.start)?;
         if !(c.min[0] < c.max[0] && c.min[1] < c.max[1]) {
-            return Err(bad("cell.max", "must exceed cell.min in x and in y".into()));
+            return Err(check.bad("cell.max", "must exceed cell.min in x and in y".into()));
         }
         let inside = |x: f64, y: f64| x > c.min[0] && x < c.max[0] && y > c.min[1] && y < c.max[1];
         if !inside(c.start[0], c.start[1]) {
-            return Err(bad(
+            return Err(check.bad(
                 "cell.start",
                 format!(
                     "({}, {}) lies outside the cell ({:?}..{:?}): move the start inside",
@@ -570,75 +545,75 @@ impl Mission {
             ));
         }
         for (i, o) in c.obstacles.iter().enumerate() {
-            finite(&format!("cell.obstacles[{i}]"), &[o.x, o.y])?;
-            positive(&format!("cell.obstacles[{i}].r"), o.r)?;
+            check.finite(&format!("cell.obstacles[{i}]"), &[o.x, o.y])?;
+            check.positive(&format!("cell.obstacles[{i}].r"), o.r)?;
         }
         let v = &self.survey;
-        positive("survey.resolution", v.resolution)?;
+        check.positive("survey.resolution", v.resolution)?;
         if v.resolution > 0.5 {
-            return Err(bad(
+            return Err(check.bad(
                 "survey.resolution",
                 "must be at most 0.5 m (the base needs a finer grid)".into(),
             ));
         }
         let cells = ((c.max[0] - c.min[0]) / v.resolution) * ((c.max[1] - c.min[1]) / v.resolution);
         if cells > 16.0e6 {
-            return Err(bad(
+            return Err(check.bad(
                 "survey.resolution",
                 format!("gives {cells:.0} grid cells: use a coarser resolution"),
             ));
         }
-        positive("survey.spacing", v.spacing)?;
+        check.positive("survey.spacing", v.spacing)?;
         if v.beams < 8 || usize::from(v.beams) > crate::lidar::MAX_BEAMS {
-            return Err(bad(
+            return Err(check.bad(
                 "survey.beams",
                 format!("must be 8..={}", crate::lidar::MAX_BEAMS),
             ));
         }
         if !(v.fov_deg.is_finite() && v.fov_deg > 0.0 && v.fov_deg <= 360.0) {
-            return Err(bad("survey.fov_deg", "must be in (0, 360]".into()));
+            return Err(check.bad("survey.fov_deg", "must be in (0, 360]".into()));
         }
-        positive("survey.range_max", v.range_max)?;
+        check.positive("survey.range_max", v.range_max)?;
         let p = &self.planning;
         if !(p.coverage_target.is_finite() && p.coverage_target > 0.0 && p.coverage_target <= 1.0) {
-            return Err(bad(
+            return Err(check.bad(
                 "planning.coverage_target",
                 format!("must be in (0, 1], got {}", p.coverage_target),
             ));
         }
         if !(p.overlap.is_finite() && (0.0..0.9).contains(&p.overlap)) {
-            return Err(bad(
+            return Err(check.bad(
                 "planning.overlap",
                 format!("must be in [0, 0.9), got {}", p.overlap),
             ));
         }
         if !(200..=200_000).contains(&p.samples) {
-            return Err(bad(
+            return Err(check.bad(
                 "planning.samples",
                 format!("must be 200..=200000, got {}", p.samples),
             ));
         }
         if let Some(sp) = p.candidate_spacing {
-            positive("planning.candidate_spacing", sp)?;
+            check.positive("planning.candidate_spacing", sp)?;
         }
         if !(p.tilt_deg.is_finite() && (0.0..80.0).contains(&p.tilt_deg)) {
-            return Err(bad(
+            return Err(check.bad(
                 "planning.tilt_deg",
                 "must be in [0, 80) degrees".into(),
             ));
         }
-        positive("planning.station_spacing", p.station_spacing)?;
+        check.positive("planning.station_spacing", p.station_spacing)?;
         for (i, st) in self.stations.iter().enumerate() {
-            finite(&format!("stations[{i}]"), st)?;
+            check.finite(&format!("stations[{i}]"), st)?;
             if !inside(st[0], st[1]) {
-                return Err(bad(
+                return Err(check.bad(
                     &format!("stations[{i}]"),
                     "lies outside the cell: move the hint inside cell.min..cell.max".into(),
                 ));
             }
         }
         if self.outputs.plan.is_empty() {
-            return Err(bad("outputs.plan", "must not be empty".into()));
+            return Err(check.bad("outputs.plan", "must not be empty".into()));
         }
         Ok(())
     }

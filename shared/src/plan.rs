@@ -26,7 +26,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::ConfigError;
+use crate::config::{Checks, ConfigError};
 use crate::kinematics::{Arm, Joints};
 use crate::mission::{parse_yaml, read_text};
 
@@ -229,18 +229,10 @@ stations:
     /// # Errors
     /// [`ConfigError::Invalid`] naming the first offending key.
     pub fn validate(&self, file: &str) -> Result<(), ConfigError> {
-        let bad = |key: String, message: String| ConfigError::Invalid {
-            file: file.to_string(),
-            key,
-            message,
-        };
-        let finite = |key: String, v: &[f64]| {
-            if v.iter().all(|x| x.is_finite()) {
-                Ok(())
-            } else {
-                Err(bad(key, "must be finite numbers".into()))
-            }
-        };
+        // Keys built at run time (`stations[3].sweeps[1].joints[2]`).
+        let check = Checks::new(file);
+        let bad = |key: String, message: String| check.bad(&key, message);
+        let finite = |key: String, v: &[f64]| check.finite(&key, v);
         if self.version != PLAN_VERSION {
             return Err(bad(
                 "version".into(),
@@ -260,20 +252,7 @@ stations:
             ));
         }
         finite("start".into(), &self.start)?;
-        let in_limits = |key: String, q: &Joints| {
-            finite(key.clone(), q)?;
-            match (0..6).find(|&j| q[j] < lim.min[j] - 1e-9 || q[j] > lim.max[j] + 1e-9) {
-                Some(j) => Err(bad(
-                    format!("{key}[{j}]"),
-                    format!(
-                        "{:.4} rad is outside the joint limits {:.4}..{:.4}",
-                        q[j], lim.min[j], lim.max[j]
-                    ),
-                )),
-                None => Ok(()),
-            }
-        };
-        in_limits("home".into(), &self.home)?;
+        lim.check_holds(&check, "home", &self.home)?;
         let s = &self.summary;
         for (key, v) in [
             ("summary.predicted_coverage", s.predicted_coverage),
@@ -360,44 +339,7 @@ stations:
                 ));
             }
             for (k, sw) in st.sweeps.iter().enumerate() {
-                let key = |rest: &str| format!("stations[{i}].sweeps[{k}].{rest}");
-                if sw.joints.len() < 2 {
-                    return Err(bad(
-                        key("joints"),
-                        "needs a start and an end waypoint".into(),
-                    ));
-                }
-                for (w, q) in sw.approach.iter().enumerate() {
-                    in_limits(key(&format!("approach[{w}]")), q)?;
-                }
-                for (w, q) in sw.joints.iter().enumerate() {
-                    in_limits(key(&format!("joints[{w}]")), q)?;
-                }
-                for (w, pair) in sw.joints.windows(2).enumerate() {
-                    let step = (0..6)
-                        .map(|j| (pair[1][j] - pair[0][j]).abs())
-                        .fold(0.0, f64::max);
-                    if step > MAX_WAYPOINT_STEP {
-                        return Err(bad(
-                            key(&format!("joints[{}]", w + 1)),
-                            format!(
-                                "jumps {step:.3} rad from the previous waypoint (at most {MAX_WAYPOINT_STEP}): a sweep is one continuous line"
-                            ),
-                        ));
-                    }
-                }
-                finite(key("flange_end_in_arm"), &sw.flange_end_in_arm)?;
-                finite(
-                    key("world_from_scanner_start"),
-                    &sw.world_from_scanner_start,
-                )?;
-                finite(key("world_from_scanner_end"), &sw.world_from_scanner_end)?;
-                if !(sw.speed_m_s.is_finite() && sw.speed_m_s > 0.0 && sw.speed_m_s <= 1.0) {
-                    return Err(bad(key("speed_m_s"), "must be in (0, 1] m/s".into()));
-                }
-                if !(sw.coverage.is_finite() && (0.0..=1.0).contains(&sw.coverage)) {
-                    return Err(bad(key("coverage"), "must be a share in [0, 1]".into()));
-                }
+                sw.validate(&check, lim, &format!("stations[{i}].sweeps[{k}]"))?;
             }
             previous = st.pose;
         }
@@ -486,6 +428,75 @@ stations:
             steps.push(PlanStep::StationEnd(st.id));
         }
         steps
+    }
+}
+
+
+impl PlanJointLimits {
+    /// `q` (the joints at `key`) must be finite and within the limits.
+    fn check_holds(&self, check: &Checks<'_>, key: &str, q: &Joints) -> Result<(), ConfigError> {
+        check.finite(key, q)?;
+        match (0..6).find(|&j| q[j] < self.min[j] - 1e-9 || q[j] > self.max[j] + 1e-9) {
+            Some(j) => Err(check.bad(
+                &format!("{key}[{j}]"),
+                format!(
+                    "{:.4} rad is outside the joint limits {:.4}..{:.4}",
+                    q[j], self.min[j], self.max[j]
+                ),
+            )),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Sweep {
+    /// The sweep at `prefix` (`stations[i].sweeps[k]`): its waypoints within
+    /// `lim` and continuous, its poses finite, speed and share in range.
+    fn validate(
+        &self,
+        check: &Checks<'_>,
+        lim: &PlanJointLimits,
+        prefix: &str,
+    ) -> Result<(), ConfigError> {
+        let key = |rest: &str| format!("{prefix}.{rest}");
+        if self.joints.len() < 2 {
+            return Err(check.bad(
+                &key("joints"),
+                "needs a start and an end waypoint".into(),
+            ));
+        }
+        for (w, q) in self.approach.iter().enumerate() {
+            lim.check_holds(check, &key(&format!("approach[{w}]")), q)?;
+        }
+        for (w, q) in self.joints.iter().enumerate() {
+            lim.check_holds(check, &key(&format!("joints[{w}]")), q)?;
+        }
+        for (w, pair) in self.joints.windows(2).enumerate() {
+            let step = (0..6)
+                .map(|j| (pair[1][j] - pair[0][j]).abs())
+                .fold(0.0, f64::max);
+            if step > MAX_WAYPOINT_STEP {
+                return Err(check.bad(
+                    &key(&format!("joints[{}]", w + 1)),
+                    format!(
+                        "jumps {step:.3} rad from the previous waypoint (at most {MAX_WAYPOINT_STEP}): a sweep is one continuous line"
+                    ),
+                ));
+            }
+        }
+        check.finite(&key("flange_end_in_arm"), &self.flange_end_in_arm)?;
+        check.finite(
+            &key("world_from_scanner_start"),
+            &self.world_from_scanner_start,
+        )?;
+        check.finite(&key("world_from_scanner_end"), &self.world_from_scanner_end)?;
+        if !(self.speed_m_s.is_finite() && self.speed_m_s > 0.0 && self.speed_m_s <= 1.0) {
+            return Err(check.bad(&key("speed_m_s"), "must be in (0, 1] m/s".into()));
+        }
+        if !(self.coverage.is_finite() && (0.0..=1.0).contains(&self.coverage)) {
+            return Err(check.bad(&key("coverage"), "must be a share in [0, 1]".into()));
+        }
+        Ok(())
     }
 }
 

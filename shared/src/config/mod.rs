@@ -22,6 +22,8 @@ use crate::mobile::BaseKinematics;
 
 mod validate;
 
+pub(crate) use validate::Checks;
+
 /// A configuration that did not load.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {

@@ -4,13 +4,20 @@
 
 use super::*;
 
-/// Builds the errors of one file's checks.
-struct Checks<'a> {
+/// Builds the errors of one file's checks (the robot configuration, a
+/// mission, a plan): each names the file and the key.
+pub(crate) struct Checks<'a> {
     file: &'a str,
 }
 
-impl Checks<'_> {
-    fn bad(&self, key: &str, message: String) -> ConfigError {
+impl<'a> Checks<'a> {
+    /// Checks of the file named `file` in errors.
+    pub(crate) fn new(file: &'a str) -> Self {
+        Self { file }
+    }
+
+    /// `key` is wrong, and why.
+    pub(crate) fn bad(&self, key: &str, message: String) -> ConfigError {
         ConfigError::Invalid {
             file: self.file.to_string(),
             key: key.to_string(),
@@ -18,7 +25,8 @@ impl Checks<'_> {
         }
     }
 
-    fn positive(&self, key: &str, v: f64) -> Result<(), ConfigError> {
+    /// `v` must be a finite number above zero.
+    pub(crate) fn positive(&self, key: &str, v: f64) -> Result<(), ConfigError> {
         if v.is_finite() && v > 0.0 {
             Ok(())
         } else {
@@ -26,11 +34,21 @@ impl Checks<'_> {
         }
     }
 
-    fn non_negative(&self, key: &str, v: f64) -> Result<(), ConfigError> {
+    /// `v` must be a finite number, zero or more.
+    pub(crate) fn non_negative(&self, key: &str, v: f64) -> Result<(), ConfigError> {
         if v.is_finite() && v >= 0.0 {
             Ok(())
         } else {
             Err(self.bad(key, format!("must be a non-negative number, got {v}")))
+        }
+    }
+
+    /// Every one of `v` must be finite.
+    pub(crate) fn finite(&self, key: &str, v: &[f64]) -> Result<(), ConfigError> {
+        if v.iter().all(|x| x.is_finite()) {
+            Ok(())
+        } else {
+            Err(self.bad(key, "must be finite numbers".into()))
         }
     }
 }
@@ -38,7 +56,7 @@ impl Checks<'_> {
 impl RobotConfig {
     /// Checks every section of the configuration read from `file`.
     pub(super) fn validate(&self, file: &str) -> Result<(), ConfigError> {
-        let check = Checks { file };
+        let check = Checks::new(file);
         self.validate_cycle(&check)?;
         self.validate_can(&check)?;
         self.validate_base(&check)?;

@@ -466,14 +466,7 @@ impl SimDrive {
 
     fn sdo(&mut self, req: SdoRequest, out: &mut Vec<CanFrame>) {
         self.stats.sdo_requests += 1;
-        let node = self.node;
-        let mut send = |r: SdoResponse, s: &mut NodeStats| {
-            if matches!(r, SdoResponse::Abort { .. }) {
-                s.sdo_aborts += 1;
-            }
-            out.push(r.to_frame(node));
-        };
-        match req {
+        let response = match req {
             SdoRequest::DownloadExpedited {
                 index,
                 sub,
@@ -482,169 +475,156 @@ impl SimDrive {
             } => {
                 self.sdo = SdoSrv::Idle;
                 match self.write_object(index, sub, &data[..usize::from(len)]) {
-                    Ok(()) => send(SdoResponse::DownloadAck { index, sub }, &mut self.stats),
-                    Err(code) => send(SdoResponse::Abort { index, sub, code }, &mut self.stats),
+                    Ok(()) => SdoResponse::DownloadAck { index, sub },
+                    Err(code) => SdoResponse::Abort { index, sub, code },
                 }
             }
             SdoRequest::DownloadInitiate { index, sub, size } => {
                 if size > 64 {
-                    send(
-                        SdoResponse::Abort {
-                            index,
-                            sub,
-                            code: abort::LENGTH_MISMATCH,
-                        },
-                        &mut self.stats,
-                    );
-                    return;
+                    SdoResponse::Abort {
+                        index,
+                        sub,
+                        code: abort::LENGTH_MISMATCH,
+                    }
+                } else {
+                    self.sdo = SdoSrv::Download {
+                        index,
+                        sub,
+                        size: size as usize,
+                        data: Vec::new(),
+                        toggle: false,
+                    };
+                    SdoResponse::DownloadAck { index, sub }
                 }
-                self.sdo = SdoSrv::Download {
-                    index,
-                    sub,
-                    size: size as usize,
-                    data: Vec::new(),
-                    toggle: false,
-                };
-                send(SdoResponse::DownloadAck { index, sub }, &mut self.stats);
             }
             SdoRequest::DownloadSegment {
                 toggle,
                 data,
                 len,
                 last,
-            } => {
-                let SdoSrv::Download {
+            } => self.sdo_download_segment(toggle, &data[..usize::from(len)], last),
+            SdoRequest::UploadInitiate { index, sub } => self.sdo_upload_initiate(index, sub),
+            SdoRequest::UploadSegment { toggle } => self.sdo_upload_segment(toggle),
+            SdoRequest::Abort { .. } => {
+                self.sdo = SdoSrv::Idle;
+                return;
+            }
+        };
+        if matches!(response, SdoResponse::Abort { .. }) {
+            self.stats.sdo_aborts += 1;
+        }
+        out.push(response.to_frame(self.node));
+    }
+
+    /// One segment of a segmented download; the object is written when the
+    /// last one has come and the length matches.
+    fn sdo_download_segment(&mut self, toggle: bool, data: &[u8], last: bool) -> SdoResponse {
+        let SdoSrv::Download {
+            index,
+            sub,
+            size,
+            data: buf,
+            toggle: t,
+        } = &mut self.sdo
+        else {
+            return SdoResponse::Abort {
+                index: 0,
+                sub: 0,
+                code: abort::BAD_COMMAND,
+            };
+        };
+        let (index, sub, size) = (*index, *sub, *size);
+        if toggle != *t {
+            self.sdo = SdoSrv::Idle;
+            return SdoResponse::Abort {
+                index,
+                sub,
+                code: abort::TOGGLE,
+            };
+        }
+        buf.extend_from_slice(data);
+        *t = !*t;
+        if last {
+            let full = std::mem::take(buf);
+            self.sdo = SdoSrv::Idle;
+            if full.len() != size {
+                return SdoResponse::Abort {
                     index,
                     sub,
-                    size,
-                    data: buf,
-                    toggle: t,
-                } = &mut self.sdo
-                else {
-                    send(
-                        SdoResponse::Abort {
-                            index: 0,
-                            sub: 0,
-                            code: abort::BAD_COMMAND,
-                        },
-                        &mut self.stats,
-                    );
-                    return;
+                    code: abort::LENGTH_MISMATCH,
                 };
-                let (index, sub, size) = (*index, *sub, *size);
-                if toggle != *t {
-                    self.sdo = SdoSrv::Idle;
-                    send(
-                        SdoResponse::Abort {
-                            index,
-                            sub,
-                            code: abort::TOGGLE,
-                        },
-                        &mut self.stats,
-                    );
-                    return;
-                }
-                buf.extend_from_slice(&data[..usize::from(len)]);
-                *t = !*t;
-                if last {
-                    let full = std::mem::take(buf);
-                    self.sdo = SdoSrv::Idle;
-                    if full.len() != size {
-                        send(
-                            SdoResponse::Abort {
-                                index,
-                                sub,
-                                code: abort::LENGTH_MISMATCH,
-                            },
-                            &mut self.stats,
-                        );
-                        return;
-                    }
-                    if let Err(code) = self.write_object(index, sub, &full) {
-                        send(SdoResponse::Abort { index, sub, code }, &mut self.stats);
-                        return;
-                    }
-                }
-                send(SdoResponse::DownloadSegmentAck { toggle }, &mut self.stats);
             }
-            SdoRequest::UploadInitiate { index, sub } => match self.read_object(index, sub) {
-                Ok(v) if v.len() <= 4 => {
-                    let mut d = [0u8; 4];
-                    d[..v.len()].copy_from_slice(&v);
-                    self.sdo = SdoSrv::Idle;
-                    send(
-                        SdoResponse::UploadExpedited {
-                            index,
-                            sub,
-                            data: d,
-                            len: v.len().max(1) as u8,
-                        },
-                        &mut self.stats,
-                    );
+            if let Err(code) = self.write_object(index, sub, &full) {
+                return SdoResponse::Abort { index, sub, code };
+            }
+        }
+        SdoResponse::DownloadSegmentAck { toggle }
+    }
+
+    /// An upload: expedited when the object fits in 4 bytes, else the start
+    /// of a segmented one.
+    fn sdo_upload_initiate(&mut self, index: u16, sub: u8) -> SdoResponse {
+        match self.read_object(index, sub) {
+            Ok(v) if v.len() <= 4 => {
+                let mut d = [0u8; 4];
+                d[..v.len()].copy_from_slice(&v);
+                self.sdo = SdoSrv::Idle;
+                SdoResponse::UploadExpedited {
+                    index,
+                    sub,
+                    data: d,
+                    len: v.len().max(1) as u8,
                 }
-                Ok(v) => {
-                    let size = v.len() as u32;
-                    self.sdo = SdoSrv::Upload {
-                        data: v,
-                        offset: 0,
-                        toggle: false,
-                    };
-                    send(
-                        SdoResponse::UploadInitiate { index, sub, size },
-                        &mut self.stats,
-                    );
-                }
-                Err(code) => send(SdoResponse::Abort { index, sub, code }, &mut self.stats),
-            },
-            SdoRequest::UploadSegment { toggle } => {
-                let SdoSrv::Upload {
-                    data,
-                    offset,
-                    toggle: t,
-                } = &mut self.sdo
-                else {
-                    send(
-                        SdoResponse::Abort {
-                            index: 0,
-                            sub: 0,
-                            code: abort::BAD_COMMAND,
-                        },
-                        &mut self.stats,
-                    );
-                    return;
+            }
+            Ok(v) => {
+                let size = v.len() as u32;
+                self.sdo = SdoSrv::Upload {
+                    data: v,
+                    offset: 0,
+                    toggle: false,
                 };
-                if toggle != *t {
-                    self.sdo = SdoSrv::Idle;
-                    send(
-                        SdoResponse::Abort {
-                            index: 0,
-                            sub: 0,
-                            code: abort::TOGGLE,
-                        },
-                        &mut self.stats,
-                    );
-                    return;
-                }
-                let n = (data.len() - *offset).min(7);
-                let mut seg = [0u8; 7];
-                seg[..n].copy_from_slice(&data[*offset..*offset + n]);
-                *offset += n;
-                *t = !*t;
-                let last = *offset >= data.len();
-                if last {
-                    self.sdo = SdoSrv::Idle;
-                }
-                send(
-                    SdoResponse::UploadSegment {
-                        toggle,
-                        data: seg,
-                        len: n as u8,
-                        last,
-                    },
-                    &mut self.stats,
-                );
+                SdoResponse::UploadInitiate { index, sub, size }
             }
-            SdoRequest::Abort { .. } => self.sdo = SdoSrv::Idle,
+            Err(code) => SdoResponse::Abort { index, sub, code },
+        }
+    }
+
+    /// The next (up to 7-byte) segment of the upload in progress.
+    fn sdo_upload_segment(&mut self, toggle: bool) -> SdoResponse {
+        let SdoSrv::Upload {
+            data,
+            offset,
+            toggle: t,
+        } = &mut self.sdo
+        else {
+            return SdoResponse::Abort {
+                index: 0,
+                sub: 0,
+                code: abort::BAD_COMMAND,
+            };
+        };
+        if toggle != *t {
+            self.sdo = SdoSrv::Idle;
+            return SdoResponse::Abort {
+                index: 0,
+                sub: 0,
+                code: abort::TOGGLE,
+            };
+        }
+        let n = (data.len() - *offset).min(7);
+        let mut seg = [0u8; 7];
+        seg[..n].copy_from_slice(&data[*offset..*offset + n]);
+        *offset += n;
+        *t = !*t;
+        let last = *offset >= data.len();
+        if last {
+            self.sdo = SdoSrv::Idle;
+        }
+        SdoResponse::UploadSegment {
+            toggle,
+            data: seg,
+            len: n as u8,
+            last,
         }
     }
 

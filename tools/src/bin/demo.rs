@@ -82,239 +82,43 @@ fn main() -> std::process::ExitCode {
     }
 }
 
+/// One demo run's setting: the mission, where its files go, the binaries
+/// and the part in the world.
+struct Demo {
+    mission: Mission,
+    mission_path: PathBuf,
+    /// The output directory (canonical) and its `logs/`.
+    out: PathBuf,
+    logs: PathBuf,
+    bins: Binaries,
+    /// The simulation's robot configuration, written into `out`.
+    robot_config: PathBuf,
+    /// The simulator's run directory (sockets, pty, ready file).
+    run_dir: PathBuf,
+    /// The part in the world frame, and that mesh as an STL file.
+    part_in_world: TriangleMesh,
+    part_path: PathBuf,
+    timeout: Duration,
+}
+
 fn run(args: &Args) -> Result<()> {
     let started = Instant::now();
-    let root = workspace_root();
-    let mission_path = args
-        .mission
-        .clone()
-        .unwrap_or_else(|| root.join("config/missions/default-blade.yaml"));
-    let mission = Mission::load(&mission_path)
-        .with_context(|| format!("mission {}", mission_path.display()))?;
-    let robot_config_source = mission.resolve(&mission.robot.config);
-    if args.out.exists() {
-        fs::remove_dir_all(&args.out)
-            .with_context(|| format!("cannot empty {}", args.out.display()))?;
-    }
-    let logs = args.out.join("logs");
-    fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
-    let out = fs::canonicalize(&args.out)?;
-    let logs = out.join("logs");
-    let bins = Binaries::locate()?;
-    let robot_config = out.join("robot.yaml");
-    write_simulation_config(&robot_config_source, &robot_config)?;
-    let timeout = Duration::from_secs_f64(args.phase_timeout.max(10.0));
-
-    // The part, in the world frame, for the simulator's scanner and the inspection.
-    let mut part_in_world = load_design(&mission)?;
-    let world_from_part = pose6(mission.part.pose);
-    part_in_world.map_vertices(|v| {
-        let p = world_from_part * Point3::new(v[0], v[1], v[2]);
-        [p.x, p.y, p.z]
-    });
-    let part_path = out.join("part.stl");
-    write_stl(&part_path, &part_in_world).context("cannot write the part")?;
-
-    // The simulator runs through survey and execution, like the real cell.
-    let run_dir = out.join("sim");
-    fs::create_dir_all(&run_dir)?;
-    let mut sim_args: Vec<String> = vec![
-        "run".into(),
-        "--config".into(),
-        path_arg(&robot_config),
-        "--dir".into(),
-        path_arg(&run_dir),
-        // Simulated time: the world, its sensors and rt-control advance
-        // together, tick by tick, so the result does not depend on how
-        // fast or how loaded this machine is.
-        "--lockstep".into(),
-        "--keep-running".into(),
-        "--sensors".into(),
-        // 200 profiles/s of 2000 points (0.1 mm along the line, 0.75 mm
-        // between profiles at the plan's sweep speed): dense enough for the
-        // inspection, and the ray casting leaves the two cores room.
-        "--points".into(),
-        "2000".into(),
-        "--scanner-hz".into(),
-        "200".into(),
-        "--part".into(),
-        path_arg(&part_path),
-        "--start".into(),
-        csv(&mission.cell.start),
-        "--max-seconds".into(),
-        format!("{}", 4.0 * args.phase_timeout),
-    ];
-    for f in &args.faults {
-        sim_args.push("--fault-at".into());
-        sim_args.push(f.clone());
-    }
-    for o in &mission.cell.obstacles {
-        sim_args.push("--obstacle".into());
-        sim_args.push(csv(&[o.x, o.y, o.r]));
-    }
-    for stand in part_stands(&part_in_world) {
-        sim_args.push("--obstacle".into());
-        sim_args.push(csv(&stand));
-    }
+    let demo = Demo::prepare(args)?;
     let mut processes = Processes::default();
-    eprintln!("[demo] simulator: drives, arm, LiDAR, tracker, line scanner");
-    // In lockstep the simulator and rt-control take turns: normal
-    // scheduling for both, and `processing serve` gets the other core.
-    processes.spawn("sim", &bins.sim, &sim_args, &logs)?;
-    wait_for_file(
-        &run_dir.join("sim-ready"),
-        Duration::from_secs(30),
-        &mut processes,
-    )
-    .context("the simulator did not come up (see logs/sim.log)")?;
-
-    // 1. Survey.
+    demo.start_simulator(args, &mut processes)?;
     eprintln!("[demo] 1/4 survey: one loop around the part with the LiDAR");
-    let survey_log = out.join("survey.mcap");
-    let mut survey_args: Vec<String> = vec![
-        "run".into(),
-        "--config".into(),
-        path_arg(&robot_config),
-        "--sim-dir".into(),
-        path_arg(&run_dir),
-        "--lockstep".into(),
-        "--initial-pose".into(),
-        csv(&mission.cell.start),
-        "--record".into(),
-        path_arg(&survey_log),
-        "--exit-when-done".into(),
-        "--json".into(),
-    ];
-    for waypoint in survey_loop(&mission, &part_in_world) {
-        survey_args.push("--step".into());
-        survey_args.push(format!("base:{}", csv(&waypoint)));
-    }
-    let survey_run = processes.run_to_end(
-        "rt-control-survey",
-        &bins.rt_control,
-        &survey_args,
-        &logs,
-        timeout,
-    )?;
-    require_done("survey", &survey_run)?;
-    let survey_yaml = out.join("survey.yaml");
-    let survey = run_json(
-        &bins.processing,
-        &[
-            "survey".into(),
-            path_arg(&survey_log),
-            "--out".into(),
-            path_arg(&survey_yaml),
-            // 10 Hz scans at walking pace: one a second is plenty for the grid.
-            "--every".into(),
-            "10".into(),
-            "--json".into(),
-        ],
-        &logs.join("processing-survey.log"),
-        timeout,
-    )?;
-
-    // 2. Plan, from a copy of the mission that uses the survey just made.
+    let (survey_run, survey, survey_yaml) = demo.survey(&mut processes)?;
     eprintln!("[demo] 2/4 plan: viewpoints, stations, order");
-    let mission_copy = out.join("mission.yaml");
-    write_mission_copy(&mission, &mission_path, &survey_yaml, &out, &mission_copy)?;
-    let plan_path = out.join("plan.yaml");
-    let plan = run_json(
-        &bins.processing,
-        &[
-            "plan".into(),
-            path_arg(&mission_copy),
-            "--out".into(),
-            path_arg(&plan_path),
-            "--json".into(),
-        ],
-        &logs.join("processing-plan.log"),
-        timeout,
-    )?;
-    eprintln!(
-        "[demo]     {} views from {} stations, base path {:.1} m, predicted coverage {:.1} %, predicted time {:.0} s",
-        plan["views"],
-        plan["stations"],
-        plan["base_path_length_m"].as_f64().unwrap_or(f64::NAN),
-        100.0 * plan["predicted_coverage"].as_f64().unwrap_or(f64::NAN),
-        plan["predicted_time_s"].as_f64().unwrap_or(f64::NAN)
-    );
-
-    // 3. Execute, with processing fusing the frames live.
+    let (plan, plan_path) = demo.plan(&survey_yaml)?;
     eprintln!("[demo] 3/4 execute: stations and sweeps, frames fused live by processing serve");
-    let fused_dir = out.join("fused");
-    processes.spawn(
-        "processing-serve",
-        &bins.processing,
-        &[
-            "serve".into(),
-            "--config".into(),
-            path_arg(&robot_config),
-            "--out".into(),
-            path_arg(&fused_dir),
-            "--exit-on-complete".into(),
-            "--json".into(),
-        ],
-        &logs,
-    )?;
-    let mission_log = out.join("mission.mcap");
-    let execute = processes.run_to_end(
-        "rt-control-mission",
-        &bins.rt_control,
-        &[
-            "run".into(),
-            "--config".into(),
-            path_arg(&robot_config),
-            "--sim-dir".into(),
-            path_arg(&run_dir),
-            "--lockstep".into(),
-            "--plan".into(),
-            path_arg(&plan_path),
-            "--sensors".into(),
-            "--record".into(),
-            path_arg(&mission_log),
-            "--exit-when-done".into(),
-            "--json".into(),
-        ],
-        &logs,
-        timeout,
-    )?;
-    require_done("execution", &execute)?;
-    let serve = processes.wait_json("processing-serve", &logs, timeout)?;
-    let sim_quit = Command::new(&bins.sim)
-        .args(["ctl", &path_arg(&run_dir), "quit"])
-        .status();
-    if sim_quit.map(|s| s.success()).unwrap_or(false) {
-        // The simulator prints its ground-truth summary and exits.
-        let _ = processes.wait_json("sim", &logs, Duration::from_secs(20));
-    }
-    processes.kill_all();
-
-    // 4. Inspect.
+    let (execute, serve, fused) = demo.execute(&plan_path, &mut processes)?;
     eprintln!("[demo] 4/4 inspect: best fit to the design model, deviations, coverage, report");
-    let fused = fused_dir.join("fused.ply");
-    let report_dir = out.join("report");
-    let tolerance_mm = mission.tolerances.surface * 1000.0;
-    let inspection = run_json(
-        &bins.processing,
-        &[
-            "inspect".into(),
-            path_arg(&fused),
-            path_arg(&part_path),
-            "--tolerance".into(),
-            format!("{tolerance_mm}"),
-            "--report".into(),
-            path_arg(&report_dir),
-            "--json".into(),
-        ],
-        &logs.join("processing-inspect.log"),
-        timeout,
-    )?;
+    let (inspection, report_dir) = demo.inspect(&fused)?;
 
     let predicted = plan["predicted_coverage"].as_f64().unwrap_or(f64::NAN);
     let measured = inspection["coverage_fraction"].as_f64().unwrap_or(f64::NAN);
     let summary = json!({
-        "mission": mission.name,
+        "mission": demo.mission.name,
         "survey": { "rt_control": survey_run, "scans": survey },
         "plan": plan,
         "execute": { "rt_control": execute, "serve": serve },
@@ -323,7 +127,7 @@ fn run(args: &Args) -> Result<()> {
         "seconds": started.elapsed().as_secs_f64(),
     });
     fs::write(
-        out.join("summary.json"),
+        demo.out.join("summary.json"),
         serde_json::to_string_pretty(&summary)?,
     )
     .context("cannot write summary.json")?;
@@ -343,6 +147,271 @@ fn run(args: &Args) -> Result<()> {
     );
     println!("{}", report_dir.display());
     Ok(())
+}
+
+impl Demo {
+    /// Loads the mission, empties the output directory, writes the
+    /// simulation's robot configuration and the part placed in the world.
+    fn prepare(args: &Args) -> Result<Self> {
+        let root = workspace_root();
+        let mission_path = args
+            .mission
+            .clone()
+            .unwrap_or_else(|| root.join("config/missions/default-blade.yaml"));
+        let mission = Mission::load(&mission_path)
+            .with_context(|| format!("mission {}", mission_path.display()))?;
+        let robot_config_source = mission.resolve(&mission.robot.config);
+        if args.out.exists() {
+            fs::remove_dir_all(&args.out)
+                .with_context(|| format!("cannot empty {}", args.out.display()))?;
+        }
+        let logs = args.out.join("logs");
+        fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
+        let out = fs::canonicalize(&args.out)?;
+        let logs = out.join("logs");
+        let bins = Binaries::locate()?;
+        let robot_config = out.join("robot.yaml");
+        write_simulation_config(&robot_config_source, &robot_config)?;
+        let timeout = Duration::from_secs_f64(args.phase_timeout.max(10.0));
+
+        // The part, in the world frame, for the simulator's scanner and the inspection.
+        let mut part_in_world = load_design(&mission)?;
+        let world_from_part = pose6(mission.part.pose);
+        part_in_world.map_vertices(|v| {
+            let p = world_from_part * Point3::new(v[0], v[1], v[2]);
+            [p.x, p.y, p.z]
+        });
+        let part_path = out.join("part.stl");
+        write_stl(&part_path, &part_in_world).context("cannot write the part")?;
+        let run_dir = out.join("sim");
+        fs::create_dir_all(&run_dir)?;
+        Ok(Self {
+            mission,
+            mission_path,
+            out,
+            logs,
+            bins,
+            robot_config,
+            run_dir,
+            part_in_world,
+            part_path,
+            timeout,
+        })
+    }
+
+    /// Starts the simulator, which runs through survey and execution like
+    /// the real cell, and waits until it is up.
+    fn start_simulator(&self, args: &Args, processes: &mut Processes) -> Result<()> {
+        let mission = &self.mission;
+        let mut sim_args: Vec<String> = vec![
+            "run".into(),
+            "--config".into(),
+            path_arg(&self.robot_config),
+            "--dir".into(),
+            path_arg(&self.run_dir),
+            // Simulated time: the world, its sensors and rt-control advance
+            // together, tick by tick, so the result does not depend on how
+            // fast or how loaded this machine is.
+            "--lockstep".into(),
+            "--keep-running".into(),
+            "--sensors".into(),
+            // 200 profiles/s of 2000 points (0.1 mm along the line, 0.75 mm
+            // between profiles at the plan's sweep speed): dense enough for the
+            // inspection, and the ray casting leaves the two cores room.
+            "--points".into(),
+            "2000".into(),
+            "--scanner-hz".into(),
+            "200".into(),
+            "--part".into(),
+            path_arg(&self.part_path),
+            "--start".into(),
+            csv(&mission.cell.start),
+            "--max-seconds".into(),
+            format!("{}", 4.0 * args.phase_timeout),
+        ];
+        for f in &args.faults {
+            sim_args.push("--fault-at".into());
+            sim_args.push(f.clone());
+        }
+        for o in &mission.cell.obstacles {
+            sim_args.push("--obstacle".into());
+            sim_args.push(csv(&[o.x, o.y, o.r]));
+        }
+        for stand in part_stands(&self.part_in_world) {
+            sim_args.push("--obstacle".into());
+            sim_args.push(csv(&stand));
+        }
+        eprintln!("[demo] simulator: drives, arm, LiDAR, tracker, line scanner");
+        // In lockstep the simulator and rt-control take turns: normal
+        // scheduling for both, and `processing serve` gets the other core.
+        processes.spawn("sim", &self.bins.sim, &sim_args, &self.logs)?;
+        wait_for_file(
+            &self.run_dir.join("sim-ready"),
+            Duration::from_secs(30),
+            processes,
+        )
+        .context("the simulator did not come up (see logs/sim.log)")
+    }
+
+    /// 1. Survey: one recorded LiDAR loop around the part, turned into a
+    /// survey log. Returns rt-control's summary, the survey's, and its file.
+    fn survey(&self, processes: &mut Processes) -> Result<(Value, Value, PathBuf)> {
+        let survey_log = self.out.join("survey.mcap");
+        let mut survey_args: Vec<String> = vec![
+            "run".into(),
+            "--config".into(),
+            path_arg(&self.robot_config),
+            "--sim-dir".into(),
+            path_arg(&self.run_dir),
+            "--lockstep".into(),
+            "--initial-pose".into(),
+            csv(&self.mission.cell.start),
+            "--record".into(),
+            path_arg(&survey_log),
+            "--exit-when-done".into(),
+            "--json".into(),
+        ];
+        for waypoint in survey_loop(&self.mission, &self.part_in_world) {
+            survey_args.push("--step".into());
+            survey_args.push(format!("base:{}", csv(&waypoint)));
+        }
+        let survey_run = processes.run_to_end(
+            "rt-control-survey",
+            &self.bins.rt_control,
+            &survey_args,
+            &self.logs,
+            self.timeout,
+        )?;
+        require_done("survey", &survey_run)?;
+        let survey_yaml = self.out.join("survey.yaml");
+        let survey = run_json(
+            &self.bins.processing,
+            &[
+                "survey".into(),
+                path_arg(&survey_log),
+                "--out".into(),
+                path_arg(&survey_yaml),
+                // 10 Hz scans at walking pace: one a second is plenty for the grid.
+                "--every".into(),
+                "10".into(),
+                "--json".into(),
+            ],
+            &self.logs.join("processing-survey.log"),
+            self.timeout,
+        )?;
+        Ok((survey_run, survey, survey_yaml))
+    }
+
+    /// 2. Plan, from a copy of the mission that uses the survey just made.
+    fn plan(&self, survey_yaml: &Path) -> Result<(Value, PathBuf)> {
+        let mission_copy = self.out.join("mission.yaml");
+        write_mission_copy(
+            &self.mission,
+            &self.mission_path,
+            survey_yaml,
+            &self.out,
+            &mission_copy,
+        )?;
+        let plan_path = self.out.join("plan.yaml");
+        let plan = run_json(
+            &self.bins.processing,
+            &[
+                "plan".into(),
+                path_arg(&mission_copy),
+                "--out".into(),
+                path_arg(&plan_path),
+                "--json".into(),
+            ],
+            &self.logs.join("processing-plan.log"),
+            self.timeout,
+        )?;
+        eprintln!(
+            "[demo]     {} views from {} stations, base path {:.1} m, predicted coverage {:.1} %, predicted time {:.0} s",
+            plan["views"],
+            plan["stations"],
+            plan["base_path_length_m"].as_f64().unwrap_or(f64::NAN),
+            100.0 * plan["predicted_coverage"].as_f64().unwrap_or(f64::NAN),
+            plan["predicted_time_s"].as_f64().unwrap_or(f64::NAN)
+        );
+        Ok((plan, plan_path))
+    }
+
+    /// 3. Execute the plan, with `processing serve` fusing the frames live;
+    /// then the simulator is told to quit. Returns rt-control's and serve's
+    /// summaries and the fused cloud.
+    fn execute(&self, plan_path: &Path, processes: &mut Processes) -> Result<(Value, Value, PathBuf)> {
+        let fused_dir = self.out.join("fused");
+        processes.spawn(
+            "processing-serve",
+            &self.bins.processing,
+            &[
+                "serve".into(),
+                "--config".into(),
+                path_arg(&self.robot_config),
+                "--out".into(),
+                path_arg(&fused_dir),
+                "--exit-on-complete".into(),
+                "--json".into(),
+            ],
+            &self.logs,
+        )?;
+        let mission_log = self.out.join("mission.mcap");
+        let execute = processes.run_to_end(
+            "rt-control-mission",
+            &self.bins.rt_control,
+            &[
+                "run".into(),
+                "--config".into(),
+                path_arg(&self.robot_config),
+                "--sim-dir".into(),
+                path_arg(&self.run_dir),
+                "--lockstep".into(),
+                "--plan".into(),
+                path_arg(plan_path),
+                "--sensors".into(),
+                "--record".into(),
+                path_arg(&mission_log),
+                "--exit-when-done".into(),
+                "--json".into(),
+            ],
+            &self.logs,
+            self.timeout,
+        )?;
+        require_done("execution", &execute)?;
+        let serve = processes.wait_json("processing-serve", &self.logs, self.timeout)?;
+        let sim_quit = Command::new(&self.bins.sim)
+            .args(["ctl", &path_arg(&self.run_dir), "quit"])
+            .status();
+        if sim_quit.map(|s| s.success()).unwrap_or(false) {
+            // The simulator prints its ground-truth summary and exits.
+            let _ = processes.wait_json("sim", &self.logs, Duration::from_secs(20));
+        }
+        processes.kill_all();
+        Ok((execute, serve, fused_dir.join("fused.ply")))
+    }
+
+    /// 4. Inspect: best fit to the design model, deviations, coverage and
+    /// the report. Returns the inspection's summary and the report's folder.
+    fn inspect(&self, fused: &Path) -> Result<(Value, PathBuf)> {
+        let report_dir = self.out.join("report");
+        let tolerance_mm = self.mission.tolerances.surface * 1000.0;
+        let inspection = run_json(
+            &self.bins.processing,
+            &[
+                "inspect".into(),
+                path_arg(fused),
+                path_arg(&self.part_path),
+                "--tolerance".into(),
+                format!("{tolerance_mm}"),
+                "--report".into(),
+                path_arg(&report_dir),
+                "--json".into(),
+            ],
+            &self.logs.join("processing-inspect.log"),
+            self.timeout,
+        )?;
+        Ok((inspection, report_dir))
+    }
 }
 
 /// The robot configuration for the simulated run: the mission's own, as

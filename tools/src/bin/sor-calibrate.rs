@@ -15,6 +15,8 @@
 //! objective is the mean F1 over the training parts, subject to keeping at
 //! least `--min-preserved` of the surface points on every training part.
 
+use std::path::Path;
+
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use serde_json::json;
@@ -67,6 +69,84 @@ struct Part {
     outliers: usize,
 }
 
+/// Scans one part (with labelled outliers) and scores every (k, z) of the
+/// grid, and PCL's and Open3D's defaults, against the labels.
+fn score_part(file: &str, path: &Path, args: &Args, index: u64, zs: &[f64]) -> Result<Part> {
+    let mesh = load_part(path.to_str().context("non-UTF-8 path")?, Some(1.0))?;
+    let scan = scan_mesh(
+        &mesh,
+        &ScanConfig {
+            target_points: args.points,
+            ..ScanConfig::default()
+        },
+        args.seed + index,
+    )?;
+    let labels = scan.outlier_mask();
+    let search = NeighbourSearch::build(&scan.points)?;
+    let mut grid = Vec::new();
+    for &k in KS {
+        let d = mean_neighbour_distances(&search, k, SorMode::Paper, &|_| {})?;
+        let (median, spread) = mobiscan_algorithms::denoise::auto::robust_log_spread(&d);
+        eprintln!(
+            "  k={k}: median d {:.3e}, 1.4826 MAD of ln d {spread:.4}",
+            median.exp()
+        );
+        let row = zs
+            .iter()
+            .map(|&z| {
+                let (_, outcome) = choose(d.clone(), &AutoSorConfig { k, z, ..CALIBRATED });
+                score(&outcome.kept, &labels)
+            })
+            .collect();
+        grid.push(row);
+    }
+    let pcl = {
+        let d = mean_neighbour_distances(&search, 50, SorMode::Pcl, &|_| {})?;
+        score(
+            &classify(
+                d,
+                &SorParams {
+                    k: 50,
+                    std_ratio: 1.0,
+                    mode: SorMode::Pcl,
+                },
+            )
+            .kept,
+            &labels,
+        )
+    };
+    let points64: Vec<[f64; 3]> = scan.points.iter().map(|p| p.map(f64::from)).collect();
+    let open3d = {
+        let search64 = NeighbourSearch::build(&points64)?;
+        let d = mean_neighbour_distances(&search64, 20, SorMode::Open3d, &|_| {})?;
+        score(
+            &classify(
+                d,
+                &SorParams {
+                    k: 20,
+                    std_ratio: 2.0,
+                    mode: SorMode::Open3d,
+                },
+            )
+            .kept,
+            &labels,
+        )
+    };
+    eprintln!(
+        "{file}: {} points, {} outliers",
+        scan.points.len(),
+        labels.iter().filter(|&&o| o).count()
+    );
+    Ok(Part {
+        name: file.trim_end_matches(".stl").to_string(),
+        grid,
+        pcl,
+        open3d,
+        points: scan.points.len(),
+        outliers: labels.iter().filter(|&&o| o).count(),
+    })
+}
+
 fn main() -> Result<()> {
     let args = Args::parse();
     let data = DataDir::locate();
@@ -79,79 +159,7 @@ fn main() -> Result<()> {
                 data.root().display()
             );
         };
-        let mesh = load_part(path.to_str().context("non-UTF-8 path")?, Some(1.0))?;
-        let scan = scan_mesh(
-            &mesh,
-            &ScanConfig {
-                target_points: args.points,
-                ..ScanConfig::default()
-            },
-            args.seed + i as u64,
-        )?;
-        let labels = scan.outlier_mask();
-        let search = NeighbourSearch::build(&scan.points)?;
-        let mut grid = Vec::new();
-        for &k in KS {
-            let d = mean_neighbour_distances(&search, k, SorMode::Paper, &|_| {})?;
-            let (median, spread) = mobiscan_algorithms::denoise::auto::robust_log_spread(&d);
-            eprintln!(
-                "  k={k}: median d {:.3e}, 1.4826 MAD of ln d {spread:.4}",
-                median.exp()
-            );
-            let row = zs
-                .iter()
-                .map(|&z| {
-                    let (_, outcome) = choose(d.clone(), &AutoSorConfig { k, z, ..CALIBRATED });
-                    score(&outcome.kept, &labels)
-                })
-                .collect();
-            grid.push(row);
-        }
-        let pcl = {
-            let d = mean_neighbour_distances(&search, 50, SorMode::Pcl, &|_| {})?;
-            score(
-                &classify(
-                    d,
-                    &SorParams {
-                        k: 50,
-                        std_ratio: 1.0,
-                        mode: SorMode::Pcl,
-                    },
-                )
-                .kept,
-                &labels,
-            )
-        };
-        let points64: Vec<[f64; 3]> = scan.points.iter().map(|p| p.map(f64::from)).collect();
-        let open3d = {
-            let search64 = NeighbourSearch::build(&points64)?;
-            let d = mean_neighbour_distances(&search64, 20, SorMode::Open3d, &|_| {})?;
-            score(
-                &classify(
-                    d,
-                    &SorParams {
-                        k: 20,
-                        std_ratio: 2.0,
-                        mode: SorMode::Open3d,
-                    },
-                )
-                .kept,
-                &labels,
-            )
-        };
-        eprintln!(
-            "{file}: {} points, {} outliers",
-            scan.points.len(),
-            labels.iter().filter(|&&o| o).count()
-        );
-        parts.push(Part {
-            name: file.trim_end_matches(".stl").to_string(),
-            grid,
-            pcl,
-            open3d,
-            points: scan.points.len(),
-            outliers: labels.iter().filter(|&&o| o).count(),
-        });
+        parts.push(score_part(file, &path, &args, i as u64, &zs)?);
     }
     // Leave one part out: choose on the others, score on it.
     let mut held_out = Vec::new();

@@ -242,22 +242,8 @@ fn unit(v: [f64; 3]) -> Option<[f64; 3]> {
     (n > 0.0 && n.is_finite()).then(|| v.map(|c| c / n))
 }
 
-/// Reconstructs the surface of `cloud`.
-///
-/// # Errors
-/// An empty cloud, settings out of range, viewpoint runs that do not cover
-/// the points, too few points for a spacing or normals, coordinates beyond
-/// the volume's range, or nothing to mesh.
-pub fn reconstruct(
-    cloud: &PointCloud,
-    viewpoints: Viewpoints<'_>,
-    config: &ReconstructConfig,
-) -> Result<Reconstruction, ReconstructError> {
-    let started = Instant::now();
-    let mut seconds = HashMap::new();
-    let Some((lo, _)) = cloud.local_bounds() else {
-        return Err(ReconstructError::EmptyCloud);
-    };
+/// Every figure of `config` in its range.
+fn check_config(config: &ReconstructConfig) -> Result<(), ReconstructError> {
     check(
         "truncation_voxels",
         config.truncation_voxels,
@@ -285,28 +271,104 @@ pub fn reconstruct(
     if let Some(v) = config.voxel {
         check("voxel", v, v > 0.0, "positive")?;
     }
+    Ok(())
+}
+
+/// The viewpoint runs must cover the `n` points in order, from finite origins.
+fn check_runs(runs: &[(usize, [f64; 3])], n: usize) -> Result<(), ReconstructError> {
+    let mut previous = 0;
+    for (i, &(end, origin)) in runs.iter().enumerate() {
+        if end < previous || end > n {
+            return Err(ReconstructError::BadViewpoints(format!(
+                "run {i} ends at {end}, after {previous}, for {n} points"
+            )));
+        }
+        if origin.iter().any(|c| !c.is_finite()) {
+            return Err(ReconstructError::BadViewpoints(format!(
+                "run {i} has a non-finite origin"
+            )));
+        }
+        previous = end;
+    }
+    if previous != n {
+        return Err(ReconstructError::BadViewpoints(format!(
+            "the runs cover {previous} of {n} points"
+        )));
+    }
+    Ok(())
+}
+
+/// The extracted surface without its small pieces.
+struct Kept {
+    vertices: Vec<[f64; 3]>,
+    triangles: Vec<[u32; 3]>,
+    components_kept: usize,
+    components_dropped: usize,
+}
+
+/// Drops the connected components with fewer than `min_share` of the
+/// triangles (floaters from noise) and moves the kept vertices by
+/// `to_frame` (the volume's frame to the cloud's).
+fn largest_components(
+    raw: &extract::RawSurface,
+    min_share: f64,
+    to_frame: impl Fn([f64; 3]) -> [f64; 3],
+) -> Kept {
+    let (ids, sizes) = components(raw.vertices.len(), &raw.triangles);
+    #[allow(clippy::cast_precision_loss)]
+    let threshold = min_share * raw.triangles.len() as f64;
+    #[allow(clippy::cast_precision_loss)]
+    let keep_component: Vec<bool> = sizes.iter().map(|&s| s as f64 >= threshold).collect();
+    let mut remap = vec![u32::MAX; raw.vertices.len()];
+    let mut vertices = Vec::new();
+    let mut triangles = Vec::new();
+    for (t, tri) in raw.triangles.iter().enumerate() {
+        if !keep_component[ids[t] as usize] {
+            continue;
+        }
+        triangles.push(tri.map(|v| {
+            let slot = &mut remap[v as usize];
+            if *slot == u32::MAX {
+                #[allow(clippy::cast_possible_truncation)]
+                {
+                    *slot = vertices.len() as u32;
+                }
+                let p = raw.vertices[v as usize];
+                vertices.push(to_frame(p));
+            }
+            *slot
+        }));
+    }
+    let components_kept = keep_component.iter().filter(|&&k| k).count();
+    Kept {
+        vertices,
+        triangles,
+        components_kept,
+        components_dropped: sizes.len() - components_kept,
+    }
+}
+
+/// Reconstructs the surface of `cloud`.
+///
+/// # Errors
+/// An empty cloud, settings out of range, viewpoint runs that do not cover
+/// the points, too few points for a spacing or normals, coordinates beyond
+/// the volume's range, or nothing to mesh.
+pub fn reconstruct(
+    cloud: &PointCloud,
+    viewpoints: Viewpoints<'_>,
+    config: &ReconstructConfig,
+) -> Result<Reconstruction, ReconstructError> {
+    let started = Instant::now();
+    let mut seconds = HashMap::new();
+    let Some((lo, _)) = cloud.local_bounds() else {
+        return Err(ReconstructError::EmptyCloud);
+    };
+    check_config(config)?;
     let positions = cloud.positions();
     let n = positions.len();
     if let Viewpoints::Runs(runs) = viewpoints {
-        let mut previous = 0;
-        for (i, &(end, origin)) in runs.iter().enumerate() {
-            if end < previous || end > n {
-                return Err(ReconstructError::BadViewpoints(format!(
-                    "run {i} ends at {end}, after {previous}, for {n} points"
-                )));
-            }
-            if origin.iter().any(|c| !c.is_finite()) {
-                return Err(ReconstructError::BadViewpoints(format!(
-                    "run {i} has a non-finite origin"
-                )));
-            }
-            previous = end;
-        }
-        if previous != n {
-            return Err(ReconstructError::BadViewpoints(format!(
-                "the runs cover {previous} of {n} points"
-            )));
-        }
+        check_runs(runs, n)?;
     }
     let index = PointIndex::build(positions).map_err(ResolutionError::from)?;
     let spacing = resolution::estimate_with(&index)?;
@@ -394,33 +456,11 @@ pub fn reconstruct(
             min_weight: config.min_weight,
         });
     }
-    let (ids, sizes) = components(raw.vertices.len(), &raw.triangles);
-    #[allow(clippy::cast_precision_loss)]
-    let threshold = config.min_component_share * raw.triangles.len() as f64;
-    #[allow(clippy::cast_precision_loss)]
-    let keep_component: Vec<bool> = sizes.iter().map(|&s| s as f64 >= threshold).collect();
-    let mut remap = vec![u32::MAX; raw.vertices.len()];
-    let mut vertices = Vec::new();
-    let mut triangles = Vec::new();
-    for (t, tri) in raw.triangles.iter().enumerate() {
-        if !keep_component[ids[t] as usize] {
-            continue;
-        }
-        triangles.push(tri.map(|v| {
-            let slot = &mut remap[v as usize];
-            if *slot == u32::MAX {
-                #[allow(clippy::cast_possible_truncation)]
-                {
-                    *slot = vertices.len() as u32;
-                }
-                let p = raw.vertices[v as usize];
-                vertices.push([0, 1, 2].map(|k| frame_origin[k] + shift[k] + p[k]));
-            }
-            *slot
-        }));
-    }
-    let triangles_dropped = raw.triangles.len() - triangles.len();
-    let components_kept = keep_component.iter().filter(|&&k| k).count();
+    let kept = largest_components(&raw, config.min_component_share, |p| {
+        [0, 1, 2].map(|k| frame_origin[k] + shift[k] + p[k])
+    });
+    let triangles_dropped = raw.triangles.len() - kept.triangles.len();
+    let (vertices, triangles) = (kept.vertices, kept.triangles);
     let mesh = TriangleMesh::try_new(vertices, triangles)?;
     let boundary_edges = boundary_edges(mesh.triangles());
     seconds.insert("extract".into(), extract_started.elapsed().as_secs_f64());
@@ -440,8 +480,8 @@ pub fn reconstruct(
         triangles: mesh.triangles().len(),
         vertices: mesh.vertices().len(),
         area: mesh.area(),
-        components: components_kept,
-        components_dropped: sizes.len() - components_kept,
+        components: kept.components_kept,
+        components_dropped: kept.components_dropped,
         triangles_dropped,
         boundary_edges,
         seconds,

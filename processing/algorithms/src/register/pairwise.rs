@@ -587,6 +587,56 @@ pub fn choose_voxel(views: &[(&PointCloud, f64)], count: usize) -> Result<f64, R
     Ok((guess * correction.max(1.0)).max(spacing))
 }
 
+/// A view's key points (ISS, or every coarse point) and their descriptors
+/// (FPFH, RMFD, or the paper's RMFD): how many key points, the ones with a
+/// valid descriptor, and the descriptors. Times go into `seconds`.
+fn describe(
+    coarse: &[[f32; 3]],
+    coarse_normals: &[[f32; 3]],
+    voxel_size: f64,
+    config: &RegisterConfig,
+    seconds: &mut ViewSeconds,
+) -> Result<(usize, Vec<u32>, Features), RegisterError> {
+    let t0 = Instant::now();
+    let kind = config
+        .keypoints
+        .unwrap_or(config.method.default_keypoints());
+    let keys: Vec<u32> = match kind {
+        Keypoints::All => {
+            #[allow(clippy::cast_possible_truncation)]
+            let all = (0..coarse.len() as u32).collect();
+            all
+        }
+        Keypoints::Iss => iss::keypoints(coarse, &IssConfig::for_resolution(voxel_size))
+            .map_err(|e| stage("ISS key points")(&e))?,
+    };
+    seconds.keypoints = t0.elapsed().as_secs_f64();
+    let t0 = Instant::now();
+    let radius = config.descriptor_radius * voxel_size;
+    let grid = Grid::build(coarse, radius).map_err(|e| stage("descriptors")(&e))?;
+    let input = DescriptorInput {
+        grid: &grid,
+        normals: coarse_normals,
+        radius,
+    };
+    let (points, features) = match config.method {
+        Method::Fpfh => {
+            let (p, d) = valid(&keys, descriptor::fpfh(&input, &keys, 100));
+            (p, Features::Fpfh(d))
+        }
+        Method::Rmfd => {
+            let (p, d) = valid(&keys, descriptor::rmfd(&input, &keys));
+            (p, Features::Rmfd(d))
+        }
+        Method::RmfdPaper => {
+            let (p, d) = valid(&keys, descriptor::rmfd_paper(&input, &keys));
+            (p, Features::Rmfd(d))
+        }
+    };
+    seconds.descriptors = t0.elapsed().as_secs_f64();
+    Ok((keys.len(), points, features))
+}
+
 /// Prepares one view: coarse cloud, oriented normals and their graph, key
 /// points and descriptors (unless `config.initial` skips the coarse
 /// stage), and the fine clouds its roles need.
@@ -684,46 +734,9 @@ pub fn prepare_view(
         preprocess: t0.elapsed().as_secs_f64(),
         ..ViewSeconds::default()
     };
-    // Key points and descriptors.
+    // Key points and descriptors (none when an initial transform is given).
     let (keypoints, feature_points, features) = if config.initial.is_none() {
-        let t0 = Instant::now();
-        let kind = config
-            .keypoints
-            .unwrap_or(config.method.default_keypoints());
-        let keys: Vec<u32> = match kind {
-            Keypoints::All => {
-                #[allow(clippy::cast_possible_truncation)]
-                let all = (0..coarse.len() as u32).collect();
-                all
-            }
-            Keypoints::Iss => iss::keypoints(&coarse, &IssConfig::for_resolution(voxel_size))
-                .map_err(|e| stage("ISS key points")(&e))?,
-        };
-        seconds.keypoints = t0.elapsed().as_secs_f64();
-        let t0 = Instant::now();
-        let radius = config.descriptor_radius * voxel_size;
-        let grid = Grid::build(&coarse, radius).map_err(|e| stage("descriptors")(&e))?;
-        let input = DescriptorInput {
-            grid: &grid,
-            normals: &coarse_normals,
-            radius,
-        };
-        let (points, features) = match config.method {
-            Method::Fpfh => {
-                let (p, d) = valid(&keys, descriptor::fpfh(&input, &keys, 100));
-                (p, Features::Fpfh(d))
-            }
-            Method::Rmfd => {
-                let (p, d) = valid(&keys, descriptor::rmfd(&input, &keys));
-                (p, Features::Rmfd(d))
-            }
-            Method::RmfdPaper => {
-                let (p, d) = valid(&keys, descriptor::rmfd_paper(&input, &keys));
-                (p, Features::Rmfd(d))
-            }
-        };
-        seconds.descriptors = t0.elapsed().as_secs_f64();
-        (keys.len(), points, features)
+        describe(&coarse, &coarse_normals, voxel_size, config, &mut seconds)?
     } else {
         (0, Vec::new(), Features::None)
     };

@@ -17,8 +17,11 @@ use serde_json::json;
 
 use mobiscan_algorithms::io::{self, ReadOptions, WriteOptions};
 use mobiscan_algorithms::register::icp::IcpMode;
-use mobiscan_algorithms::register::multi::{MultiConfig, MultiError, merge, register_multi};
-use mobiscan_algorithms::register::transform;
+use mobiscan_algorithms::cloud::PointCloud;
+use mobiscan_algorithms::register::multi::{
+    MultiConfig, MultiError, MultiResult, merge, register_multi,
+};
+use mobiscan_algorithms::register::transform::{self, Rigid};
 use mobiscan_algorithms::register::{Method, RegisterConfig};
 
 use crate::register::write_transform;
@@ -55,6 +58,71 @@ pub(crate) struct RegisterMultiArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+}
+
+/// One transform file per registered view (`NN_STEM.txt` in `--out`);
+/// `None` for a view no overlap placed.
+fn write_transforms(
+    args: &RegisterMultiArgs,
+    world_from_view: &[Option<Rigid>],
+) -> Result<Vec<Option<PathBuf>>> {
+    let mut files = Vec::new();
+    for (k, (path, pose)) in args.views.iter().zip(world_from_view).enumerate() {
+        let Some(pose) = pose else {
+            files.push(None);
+            continue;
+        };
+        let stem = path
+            .file_stem()
+            .map_or_else(|| format!("view{k}"), |s| s.to_string_lossy().into_owned());
+        let file = args.out.join(format!("{k:02}_{stem}.txt"));
+        write_transform(&file, pose)?;
+        files.push(Some(file));
+    }
+    Ok(files)
+}
+
+/// All placed views in the reference's frame, downsampled to
+/// `merged_voxel` when given.
+fn merged_cloud(
+    views: &[PointCloud],
+    result: &MultiResult,
+    merged_voxel: Option<f64>,
+) -> Result<PointCloud> {
+    let merged = merge(views, &result.world_from_view, result.reference);
+    Ok(match merged_voxel {
+        Some(v) => {
+            let points = mobiscan_algorithms::geometry::voxel::downsample(merged.positions(), v)
+                .context("cannot downsample the merged cloud")?;
+            let mut out = PointCloud::with_origin(merged.origin());
+            for p in points {
+                out.push_local(p);
+            }
+            out
+        }
+        None => merged,
+    })
+}
+
+/// How far registration moved each view from where it came in: for
+/// tracked views, the tracking's station-to-station disagreement. The
+/// displacement is taken at the view's centroid, so a small turn of a view
+/// far from the origin does not read as a large shift.
+fn corrections(world_from_view: &[Option<Rigid>], views: &[PointCloud]) -> Vec<serde_json::Value> {
+    world_from_view
+        .iter()
+        .zip(views)
+        .map(|(pose, view)| match pose {
+            Some(p) => {
+                let c = nalgebra::Point3::from(mobiscan_algorithms::register::eval::centroid(view));
+                json!({
+                    "rotation_deg": transform::rotation_error_deg(p, &transform::Rigid::identity()),
+                    "translation_mm_at_centroid": (p * c - c).norm() * 1e3,
+                })
+            }
+            None => serde_json::Value::Null,
+        })
+        .collect()
 }
 
 pub(crate) fn run(args: &RegisterMultiArgs) -> Result<()> {
@@ -102,32 +170,8 @@ pub(crate) fn run(args: &RegisterMultiArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("{}: cannot create the output folder", args.out.display()))?;
     let write_started = Instant::now();
-    let mut files = Vec::new();
-    for (k, (path, pose)) in args.views.iter().zip(&result.world_from_view).enumerate() {
-        let Some(pose) = pose else {
-            files.push(None);
-            continue;
-        };
-        let stem = path
-            .file_stem()
-            .map_or_else(|| format!("view{k}"), |s| s.to_string_lossy().into_owned());
-        let file = args.out.join(format!("{k:02}_{stem}.txt"));
-        write_transform(&file, pose)?;
-        files.push(Some(file));
-    }
-    let merged = merge(&views, &result.world_from_view, result.reference);
-    let merged = match args.merged_voxel {
-        Some(v) => {
-            let points = mobiscan_algorithms::geometry::voxel::downsample(merged.positions(), v)
-                .context("cannot downsample the merged cloud")?;
-            let mut out = mobiscan_algorithms::cloud::PointCloud::with_origin(merged.origin());
-            for p in points {
-                out.push_local(p);
-            }
-            out
-        }
-        None => merged,
-    };
+    let files = write_transforms(args, &result.world_from_view)?;
+    let merged = merged_cloud(&views, &result, args.merged_voxel)?;
     let merged_path = args.out.join("merged.ply");
     io::write_cloud(&merged_path, &merged, &WriteOptions::default())?;
     let placed = result
@@ -135,25 +179,7 @@ pub(crate) fn run(args: &RegisterMultiArgs) -> Result<()> {
         .iter()
         .filter(|p| p.is_some())
         .count();
-    // How far registration moved each view from where it came in: for
-    // tracked views, the tracking's station-to-station disagreement.
-    // The displacement is taken at the view's centroid, so a small turn of
-    // a view far from the origin does not read as a large shift.
-    let corrections: Vec<serde_json::Value> = result
-        .world_from_view
-        .iter()
-        .zip(&views)
-        .map(|(pose, view)| match pose {
-            Some(p) => {
-                let c = nalgebra::Point3::from(mobiscan_algorithms::register::eval::centroid(view));
-                json!({
-                    "rotation_deg": transform::rotation_error_deg(p, &transform::Rigid::identity()),
-                    "translation_mm_at_centroid": (p * c - c).norm() * 1e3,
-                })
-            }
-            None => serde_json::Value::Null,
-        })
-        .collect();
+    let corrections = corrections(&result.world_from_view, &views);
     let worst = |key: &str| {
         corrections
             .iter()
