@@ -418,7 +418,11 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
 
     /// The arm bytes received since the last cycle into `arm_rx`: how many,
     /// and whether the link failed (now, or on the last cycle's write).
-    fn read_arm(&mut self, arm_rx: &mut [u8; MAX_ARM_RX], link_failed_last_cycle: bool) -> (usize, bool) {
+    fn read_arm(
+        &mut self,
+        arm_rx: &mut [u8; MAX_ARM_RX],
+        link_failed_last_cycle: bool,
+    ) -> (usize, bool) {
         let mut arm_len = 0usize;
         let mut arm_error = link_failed_last_cycle;
         while arm_len < arm_rx.len() {
@@ -505,16 +509,13 @@ impl<B: CanBus, L: ArmLink, C: Clock> Executive<B, L, C> {
     /// thread's frames.
     fn publish_arm_pose(&self, last_ns: &mut Option<u64>) {
         if let Some(h) = &self.arm_poses
-            && let Some((at, base_from_scanner)) =
-                self.controller.measured_base_from_scanner()
+            && let Some((at, base_from_scanner)) = self.controller.measured_base_from_scanner()
             && *last_ns != Some(at)
         {
             *last_ns = Some(at);
             h.push(&crate::sensors::history::ArmSample {
                 host_ns: at,
-                base_from_scanner: mobiscan_shared::pose::Pose3::from_isometry(
-                    &base_from_scanner,
-                ),
+                base_from_scanner: mobiscan_shared::pose::Pose3::from_isometry(&base_from_scanner),
             });
         }
     }

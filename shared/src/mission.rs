@@ -518,10 +518,7 @@ impl Mission {
         check.positive("scanner.body_radius", s.body_radius)?;
         let r = &self.robot;
         if r.config.is_empty() {
-            return Err(check.bad(
-                "robot.config",
-                "give the robot configuration file".into(),
-            ));
+            return Err(check.bad("robot.config", "give the robot configuration file".into()));
         }
         check.positive("robot.link_radius", r.link_radius)?;
         check.non_negative("robot.clearance", r.clearance)?;
@@ -597,10 +594,7 @@ impl Mission {
             check.positive("planning.candidate_spacing", sp)?;
         }
         if !(p.tilt_deg.is_finite() && (0.0..80.0).contains(&p.tilt_deg)) {
-            return Err(check.bad(
-                "planning.tilt_deg",
-                "must be in [0, 80) degrees".into(),
-            ));
+            return Err(check.bad("planning.tilt_deg", "must be in [0, 80) degrees".into()));
         }
         check.positive("planning.station_spacing", p.station_spacing)?;
         for (i, st) in self.stations.iter().enumerate() {

@@ -431,7 +431,6 @@ stations:
     }
 }
 
-
 impl PlanJointLimits {
     /// `q` (the joints at `key`) must be finite and within the limits.
     fn check_holds(&self, check: &Checks<'_>, key: &str, q: &Joints) -> Result<(), ConfigError> {
@@ -460,10 +459,7 @@ impl Sweep {
     ) -> Result<(), ConfigError> {
         let key = |rest: &str| format!("{prefix}.{rest}");
         if self.joints.len() < 2 {
-            return Err(check.bad(
-                &key("joints"),
-                "needs a start and an end waypoint".into(),
-            ));
+            return Err(check.bad(&key("joints"), "needs a start and an end waypoint".into()));
         }
         for (w, q) in self.approach.iter().enumerate() {
             lim.check_holds(check, &key(&format!("approach[{w}]")), q)?;

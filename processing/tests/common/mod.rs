@@ -2,6 +2,7 @@
 //! and running it to success (with its stderr in the failure message) and
 //! to its JSON summary.
 
+#![cfg(test)] // test code: clippy allows unwrap here as in the tests
 #![allow(dead_code)] // each test binary uses its own part of this
 
 use std::process::{Command, Output};

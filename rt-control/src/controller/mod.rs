@@ -423,40 +423,40 @@ impl Derived {
     /// The per-cycle constants from the configuration.
     fn from_config(cfg: &RobotConfig, counts_per_rad: f64) -> Self {
         let l = &cfg.base.limits;
-    let dt = cfg.cycle.period_ms * 1e-3;
-    let stop_bound =
-        ((l.max_linear_speed / l.stop_decel).max(l.max_angular_speed / l.stop_decel) / dt)
-            .ceil() as u64
-            + (0.5 / dt).ceil() as u64;
-    Self {
-        dt,
-        late_stop_ns: ns(cfg.cycle.late_cycle_stop_ms),
-        max_extrapolation: cfg.cycle.max_extrapolation_cycles,
-        counts_per_rad,
-        max_wheel_speed: l.max_wheel_speed,
-        lin_accel: l.max_linear_accel,
-        ang_accel: l.max_angular_accel,
-        stop_decel: l.stop_decel,
-        max_linear: l.max_linear_speed,
-        max_angular: l.max_angular_speed,
-        warning_scale: cfg.safety.warning_speed_scale,
-        min_points: cfg.safety.min_points.max(1),
-        lidar_timeout_ns: ns(f64::from(cfg.lidar.timeout_ms)),
-        estop_timeout_ns: ns(f64::from(cfg.can.heartbeat_timeout_ms)),
-        max_tracking: cfg.arm.max_tracking_error,
-        cart_v: cfg.arm.cartesian.max_linear_speed,
-        cart_a: cfg.arm.cartesian.max_linear_accel,
-        cart_w: cfg.arm.cartesian.max_angular_speed,
-        estop_node: cfg.can.estop_node,
-        stop_bound,
-        localise_max_m: cfg
-            .sensors
-            .tracker
-            .localise_base
-            .then_some(cfg.sensors.tracker.localise_max_correction_m),
-        base_from_arm: cfg.base_from_arm().to_isometry(),
-        flange_from_scanner: cfg.flange_from_scanner().to_isometry(),
-    }
+        let dt = cfg.cycle.period_ms * 1e-3;
+        let stop_bound =
+            ((l.max_linear_speed / l.stop_decel).max(l.max_angular_speed / l.stop_decel) / dt)
+                .ceil() as u64
+                + (0.5 / dt).ceil() as u64;
+        Self {
+            dt,
+            late_stop_ns: ns(cfg.cycle.late_cycle_stop_ms),
+            max_extrapolation: cfg.cycle.max_extrapolation_cycles,
+            counts_per_rad,
+            max_wheel_speed: l.max_wheel_speed,
+            lin_accel: l.max_linear_accel,
+            ang_accel: l.max_angular_accel,
+            stop_decel: l.stop_decel,
+            max_linear: l.max_linear_speed,
+            max_angular: l.max_angular_speed,
+            warning_scale: cfg.safety.warning_speed_scale,
+            min_points: cfg.safety.min_points.max(1),
+            lidar_timeout_ns: ns(f64::from(cfg.lidar.timeout_ms)),
+            estop_timeout_ns: ns(f64::from(cfg.can.heartbeat_timeout_ms)),
+            max_tracking: cfg.arm.max_tracking_error,
+            cart_v: cfg.arm.cartesian.max_linear_speed,
+            cart_a: cfg.arm.cartesian.max_linear_accel,
+            cart_w: cfg.arm.cartesian.max_angular_speed,
+            estop_node: cfg.can.estop_node,
+            stop_bound,
+            localise_max_m: cfg
+                .sensors
+                .tracker
+                .localise_base
+                .then_some(cfg.sensors.tracker.localise_max_correction_m),
+            base_from_arm: cfg.base_from_arm().to_isometry(),
+            flange_from_scanner: cfg.flange_from_scanner().to_isometry(),
+        }
     }
 }
 

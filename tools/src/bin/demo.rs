@@ -253,7 +253,7 @@ impl Demo {
         .context("the simulator did not come up (see logs/sim.log)")
     }
 
-    /// 1. Survey: one recorded LiDAR loop around the part, turned into a
+    /// Phase 1, survey: one recorded LiDAR loop around the part, turned into a
     /// survey log. Returns rt-control's summary, the survey's, and its file.
     fn survey(&self, processes: &mut Processes) -> Result<(Value, Value, PathBuf)> {
         let survey_log = self.out.join("survey.mcap");
@@ -302,7 +302,7 @@ impl Demo {
         Ok((survey_run, survey, survey_yaml))
     }
 
-    /// 2. Plan, from a copy of the mission that uses the survey just made.
+    /// Phase 2, plan: from a copy of the mission that uses the survey just made.
     fn plan(&self, survey_yaml: &Path) -> Result<(Value, PathBuf)> {
         let mission_copy = self.out.join("mission.yaml");
         write_mission_copy(
@@ -336,10 +336,14 @@ impl Demo {
         Ok((plan, plan_path))
     }
 
-    /// 3. Execute the plan, with `processing serve` fusing the frames live;
+    /// Phase 3, execute: the plan, with `processing serve` fusing the frames live;
     /// then the simulator is told to quit. Returns rt-control's and serve's
     /// summaries and the fused cloud.
-    fn execute(&self, plan_path: &Path, processes: &mut Processes) -> Result<(Value, Value, PathBuf)> {
+    fn execute(
+        &self,
+        plan_path: &Path,
+        processes: &mut Processes,
+    ) -> Result<(Value, Value, PathBuf)> {
         let fused_dir = self.out.join("fused");
         processes.spawn(
             "processing-serve",
@@ -390,7 +394,7 @@ impl Demo {
         Ok((execute, serve, fused_dir.join("fused.ply")))
     }
 
-    /// 4. Inspect: best fit to the design model, deviations, coverage and
+    /// Phase 4, inspect: best fit to the design model, deviations, coverage and
     /// the report. Returns the inspection's summary and the report's folder.
     fn inspect(&self, fused: &Path) -> Result<(Value, PathBuf)> {
         let report_dir = self.out.join("report");

@@ -15,9 +15,9 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde_json::json;
 
+use mobiscan_algorithms::cloud::PointCloud;
 use mobiscan_algorithms::io::{self, ReadOptions, WriteOptions};
 use mobiscan_algorithms::register::icp::IcpMode;
-use mobiscan_algorithms::cloud::PointCloud;
 use mobiscan_algorithms::register::multi::{
     MultiConfig, MultiError, MultiResult, merge, register_multi,
 };
@@ -116,7 +116,7 @@ fn corrections(world_from_view: &[Option<Rigid>], views: &[PointCloud]) -> Vec<s
             Some(p) => {
                 let c = nalgebra::Point3::from(mobiscan_algorithms::register::eval::centroid(view));
                 json!({
-                    "rotation_deg": transform::rotation_error_deg(p, &transform::Rigid::identity()),
+                    "rotation_deg": transform::rotation_error_deg(p, &Rigid::identity()),
                     "translation_mm_at_centroid": (p * c - c).norm() * 1e3,
                 })
             }
