@@ -704,6 +704,48 @@ fn main() {
     }
 }
 
+/// The headline figures and the hand-off comparison as Markdown tables.
+fn print_tables(result: &Value, hz: f64) {
+    let f = |v: &Value| v.as_f64().map_or_else(|| "-".into(), |x| format!("{x:.3}"));
+    println!("| figure | value |");
+    println!("|---|---|");
+    for key in [
+        "frames_sent",
+        "frames_received",
+        "frames_dropped",
+        "points_per_second",
+        "latency_ms_p50",
+        "latency_ms_p99",
+        "cycle_jitter_us_p99",
+        "cycle_jitter_us_p99_without_stream",
+    ] {
+        println!("| {key} | {} |", f(&result[key]));
+    }
+    if let Some(c) = &result["handoff_comparison"].as_object() {
+        println!();
+        println!(
+            "| hand-off ({} B frames) | frames/s flat out | GB/s | latency p50 ms (at {} Hz) | p99 ms |",
+            c["frame_bytes"], hz
+        );
+        println!("|---|---|---|---|---|");
+        for kind in ["ipc", "uds"] {
+            let r = &c[kind];
+            println!(
+                "| {} | {} | {} | {} | {} |",
+                if kind == "ipc" {
+                    "iceoryx2 (in place)"
+                } else {
+                    "Unix socket (copy)"
+                },
+                f(&r["throughput_frames_per_s"]),
+                f(&r["throughput_gb_per_s"]),
+                f(&r["paced_latency_ms_p50"]),
+                f(&r["paced_latency_ms_p99"])
+            );
+        }
+    }
+}
+
 fn real_main() -> Result<()> {
     let cli = Cli::parse();
     if let Some(kind) = &cli.receiver {
@@ -816,43 +858,6 @@ fn real_main() -> Result<()> {
         println!("{result}");
         return Ok(());
     }
-    let f = |v: &Value| v.as_f64().map_or_else(|| "-".into(), |x| format!("{x:.3}"));
-    println!("| figure | value |");
-    println!("|---|---|");
-    for key in [
-        "frames_sent",
-        "frames_received",
-        "frames_dropped",
-        "points_per_second",
-        "latency_ms_p50",
-        "latency_ms_p99",
-        "cycle_jitter_us_p99",
-        "cycle_jitter_us_p99_without_stream",
-    ] {
-        println!("| {key} | {} |", f(&result[key]));
-    }
-    if let Some(c) = &result["handoff_comparison"].as_object() {
-        println!();
-        println!(
-            "| hand-off ({} B frames) | frames/s flat out | GB/s | latency p50 ms (at {} Hz) | p99 ms |",
-            c["frame_bytes"], cli.hz
-        );
-        println!("|---|---|---|---|---|");
-        for kind in ["ipc", "uds"] {
-            let r = &c[kind];
-            println!(
-                "| {} | {} | {} | {} | {} |",
-                if kind == "ipc" {
-                    "iceoryx2 (in place)"
-                } else {
-                    "Unix socket (copy)"
-                },
-                f(&r["throughput_frames_per_s"]),
-                f(&r["throughput_gb_per_s"]),
-                f(&r["paced_latency_ms_p50"]),
-                f(&r["paced_latency_ms_p99"])
-            );
-        }
-    }
+    print_tables(&result, cli.hz);
     Ok(())
 }

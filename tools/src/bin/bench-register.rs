@@ -247,42 +247,30 @@ struct Trial {
     fine_target: Vec<[f32; 3]>,
 }
 
-#[allow(clippy::too_many_lines)]
-fn main() -> Result<()> {
-    let args = Args::parse();
-    std::fs::create_dir_all(&args.cache)
-        .with_context(|| format!("cannot create {}", args.cache.display()))?;
-    let (open3d, small_gicp) = if args.skip_peers {
-        (false, false)
-    } else {
-        peers_available()
-    };
-    if !args.skip_peers && !open3d {
-        eprintln!("SKIP Open3D: not installed (pip install open3d-cpu)");
-    }
-    if !args.skip_peers && !small_gicp {
-        eprintln!("SKIP small_gicp: not installed (pip install small-gicp)");
-    }
-    let data = DataDir::locate();
-    let Some(conf) = data.require("stanford_bunny_scans/bun.conf") else {
-        bail!("the bunny scans are needed (set MOBISCAN_DATA)");
-    };
-    let bunny = Bunny {
-        dir: conf.parent().map(Path::to_path_buf).unwrap_or_default(),
-        poses: parse_bun_conf(&std::fs::read_to_string(&conf)?)?,
-    };
-    let pairs: Vec<(String, String)> = args
-        .pairs
-        .split(',')
-        .filter_map(|p| p.split_once(':'))
-        .map(|(a, b)| (a.trim().to_string(), b.trim().to_string()))
-        .collect();
-    // 1. Global registration.
-    let mut ours_rmfd: Vec<Outcome> = Vec::new();
-    let mut ours_fpfh: Vec<Outcome> = Vec::new();
+/// ICP's convergence tolerances and iteration cap in the ICP comparison,
+/// the same for us and the peers.
+const ICP_ROTATION_EPS: f64 = 1e-4;
+const ICP_TRANSLATION_EPS: f64 = 1e-5;
+const ICP_ITERATIONS: usize = 40;
+
+/// Our global registrations of every trial, and the trials for the peers.
+struct GlobalTrials {
+    rmfd: Vec<Outcome>,
+    fpfh: Vec<Outcome>,
+    trials: Vec<Trial>,
+    /// Successes per pair, for the report.
+    per_pair: Vec<Value>,
+}
+
+/// Each pair's trials: the source moved by a seeded random rigid motion,
+/// registered from scratch by rmfd and by fpfh; the moved clouds and the
+/// fine clouds written for the peers.
+fn global_trials(args: &Args, bunny: &Bunny, pairs: &[(String, String)]) -> Result<GlobalTrials> {
+    let mut rmfd: Vec<Outcome> = Vec::new();
+    let mut fpfh: Vec<Outcome> = Vec::new();
     let mut trials: Vec<Trial> = Vec::new();
     let mut per_pair = Vec::new();
-    for (src, tgt) in &pairs {
+    for (src, tgt) in pairs {
         let source = bunny.cloud(src)?;
         let target = bunny.cloud(tgt)?;
         let truth = bunny.world_from(tgt)?.inverse() * bunny.world_from(src)?;
@@ -324,10 +312,10 @@ fn main() -> Result<()> {
             };
             let (o, voxel_size, _) = run(Method::Rmfd)?;
             ok_r += usize::from(o.ok);
-            ours_rmfd.push(o);
+            rmfd.push(o);
             let (o, _, _) = run(Method::Fpfh)?;
             ok_f += usize::from(o.ok);
-            ours_fpfh.push(o);
+            fpfh.push(o);
             // The same fine clouds the pipeline uses, for the peers.
             let spacing_s = mobiscan_algorithms::geometry::resolution::estimate(moved.positions())?;
             let spacing_t =
@@ -357,58 +345,155 @@ fn main() -> Result<()> {
         }
         per_pair.push(json!({ "pair": format!("{src}->{tgt}"), "rmfd": ok_r, "fpfh": ok_f, "trials": args.trials }));
     }
-    // Open3D on the same trials.
+    Ok(GlobalTrials {
+        rmfd,
+        fpfh,
+        trials,
+        per_pair,
+    })
+}
+
+/// Open3D's FPFH + RANSAC + ICP on the same trials.
+fn open3d_global(trials: &[Trial]) -> Result<Vec<Outcome>> {
     let mut open3d_global: Vec<Outcome> = Vec::new();
-    if open3d {
-        let tasks: Vec<Value> = trials
-            .iter()
-            .enumerate()
-            .map(|(k, t)| {
-                json!({
-                    "id": k,
-                    "kind": "open3d_global",
-                    "source": t.source_file,
-                    "target": t.target_file,
-                    "fine_source": t.fine_source_file,
-                    "fine_target": t.fine_target_file,
-                    "voxel": t.voxel,
-                    "ransac_distance": 1.5 * t.voxel,
-                    "ransac_iterations": 100_000,
-                    "confidence": 0.999,
-                    "coarse_icp_distance": 2.0 * t.voxel,
-                    "fine_icp_distance": 2.0 * t.spacing,
-                    "spacing": t.spacing,
-                    "seed": k,
-                })
+    let tasks: Vec<Value> = trials
+        .iter()
+        .enumerate()
+        .map(|(k, t)| {
+            json!({
+                "id": k,
+                "kind": "open3d_global",
+                "source": t.source_file,
+                "target": t.target_file,
+                "fine_source": t.fine_source_file,
+                "fine_target": t.fine_target_file,
+                "voxel": t.voxel,
+                "ransac_distance": 1.5 * t.voxel,
+                "ransac_iterations": 100_000,
+                "confidence": 0.999,
+                "coarse_icp_distance": 2.0 * t.voxel,
+                "fine_icp_distance": 2.0 * t.spacing,
+                "spacing": t.spacing,
+                "seed": k,
             })
-            .collect();
-        for (t, line) in trials.iter().zip(run_peers(&tasks)?) {
-            if let Some(reason) = line.get("skipped").or(line.get("error")) {
-                eprintln!("SKIP Open3D trial {}: {reason}", t.pair);
-                continue;
-            }
-            let Some(found) = matrix_of(&line["transform"]) else {
-                continue;
-            };
-            let e = PoseError::between(&found, &t.truth, centroid(&t.moved));
-            let s = &line["seconds"];
-            let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
-            open3d_global.push(Outcome {
-                iterations: f64::NAN,
-                ok: e.within(DEGREES, METRES),
-                rotation_deg: e.rotation_deg,
-                displacement: e.displacement,
-                translation: e.translation,
-                preprocess: f("preprocess"),
-                coarse: f("coarse"),
-                icp: f("icp"),
-                total: f("total"),
-            });
+        })
+        .collect();
+    for (t, line) in trials.iter().zip(run_peers(&tasks)?) {
+        if let Some(reason) = line.get("skipped").or(line.get("error")) {
+            eprintln!("SKIP Open3D trial {}: {reason}", t.pair);
+            continue;
         }
+        let Some(found) = matrix_of(&line["transform"]) else {
+            continue;
+        };
+        let e = PoseError::between(&found, &t.truth, centroid(&t.moved));
+        let s = &line["seconds"];
+        let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
+        open3d_global.push(Outcome {
+            iterations: f64::NAN,
+            ok: e.within(DEGREES, METRES),
+            rotation_deg: e.rotation_deg,
+            displacement: e.displacement,
+            translation: e.translation,
+            preprocess: f("preprocess"),
+            coarse: f("coarse"),
+            icp: f("icp"),
+            total: f("total"),
+        });
     }
-    // 2. ICP from the same initial guess.
+    Ok(open3d_global)
+}
+
+/// ICP alone from the same wrong guess (2° and ~3 mm off the truth): ours
+/// in three settings, and small_gicp's and Open3D's where installed. One
+/// row of outcomes per method.
+/// Our ICP from `guess` on the trial's prepared fine clouds (local
+/// coordinates: their origins are zero): point-to-plane at a fixed
+/// distance, point-to-plane shrinking, point-to-point.
+fn our_icp(t: &Trial, guess: &Rigid) -> Result<[Outcome; 3]> {
+    // Our ICP on the prepared fine clouds (local coordinates: origins
+    // are zero for these clouds).
+    let t0 = Instant::now();
+    let (estimate, graph) = normals::estimate_with_neighbours(
+        &t.fine_target,
+        &NormalConfig {
+            k: 20,
+            radius: Some(3.0 * FINE_TARGET_VOXEL * t.spacing),
+        },
+        8,
+    )?;
+    let index = PointIndex::build(&t.fine_target)?;
+    let prep = t0.elapsed().as_secs_f64();
+    let target = IcpTarget {
+        index: &index,
+        normals: Some(&estimate.normals),
+        neighbours: Some(Neighbours {
+            list: &graph,
+            stride: 8,
+        }),
+    };
+    let d = 3.0 * t.spacing;
+    let mut outcomes: [Outcome; 3] = Default::default();
+    for (row, (mode, shrinking)) in [
+        (IcpMode::Plane, false),
+        (IcpMode::Plane, true),
+        (IcpMode::Point, false),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let config = IcpConfig {
+            mode,
+            max_iterations: ICP_ITERATIONS,
+            max_distance: if shrinking { 2.0 * t.voxel } else { d },
+            min_distance: if shrinking { 2.0 * t.spacing } else { d },
+            rotation_tolerance: ICP_ROTATION_EPS,
+            translation_tolerance: ICP_TRANSLATION_EPS,
+            ..IcpConfig::default()
+        };
+        let t0 = Instant::now();
+        let found = icp::icp(&t.fine_source, &target, guess, &config);
+        let seconds = t0.elapsed().as_secs_f64();
+        let outcome = match found {
+            Ok(o) => {
+                let e = PoseError::between(&o.transform, &t.truth, centroid(&t.moved));
+                #[allow(clippy::cast_precision_loss)]
+                let iterations = o.iterations as f64;
+                Outcome {
+                    iterations,
+                    ok: e.within(DEGREES, METRES),
+                    rotation_deg: e.rotation_deg,
+                    displacement: e.displacement,
+                    translation: e.translation,
+                    preprocess: prep,
+                    icp: seconds,
+                    total: prep + seconds,
+                    ..Outcome::default()
+                }
+            }
+            Err(_) => Outcome {
+                iterations: f64::NAN,
+                rotation_deg: f64::NAN,
+                displacement: f64::NAN,
+                preprocess: prep,
+                icp: seconds,
+                total: prep + seconds,
+                ..Outcome::default()
+            },
+        };
+        outcomes[row] = outcome;
+    }
+    Ok(outcomes)
+}
+
+fn icp_comparison(
+    trials: &[Trial],
+    open3d: bool,
+    small_gicp: bool,
+) -> Result<Vec<(String, Vec<Outcome>)>> {
     let icp_distance = |t: &Trial| 3.0 * t.spacing;
-    let (rotation_eps, translation_eps, iterations) = (1e-4, 1e-5, 40usize);
+    let (rotation_eps, translation_eps, iterations) =
+        (ICP_ROTATION_EPS, ICP_TRANSLATION_EPS, ICP_ITERATIONS);
     let mut icp_rows: Vec<(String, Vec<Outcome>)> = vec![
         ("mobiscan point-to-plane".into(), Vec::new()),
         ("mobiscan point-to-plane (shrinking)".into(), Vec::new()),
@@ -433,77 +518,10 @@ fn main() -> Result<()> {
         let c = centroid(&t.moved);
         let guess = t.truth * about_center(&off, c);
         guesses.push(guess);
-        // Our ICP on the prepared fine clouds (local coordinates: origins
-        // are zero for these clouds).
-        let t0 = Instant::now();
-        let (estimate, graph) = normals::estimate_with_neighbours(
-            &t.fine_target,
-            &NormalConfig {
-                k: 20,
-                radius: Some(3.0 * FINE_TARGET_VOXEL * t.spacing),
-            },
-            8,
-        )?;
-        let index = PointIndex::build(&t.fine_target)?;
-        let prep = t0.elapsed().as_secs_f64();
-        let target = IcpTarget {
-            index: &index,
-            normals: Some(&estimate.normals),
-            neighbours: Some(Neighbours {
-                list: &graph,
-                stride: 8,
-            }),
-        };
-        let d = icp_distance(t);
-        for (row, (mode, shrinking)) in [
-            (IcpMode::Plane, false),
-            (IcpMode::Plane, true),
-            (IcpMode::Point, false),
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            let config = IcpConfig {
-                mode,
-                max_iterations: iterations,
-                max_distance: if shrinking { 2.0 * t.voxel } else { d },
-                min_distance: if shrinking { 2.0 * t.spacing } else { d },
-                rotation_tolerance: rotation_eps,
-                translation_tolerance: translation_eps,
-                ..IcpConfig::default()
-            };
-            let t0 = Instant::now();
-            let found = icp::icp(&t.fine_source, &target, &guess, &config);
-            let seconds = t0.elapsed().as_secs_f64();
-            let outcome = match found {
-                Ok(o) => {
-                    let e = PoseError::between(&o.transform, &t.truth, c);
-                    #[allow(clippy::cast_precision_loss)]
-                    let iterations = o.iterations as f64;
-                    Outcome {
-                        iterations,
-                        ok: e.within(DEGREES, METRES),
-                        rotation_deg: e.rotation_deg,
-                        displacement: e.displacement,
-                        translation: e.translation,
-                        preprocess: prep,
-                        icp: seconds,
-                        total: prep + seconds,
-                        ..Outcome::default()
-                    }
-                }
-                Err(_) => Outcome {
-                    iterations: f64::NAN,
-                    rotation_deg: f64::NAN,
-                    displacement: f64::NAN,
-                    preprocess: prep,
-                    icp: seconds,
-                    total: prep + seconds,
-                    ..Outcome::default()
-                },
-            };
+        for (row, outcome) in our_icp(t, &guess)?.into_iter().enumerate() {
             icp_rows[row].1.push(outcome);
         }
+        let d = icp_distance(t);
         let init = to_matrix(&guess);
         if small_gicp {
             for kind in ["ICP", "PLANE_ICP", "GICP"] {
@@ -560,6 +578,53 @@ fn main() -> Result<()> {
             None => icp_rows.push((name.clone(), vec![outcome])),
         }
     }
+    Ok(icp_rows)
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    std::fs::create_dir_all(&args.cache)
+        .with_context(|| format!("cannot create {}", args.cache.display()))?;
+    let (open3d, small_gicp) = if args.skip_peers {
+        (false, false)
+    } else {
+        peers_available()
+    };
+    if !args.skip_peers && !open3d {
+        eprintln!("SKIP Open3D: not installed (pip install open3d-cpu)");
+    }
+    if !args.skip_peers && !small_gicp {
+        eprintln!("SKIP small_gicp: not installed (pip install small-gicp)");
+    }
+    let data = DataDir::locate();
+    let Some(conf) = data.require("stanford_bunny_scans/bun.conf") else {
+        bail!("the bunny scans are needed (set MOBISCAN_DATA)");
+    };
+    let bunny = Bunny {
+        dir: conf.parent().map(Path::to_path_buf).unwrap_or_default(),
+        poses: parse_bun_conf(&std::fs::read_to_string(&conf)?)?,
+    };
+    let pairs: Vec<(String, String)> = args
+        .pairs
+        .split(',')
+        .filter_map(|p| p.split_once(':'))
+        .map(|(a, b)| (a.trim().to_string(), b.trim().to_string()))
+        .collect();
+    // 1. Global registration.
+    let GlobalTrials {
+        rmfd: ours_rmfd,
+        fpfh: ours_fpfh,
+        trials,
+        per_pair,
+    } = global_trials(&args, &bunny, &pairs)?;
+    // Open3D on the same trials.
+    let open3d_global = if open3d {
+        open3d_global(&trials)?
+    } else {
+        Vec::new()
+    };
+    // 2. ICP from the same initial guess.
+    let icp_rows = icp_comparison(&trials, open3d, small_gicp)?;
     // 3. Low-feature study.
     let study = if args.skip_study {
         Value::Null
@@ -582,7 +647,7 @@ fn main() -> Result<()> {
         "pairs": per_pair,
         "global": global,
         "icp": icp_summary,
-        "icp_settings": { "distance_spacings": 3.0, "iterations": iterations, "rotation_epsilon": rotation_eps, "translation_epsilon": translation_eps, "initial_error": "2 deg about the centroid, up to 3 mm" },
+        "icp_settings": { "distance_spacings": 3.0, "iterations": ICP_ITERATIONS, "rotation_epsilon": ICP_ROTATION_EPS, "translation_epsilon": ICP_TRANSLATION_EPS, "initial_error": "2 deg about the centroid, up to 3 mm" },
         "study": study,
     });
     if args.json {

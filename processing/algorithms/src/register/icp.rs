@@ -502,18 +502,13 @@ fn run_pass(s: &PassSetup<'_>, tracks: &mut [Track]) -> Pass {
     total
 }
 
-/// Runs ICP from `initial` (source coordinates to target coordinates).
-///
-/// # Errors
-/// Empty source, missing normals for point-to-plane, bad parameters, a
-/// non-finite start, or too few pairs within the rejection distance.
-#[allow(clippy::too_many_lines)]
-pub fn icp(
+/// The inputs and settings ICP needs, or the first that is wrong.
+fn check_inputs(
     source: &[[f32; 3]],
     target: &IcpTarget<'_>,
     initial: &Rigid,
     config: &IcpConfig,
-) -> Result<IcpOutcome, IcpError> {
+) -> Result<(), IcpError> {
     if source.is_empty() {
         return Err(IcpError::EmptySource);
     }
@@ -545,19 +540,117 @@ pub fn icp(
     if !finite_start || !source.iter().all(crate::geometry::finite) {
         return Err(IcpError::NonFinite);
     }
-    // Source centroid and RMS radius (the length scale of rotations).
-    let (centroid, length) = {
-        let mut m = crate::geometry::Moments::default();
-        let anchor = source[0];
-        for p in source {
-            m.add(crate::geometry::diff(*p, anchor));
-        }
-        let mean = m.mean();
-        let c = [0, 1, 2].map(|a| f64::from(anchor[a]) + mean[a]);
-        let cov = m.covariance();
-        let l = (cov[0][0] + cov[1][1] + cov[2][2]).sqrt();
-        (c, if l > 0.0 { l } else { 1.0 })
+    Ok(())
+}
+
+/// The source's centroid and RMS radius about it (the length scale that
+/// makes rotations and translations comparable; 1 for a single point).
+fn centroid_and_length(source: &[[f32; 3]]) -> ([f64; 3], f64) {
+    let mut m = crate::geometry::Moments::default();
+    let anchor = source[0];
+    for p in source {
+        m.add(crate::geometry::diff(*p, anchor));
+    }
+    let mean = m.mean();
+    let c = [0, 1, 2].map(|a| f64::from(anchor[a]) + mean[a]);
+    let cov = m.covariance();
+    let l = (cov[0][0] + cov[1][1] + cov[2][2]).sqrt();
+    (c, if l > 0.0 { l } else { 1.0 })
+}
+
+/// One Gauss–Newton update as a scaled twist `ξ = [ω L, t]` about `center`,
+/// with the weak directions frozen when asked; `None` when point-to-point's
+/// system is singular.
+fn solve_update(
+    pass: &Pass,
+    config: &IcpConfig,
+    want_h: bool,
+    center: [f64; 3],
+    length: f64,
+) -> Option<Vector6<f64>> {
+    let weak_mask = if want_h && config.constrain_degenerate && config.freeze_ratio > 0.0 {
+        Some(eigen_split(&pass.matrix(), config.freeze_ratio))
+    } else {
+        None
     };
+    Some(match config.mode {
+        IcpMode::Plane => {
+            let h = pass.matrix();
+            let g = Vector6::from_column_slice(&pass.g);
+            solve_twist(&h, &g, weak_mask.as_ref())
+        }
+        IcpMode::Point => {
+            let Ok(step) = pass.sums.solve() else {
+                return None;
+            };
+            let mut xi = twist_about(&step, center, length);
+            if let Some(split) = &weak_mask {
+                xi = split.project(&xi);
+            }
+            xi
+        }
+    })
+}
+
+/// The result's figures from the final pass: fitness (share of the
+/// source paired), inlier RMSE, and, with normals, the directions the
+/// surfaces constrain and the point-to-plane normal matrix (rotation
+/// columns unscaled) at `center`.
+#[allow(clippy::type_complexity)]
+fn figures(
+    pass: &Pass,
+    source_len: usize,
+    has_normals: bool,
+    config: &IcpConfig,
+    center: [f64; 3],
+    length: f64,
+) -> (
+    f64,
+    f64,
+    Option<Degeneracy>,
+    Option<([[f64; 6]; 6], [f64; 3], usize)>,
+) {
+    #[allow(clippy::cast_precision_loss)]
+    let fitness = pass.pairs as f64 / source_len as f64;
+    #[allow(clippy::cast_precision_loss)]
+    let inlier_rmse = if pass.pairs > 0 {
+        (pass.sse / pass.pairs as f64).sqrt()
+    } else {
+        0.0
+    };
+    let degeneracy = (has_normals && pass.plane_pairs >= MIN_PAIRS).then(|| {
+        let freeze = if config.constrain_degenerate {
+            config.freeze_ratio
+        } else {
+            0.0
+        };
+        analyse(pass, center, length, config.degeneracy_ratio, freeze)
+    });
+    let normal_matrix = (has_normals && pass.plane_pairs >= MIN_PAIRS).then(|| {
+        // Undo the 1/L scaling of the rotation columns.
+        let h = pass.matrix();
+        let scale = |i: usize| if i < 3 { length } else { 1.0 };
+        let m: [[f64; 6]; 6] =
+            std::array::from_fn(|r| std::array::from_fn(|c| h[(r, c)] * scale(r) * scale(c)));
+        (m, center, pass.plane_pairs)
+    });
+    (fitness, inlier_rmse, degeneracy, normal_matrix)
+}
+
+/// Runs ICP from `initial` (source coordinates to target coordinates).
+///
+/// # Errors
+/// Empty source, missing normals for point-to-plane, bad parameters, a
+/// non-finite start, or too few pairs within the rejection distance.
+pub fn icp(
+    source: &[[f32; 3]],
+    target: &IcpTarget<'_>,
+    initial: &Rigid,
+    config: &IcpConfig,
+) -> Result<IcpOutcome, IcpError> {
+    check_inputs(source, target, initial, config)?;
+    // Source centroid and RMS radius (the length scale of rotations).
+    let (centroid, length) = centroid_and_length(source);
     // The farthest source point from the centroid bounds how far any point
     // moves under an update (|(R − I)(p − c)| ≤ |ω| |p − c|).
     let radius_max = source
@@ -617,32 +710,13 @@ pub fn icp(
         #[allow(clippy::cast_precision_loss)]
         let rmse = (pass.sse / pass.pairs as f64).sqrt();
         // The update as a scaled twist ξ = [ω L, t] about `center`.
-        let weak_mask = if want_h && config.constrain_degenerate && config.freeze_ratio > 0.0 {
-            Some(eigen_split(&pass.matrix(), config.freeze_ratio))
-        } else {
-            None
-        };
-        let xi: Vector6<f64> = match config.mode {
-            IcpMode::Plane => {
-                let h = pass.matrix();
-                let g = Vector6::from_column_slice(&pass.g);
-                solve_twist(&h, &g, weak_mask.as_ref())
-            }
-            IcpMode::Point => {
-                let Ok(step) = pass.sums.solve() else {
-                    return Err(IcpError::TooFewPairs {
-                        pairs: pass.pairs,
-                        distance,
-                        iteration: iterations,
-                    });
-                };
-                let mut xi = twist_about(&step, center, length);
-                if let Some(split) = &weak_mask {
-                    xi = split.project(&xi);
-                }
-                xi
-            }
-        };
+        let xi = solve_update(&pass, config, want_h, center, length).ok_or(
+            IcpError::TooFewPairs {
+                pairs: pass.pairs,
+                distance,
+                iteration: iterations,
+            },
+        )?;
         let omega = Vector3::new(xi[0], xi[1], xi[2]) / length;
         let shift = Vector3::new(xi[3], xi[4], xi[5]);
         let update = about(center, &omega, &shift);
@@ -701,30 +775,8 @@ pub fn icp(
             (pass, center)
         }
     };
-    #[allow(clippy::cast_precision_loss)]
-    let fitness = pass.pairs as f64 / source.len() as f64;
-    #[allow(clippy::cast_precision_loss)]
-    let inlier_rmse = if pass.pairs > 0 {
-        (pass.sse / pass.pairs as f64).sqrt()
-    } else {
-        0.0
-    };
-    let degeneracy = (has_normals && pass.plane_pairs >= MIN_PAIRS).then(|| {
-        let freeze = if config.constrain_degenerate {
-            config.freeze_ratio
-        } else {
-            0.0
-        };
-        analyse(&pass, center, length, config.degeneracy_ratio, freeze)
-    });
-    let normal_matrix = (has_normals && pass.plane_pairs >= MIN_PAIRS).then(|| {
-        // Undo the 1/L scaling of the rotation columns.
-        let h = pass.matrix();
-        let scale = |i: usize| if i < 3 { length } else { 1.0 };
-        let m: [[f64; 6]; 6] =
-            std::array::from_fn(|r| std::array::from_fn(|c| h[(r, c)] * scale(r) * scale(c)));
-        (m, center, pass.plane_pairs)
-    });
+    let (fitness, inlier_rmse, degeneracy, normal_matrix) =
+        figures(&pass, source.len(), has_normals, config, center, length);
     Ok(IcpOutcome {
         transform,
         iterations,

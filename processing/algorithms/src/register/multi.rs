@@ -184,29 +184,12 @@ struct Edge {
     stage: &'static str,
 }
 
-/// Registers all `views` into the frame of `config.reference`.
-///
-/// # Errors
-/// Fewer than two views, a bad reference, or a view that cannot be
-/// registered at all (empty, collinear, ...).
-#[allow(clippy::too_many_lines)]
-pub fn register_multi(
+/// Every view measured and prepared once, with one coarse voxel for all
+/// (the configured one, or chosen for about `coarse_points` each).
+fn prepare_all(
     views: &[PointCloud],
     config: &MultiConfig,
-) -> Result<MultiResult, MultiError> {
-    let started = Instant::now();
-    let n = views.len();
-    if n < 2 {
-        return Err(MultiError::TooFewViews(n));
-    }
-    if config.reference >= n {
-        return Err(MultiError::BadReference {
-            reference: config.reference,
-            views: n,
-        });
-    }
-    let mut seconds = MultiSeconds::default();
-    let t0 = Instant::now();
+) -> Result<(Vec<PreparedView>, f64), MultiError> {
     let spacings: Vec<f64> = views
         .par_iter()
         .enumerate()
@@ -239,6 +222,98 @@ pub fn register_multi(
             .map_err(|source| MultiError::View { view, source })
         })
         .collect::<Result<_, _>>()?;
+    Ok((prepared, voxel))
+}
+
+/// Every pair the current poses make overlap (a cheap test on the coarse
+/// clouds spares ICP on pairs that see different sides), registered again
+/// by ICP from the predicted pose; a pair that moves far from its
+/// prediction is an error, not an edge.
+fn refine_pairs(
+    all_pairs: &[(usize, usize)],
+    poses: &[Option<Rigid>],
+    prepared: &[PreparedView],
+    config: &MultiConfig,
+    centroids: &[[f64; 3]],
+    limits: &Limits,
+    voxel: f64,
+) -> Vec<Result<Edge, (usize, usize, String)>> {
+    let candidates: Vec<(usize, usize, Rigid)> = all_pairs
+        .par_iter()
+        .filter_map(|&(i, j)| match (&poses[i], &poses[j]) {
+            (Some(ti), Some(tj)) => {
+                let predicted = tj.inverse() * ti;
+                let share = prepared[i].overlap_with(&prepared[j], &predicted, 2.0 * voxel);
+                (share >= 0.5 * config.min_edge_fitness).then_some((i, j, predicted))
+            }
+            _ => None,
+        })
+        .collect();
+    candidates
+        .par_iter()
+        .map(|&(i, j, predicted)| {
+            let mut pair = config.pair.clone();
+            pair.initial = Some(predicted);
+            let edge = edge_from(&prepared[i], &prepared[j], i, j, &pair, config.min_edge_fitness, "refine")?;
+            // A refined pair must stay near its prediction.
+            let r = residual(&edge, &predicted, centroids[i]);
+            if r.0 > limits.rotation_deg || r.1 > limits.displacement {
+                return Err((
+                    i,
+                    j,
+                    format!(
+                        "ICP from the predicted pose moved {:.2}° / {:.3e}: not a consistent overlap",
+                        r.0, r.1
+                    ),
+                ));
+            }
+            Ok(edge)
+        })
+        .collect()
+}
+
+impl EdgeReport {
+    /// A pair that gave no edge at `stage`, and why.
+    fn failed(source: usize, target: usize, stage: &'static str, reason: String) -> Self {
+        Self {
+            source,
+            target,
+            stage,
+            status: Status::Failed,
+            fitness: 0.0,
+            inlier_rmse: 0.0,
+            used: false,
+            reason: Some(reason),
+            residual_deg: f64::NAN,
+            residual_displacement: f64::NAN,
+        }
+    }
+}
+
+/// Registers all `views` into the frame of `config.reference`.
+///
+/// # Errors
+/// Fewer than two views, a bad reference, or a view that cannot be
+/// registered at all (empty, collinear, ...).
+#[allow(clippy::too_many_lines)]
+pub fn register_multi(
+    views: &[PointCloud],
+    config: &MultiConfig,
+) -> Result<MultiResult, MultiError> {
+    let started = Instant::now();
+    let n = views.len();
+    if n < 2 {
+        return Err(MultiError::TooFewViews(n));
+    }
+    if config.reference >= n {
+        return Err(MultiError::BadReference {
+            reference: config.reference,
+            views: n,
+        });
+    }
+    let mut seconds = MultiSeconds::default();
+    let t0 = Instant::now();
+    let (prepared, voxel) = prepare_all(views, config)?;
     seconds.prepare = t0.elapsed().as_secs_f64();
     let centroids: Vec<[f64; 3]> = views.iter().map(super::eval::centroid).collect();
     // 1. Pairwise registration of every pair (views already in one frame
@@ -270,18 +345,7 @@ pub fn register_multi(
     for e in coarse_edges {
         match e {
             Ok(edge) => edges.push(edge),
-            Err((i, j, reason)) => reports.push(EdgeReport {
-                source: i,
-                target: j,
-                stage: "coarse",
-                status: Status::Failed,
-                fitness: 0.0,
-                inlier_rmse: 0.0,
-                used: false,
-                reason: Some(reason),
-                residual_deg: f64::NAN,
-                residual_displacement: f64::NAN,
-            }),
+            Err((i, j, reason)) => reports.push(EdgeReport::failed(i, j, "coarse", reason)),
         }
     }
     // 2. Spanning tree, 3. robust optimisation.
@@ -306,40 +370,7 @@ pub fn register_multi(
     // 4. Re-register every pair by ICP from the prediction.
     for _ in 0..config.refine_rounds {
         let t0 = Instant::now();
-        // Pairs the prediction makes overlap (a cheap test on the coarse
-        // clouds spares ICP on pairs that see different sides).
-        let candidates: Vec<(usize, usize, Rigid)> = all_pairs
-            .par_iter()
-            .filter_map(|&(i, j)| match (&poses[i], &poses[j]) {
-                (Some(ti), Some(tj)) => {
-                    let predicted = tj.inverse() * ti;
-                    let share = prepared[i].overlap_with(&prepared[j], &predicted, 2.0 * voxel);
-                    (share >= 0.5 * config.min_edge_fitness).then_some((i, j, predicted))
-                }
-                _ => None,
-            })
-            .collect();
-        let refined: Vec<Result<Edge, (usize, usize, String)>> = candidates
-            .par_iter()
-            .map(|&(i, j, predicted)| {
-                let mut pair = config.pair.clone();
-                pair.initial = Some(predicted);
-                let edge = edge_from(&prepared[i], &prepared[j], i, j, &pair, config.min_edge_fitness, "refine")?;
-                // A refined pair must stay near its prediction.
-                let r = residual(&edge, &predicted, centroids[i]);
-                if r.0 > limits.rotation_deg || r.1 > limits.displacement {
-                    return Err((
-                        i,
-                        j,
-                        format!(
-                            "ICP from the predicted pose moved {:.2}° / {:.3e}: not a consistent overlap",
-                            r.0, r.1
-                        ),
-                    ));
-                }
-                Ok(edge)
-            })
-            .collect();
+        let refined = refine_pairs(&all_pairs, &poses, &prepared, config, &centroids, &limits, voxel);
         seconds.refine += t0.elapsed().as_secs_f64();
         let refined_edges: Vec<Edge> = refined
             .iter()
@@ -368,18 +399,7 @@ pub fn register_multi(
             reports.retain(|r| r.stage == "coarse" && r.status == Status::Failed);
             for e in &refined {
                 if let Err((i, j, reason)) = e {
-                    reports.push(EdgeReport {
-                        source: *i,
-                        target: *j,
-                        stage: "refine",
-                        status: Status::Failed,
-                        fitness: 0.0,
-                        inlier_rmse: 0.0,
-                        used: false,
-                        reason: Some(reason.clone()),
-                        residual_deg: f64::NAN,
-                        residual_displacement: f64::NAN,
-                    });
+                    reports.push(EdgeReport::failed(*i, *j, "refine", reason.clone()));
                 }
             }
         }

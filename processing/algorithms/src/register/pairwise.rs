@@ -827,19 +827,12 @@ pub fn register(
     Ok(result)
 }
 
-/// Registers two prepared views (same voxel). The reported seconds cover
-/// matching, RANSAC and ICP; preparation times are in each view.
-///
-/// # Errors
-/// Views prepared with different voxels, or a source prepared without the
-/// source role (or a target without the target role, when ICP runs).
-#[allow(clippy::too_many_lines)]
-pub fn register_prepared(
+/// Two views prepared alike, in the roles the registration needs.
+fn check_prepared(
     src: &PreparedView,
     tgt: &PreparedView,
     config: &RegisterConfig,
-) -> Result<Registration, RegisterError> {
-    let started = Instant::now();
+) -> Result<(), RegisterError> {
     validate_config(config)?;
     if (src.voxel - tgt.voxel).abs() > 1e-12 * src.voxel.max(tgt.voxel) {
         return Err(RegisterError::BadParameter(
@@ -856,6 +849,83 @@ pub fn register_prepared(
             "roles (target not prepared as a target)",
         ));
     }
+    Ok(())
+}
+
+/// A registration that failed at a stage, with the figures up to there.
+fn failed_registration(
+    reason: String,
+    seconds: StageSeconds,
+    parameters: UsedParameters,
+    coarse: Option<CoarseReport>,
+) -> Registration {
+    Registration {
+        target_from_source: Rigid::identity(),
+        status: Status::Failed,
+        failure: Some(reason),
+        fitness: 0.0,
+        inlier_rmse: 0.0,
+        iterations: 0,
+        converged: false,
+        coarse,
+        degeneracy: None,
+        information: None,
+        seconds,
+        parameters,
+    }
+}
+
+/// ICP on the fine clouds from the coarse-scale result `stage1`. The outer
+/// error is a target index that cannot be built; the inner, ICP's own.
+fn fine_icp(
+    src: &PreparedView,
+    tgt: &PreparedView,
+    stage1: &IcpOutcome,
+    config: &RegisterConfig,
+) -> Result<Result<IcpOutcome, icp::IcpError>, RegisterError> {
+    let fine_index = PointIndex::build(&tgt.fine_target).map_err(|e| stage("index")(&e))?;
+    // The final distance: twice the spacing of the original clouds
+    // (from 3 mm instead of 1 mm a bunny pair with 35 % overlap slides).
+    let floor = 2.0 * tgt.spacing.max(src.spacing).max(0.5 * tgt.fine_spacing);
+    let fine_config = IcpConfig {
+        mode: config.fine.unwrap_or(IcpMode::Plane),
+        max_iterations: 40,
+        max_distance: (3.0 * stage1.inlier_rmse).clamp(floor, (2.0 * src.voxel).max(floor)),
+        min_distance: floor,
+        degeneracy_ratio: config.degeneracy_ratio,
+        freeze_ratio: config.freeze_ratio,
+        ..IcpConfig::default()
+    };
+    let fine_target = IcpTarget {
+        index: &fine_index,
+        normals: Some(&tgt.fine_normals),
+        neighbours: Some(icp::Neighbours {
+            list: &tgt.fine_graph,
+            stride: GRAPH,
+        }),
+    };
+    Ok(icp::icp(
+        &src.fine_source,
+        &fine_target,
+        &stage1.transform,
+        &fine_config,
+    ))
+}
+
+/// Registers two prepared views (same voxel). The reported seconds cover
+/// matching, RANSAC and ICP; preparation times are in each view.
+///
+/// # Errors
+/// Views prepared with different voxels, or a source prepared without the
+/// source role (or a target without the target role, when ICP runs).
+#[allow(clippy::too_many_lines)]
+pub fn register_prepared(
+    src: &PreparedView,
+    tgt: &PreparedView,
+    config: &RegisterConfig,
+) -> Result<Registration, RegisterError> {
+    let started = Instant::now();
+    check_prepared(src, tgt, config)?;
     let voxel_size = src.voxel;
     let mut seconds = StageSeconds::default();
     let mut parameters = UsedParameters {
@@ -873,21 +943,6 @@ pub fn register_prepared(
         }),
     };
     let tgt_index = PointIndex::build(&tgt.coarse).map_err(|e| stage("index")(&e))?;
-    let failed =
-        |reason: String, seconds: StageSeconds, parameters: UsedParameters, coarse| Registration {
-            target_from_source: Rigid::identity(),
-            status: Status::Failed,
-            failure: Some(reason),
-            fitness: 0.0,
-            inlier_rmse: 0.0,
-            iterations: 0,
-            converged: false,
-            coarse,
-            degeneracy: None,
-            information: None,
-            seconds,
-            parameters,
-        };
     // Coarse: a local transform from descriptors, or the initial one.
     let (start, coarse_report) = if let Some(init) = &config.initial {
         (local_from_frame(init, src.origin, tgt.origin), None)
@@ -896,7 +951,7 @@ pub fn register_prepared(
             Ok((t, report)) => (t, Some(report)),
             Err((reason, report)) => {
                 seconds.total = started.elapsed().as_secs_f64();
-                return Ok(failed(reason, seconds, parameters, Some(report)));
+                return Ok(failed_registration(reason, seconds, parameters, Some(report)));
             }
         }
     };
@@ -925,7 +980,7 @@ pub fn register_prepared(
         Err(e) => {
             seconds.icp = t0.elapsed().as_secs_f64();
             seconds.total = started.elapsed().as_secs_f64();
-            return Ok(failed(
+            return Ok(failed_registration(
                 format!("ICP (coarse scale): {e}"),
                 seconds,
                 parameters,
@@ -937,28 +992,7 @@ pub fn register_prepared(
         stage1
     } else {
         parameters.fine_points = src.fine_source.len();
-        let fine_index = PointIndex::build(&tgt.fine_target).map_err(|e| stage("index")(&e))?;
-        // The final distance: twice the spacing of the original clouds
-        // (from 3 mm instead of 1 mm a bunny pair with 35 % overlap slides).
-        let floor = 2.0 * tgt.spacing.max(src.spacing).max(0.5 * tgt.fine_spacing);
-        let fine_icp = IcpConfig {
-            mode: mode.unwrap_or(IcpMode::Plane),
-            max_iterations: 40,
-            max_distance: (3.0 * stage1.inlier_rmse).clamp(floor, (2.0 * voxel_size).max(floor)),
-            min_distance: floor,
-            degeneracy_ratio: config.degeneracy_ratio,
-            freeze_ratio: config.freeze_ratio,
-            ..IcpConfig::default()
-        };
-        let fine_target = IcpTarget {
-            index: &fine_index,
-            normals: Some(&tgt.fine_normals),
-            neighbours: Some(icp::Neighbours {
-                list: &tgt.fine_graph,
-                stride: GRAPH,
-            }),
-        };
-        match icp::icp(&src.fine_source, &fine_target, &stage1.transform, &fine_icp) {
+        match fine_icp(src, tgt, &stage1, config)? {
             Ok(mut o) => {
                 o.iterations += stage1.iterations;
                 o
@@ -966,7 +1000,7 @@ pub fn register_prepared(
             Err(e) => {
                 seconds.icp = t0.elapsed().as_secs_f64();
                 seconds.total = started.elapsed().as_secs_f64();
-                return Ok(failed(
+                return Ok(failed_registration(
                     format!("ICP (fine scale): {e}"),
                     seconds,
                     parameters,
