@@ -710,13 +710,12 @@ pub fn icp(
         #[allow(clippy::cast_precision_loss)]
         let rmse = (pass.sse / pass.pairs as f64).sqrt();
         // The update as a scaled twist ξ = [ω L, t] about `center`.
-        let xi = solve_update(&pass, config, want_h, center, length).ok_or(
-            IcpError::TooFewPairs {
+        let xi =
+            solve_update(&pass, config, want_h, center, length).ok_or(IcpError::TooFewPairs {
                 pairs: pass.pairs,
                 distance,
                 iteration: iterations,
-            },
-        )?;
+            })?;
         let omega = Vector3::new(xi[0], xi[1], xi[2]) / length;
         let shift = Vector3::new(xi[3], xi[4], xi[5]);
         let update = about(center, &omega, &shift);

@@ -370,7 +370,9 @@ pub fn register_multi(
     // 4. Re-register every pair by ICP from the prediction.
     for _ in 0..config.refine_rounds {
         let t0 = Instant::now();
-        let refined = refine_pairs(&all_pairs, &poses, &prepared, config, &centroids, &limits, voxel);
+        let refined = refine_pairs(
+            &all_pairs, &poses, &prepared, config, &centroids, &limits, voxel,
+        );
         seconds.refine += t0.elapsed().as_secs_f64();
         let refined_edges: Vec<Edge> = refined
             .iter()

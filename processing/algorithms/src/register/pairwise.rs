@@ -951,7 +951,12 @@ pub fn register_prepared(
             Ok((t, report)) => (t, Some(report)),
             Err((reason, report)) => {
                 seconds.total = started.elapsed().as_secs_f64();
-                return Ok(failed_registration(reason, seconds, parameters, Some(report)));
+                return Ok(failed_registration(
+                    reason,
+                    seconds,
+                    parameters,
+                    Some(report),
+                ));
             }
         }
     };
