@@ -201,8 +201,8 @@ impl<B: CanBus, L: ArmLink, C: Clock> ExecutiveBuilder<B, L, C> {
     }
 
     /// Takes operator commands from, and publishes each cycle's state to,
-    /// this link (lock-free; see [`crate::operator`]).
-    pub fn operator(mut self, link: std::sync::Arc<crate::operator::OperatorLink>) -> Self {
+    /// this link (lock-free; see [`crate::command_server`]).
+    pub fn operator(mut self, link: std::sync::Arc<crate::command_server::CommandLink>) -> Self {
         self.exec.operator = Some(link);
         self
     }
@@ -236,7 +236,7 @@ pub struct Executive<B, L, C> {
     tracker: Option<TrackerSource>,
     arm_poses: Option<std::sync::Arc<crate::sensors::history::ArmHistory>>,
     cfg: ExecutiveConfig,
-    operator: Option<std::sync::Arc<crate::operator::OperatorLink>>,
+    operator: Option<std::sync::Arc<crate::command_server::CommandLink>>,
     progress: Option<std::sync::Arc<std::sync::atomic::AtomicU64>>,
 }
 

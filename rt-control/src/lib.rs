@@ -21,7 +21,7 @@
 //!   events to iceoryx2 and the recorder.
 //! - [`plan_exec`]: a scan plan (`--plan`) as mission steps, with the
 //!   station tag each step's frames carry.
-//! - [`operator`]: pause/resume/abort/status from the operator page over
+//! - [`command_server`]: pause/resume/abort/status from the operator page over
 //!   iceoryx2 request-response, handed to the cycle lock-free.
 //!
 //! ```
@@ -42,7 +42,7 @@ pub mod drive;
 pub mod executive;
 pub mod lockstep;
 pub mod master;
-pub mod operator;
+pub mod command_server;
 pub mod plan_exec;
 pub mod recorder;
 pub mod report;

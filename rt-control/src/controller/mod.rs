@@ -397,7 +397,7 @@ pub struct Controller {
     prev_now: Option<u64>,
     cycle_dt: f64,
     quit_requested: bool,
-    /// Operator pause (see [`crate::operator`]): `pace` scales the path
+    /// Operator pause (see [`crate::command_server`]): `pace` scales the path
     /// clocks, ramping to 0 while paused and back to 1 on resume.
     paused: bool,
     pace: f64,

@@ -290,7 +290,7 @@ pub(crate) struct Parts {
     controller: Controller,
     lidar: std::net::UdpSocket,
     ctl: Option<std::os::unix::net::UnixDatagram>,
-    operator: Option<Arc<mobiscan_rt_control::operator::OperatorLink>>,
+    operator: Option<Arc<mobiscan_rt_control::command_server::CommandLink>>,
     trace: Option<TraceWriter>,
     telemetry: Option<Arc<Telemetry>>,
     frame_tags: Option<Arc<FrameTags>>,
@@ -353,15 +353,15 @@ pub(crate) fn execute<B: CanBus, L: ArmLink, C: Clock>(
 pub(crate) fn operator_link(
     enabled: bool,
 ) -> Result<(
-    Option<Arc<mobiscan_rt_control::operator::OperatorLink>>,
-    Option<mobiscan_rt_control::operator::OperatorServer>,
+    Option<Arc<mobiscan_rt_control::command_server::CommandLink>>,
+    Option<mobiscan_rt_control::command_server::CommandServer>,
 )> {
     if !enabled {
         return Ok((None, None));
     }
-    let link = Arc::new(mobiscan_rt_control::operator::OperatorLink::new());
+    let link = Arc::new(mobiscan_rt_control::command_server::CommandLink::new());
     let service = mobiscan_shared::command::service_name();
-    let server = mobiscan_rt_control::operator::OperatorServer::spawn(link.clone(), &service)?;
+    let server = mobiscan_rt_control::command_server::CommandServer::spawn(link.clone(), &service)?;
     tracing::info!("operator commands on iceoryx2 service {service}");
     Ok((Some(link), Some(server)))
 }

@@ -2,20 +2,20 @@
 //! operator page, served over iceoryx2 request-response
 //! ([`mobiscan_shared::command`]).
 //!
-//! A non-real-time thread ([`OperatorServer`]) owns the iceoryx2 server
+//! A non-real-time thread ([`CommandServer`]) owns the iceoryx2 server
 //! port. It checks each request against the newest snapshot the cycle
 //! published, answers at once (accepted or refused with a reason, plus the
 //! phase and progress), and hands accepted commands to the cycle through
-//! [`OperatorLink`]: a fixed-capacity lock-free queue created at start-up
+//! [`CommandLink`]: a fixed-capacity lock-free queue created at start-up
 //! and a set of atomics. The cycle never waits on this thread: it drains
 //! the queue into its command list and stores the snapshot, without
 //! allocating.
 //!
 //! ```
 //! use mobiscan_rt_control::controller::Command;
-//! use mobiscan_rt_control::operator::OperatorLink;
+//! use mobiscan_rt_control::command_server::CommandLink;
 //! use mobiscan_shared::command::{CommandKind, OperatorRequest, phase};
-//! let link = OperatorLink::new();
+//! let link = CommandLink::new();
 //! // Before the mission runs, a pause is refused and nothing reaches the cycle.
 //! let answer = link.handle(&OperatorRequest::new(CommandKind::Pause, 1));
 //! assert!(!answer.is_accepted());
@@ -39,7 +39,7 @@ const QUEUE: usize = 8;
 
 /// The hand-over between the operator thread and the control cycle.
 #[derive(Debug)]
-pub struct OperatorLink {
+pub struct CommandLink {
     queue: crossbeam::queue::ArrayQueue<Command>,
     phase: AtomicU32,
     pause: AtomicU32,
@@ -56,7 +56,7 @@ pub struct OperatorLink {
     pose: [AtomicU64; 3],
 }
 
-impl Default for OperatorLink {
+impl Default for CommandLink {
     fn default() -> Self {
         Self::new()
     }
@@ -74,7 +74,7 @@ pub fn phase_code(p: Phase) -> u32 {
     }
 }
 
-impl OperatorLink {
+impl CommandLink {
     /// An empty link (phase bring-up, nothing queued).
     pub fn new() -> Self {
         Self {
@@ -259,19 +259,19 @@ pub enum SpawnError {
 
 /// The thread that serves the command service; stops and joins on drop.
 #[derive(Debug)]
-pub struct OperatorServer {
+pub struct CommandServer {
     stop: Arc<AtomicBool>,
     handle: Option<std::thread::JoinHandle<()>>,
 }
 
-impl OperatorServer {
+impl CommandServer {
     /// Opens the command service `service` (normally
     /// [`mobiscan_shared::command::service_name`]) and serves it for `link`
     /// on its own thread.
     ///
     /// # Errors
     /// [`SpawnError`] when the service or the thread cannot be created.
-    pub fn spawn(link: Arc<OperatorLink>, service: &str) -> Result<Self, SpawnError> {
+    pub fn spawn(link: Arc<CommandLink>, service: &str) -> Result<Self, SpawnError> {
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel::<Result<(), String>>(1);
         let name = service.to_string();
@@ -300,7 +300,7 @@ impl OperatorServer {
     }
 }
 
-impl Drop for OperatorServer {
+impl Drop for CommandServer {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(h) = self.handle.take() {
@@ -310,7 +310,7 @@ impl Drop for OperatorServer {
 }
 
 fn serve(
-    link: &OperatorLink,
+    link: &CommandLink,
     name: &str,
     stop: &AtomicBool,
     ready: &std::sync::mpsc::SyncSender<Result<(), String>>,
@@ -429,7 +429,7 @@ mod tests {
         for p in [phase::STOPPING, phase::STOPPED, phase::DONE] {
             assert_eq!(pause_code(p, true, true), pause::NONE, "phase {p}");
         }
-        let link = OperatorLink::new();
+        let link = CommandLink::new();
         link.faults.store(2, Ordering::Relaxed);
         link.pause
             .store(pause_code(phase::STOPPED, true, true), Ordering::Relaxed);
@@ -442,7 +442,7 @@ mod tests {
 
     #[test]
     fn the_mission_clock_leaves_paused_time_out_of_the_active_time() {
-        let link = OperatorLink::new();
+        let link = CommandLink::new();
         let s = 1_000_000_000u64;
         link.tick_clock(s, phase::ENABLING, pause::NONE);
         // 10 s running, 5 s held, 3 s stopping after resume is not paused.
@@ -465,7 +465,7 @@ mod tests {
 
     #[test]
     fn unknown_code_and_full_queue_are_refused() {
-        let link = OperatorLink::new();
+        let link = CommandLink::new();
         let bad = OperatorRequest {
             seq: 3,
             kind: 77,
