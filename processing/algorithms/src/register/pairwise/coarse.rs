@@ -133,7 +133,7 @@ pub(super) fn coarse_stage(
             .coarse
             .iter()
             .filter(|p| {
-                let q = crate::geometry::to_f32(super::transform::apply(t, to_f64(**p)));
+                let q = crate::geometry::to_f32(crate::register::transform::apply(t, to_f64(**p)));
                 tgt_index
                     .nearest(&q)
                     .is_some_and(|(_, e)| f64::from(e) <= d2)

@@ -1017,4 +1017,3 @@ pub fn register_prepared(
         parameters,
     })
 }
-
