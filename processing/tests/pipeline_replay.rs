@@ -3,8 +3,12 @@
 //! lost; garbage and missing files fail with one line; nothing panics.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
+
+use common::processing;
 
 use mobiscan_shared::frame::{FrameHeader, MissionEvent, ScanPoint, event_kind, flags};
 use mobiscan_shared::pose::Pose3;
@@ -47,15 +51,16 @@ fn write_log(path: &Path, frames: u64) {
     w.finish().unwrap();
 }
 
-fn replay(log: &Path, out: &Path) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_processing"))
+/// `processing replay LOG --out OUT --json`, to be run.
+fn replay(log: &Path, out: &Path) -> Command {
+    let mut command = processing();
+    command
         .arg("replay")
         .arg(log)
         .arg("--out")
         .arg(out)
-        .arg("--json")
-        .output()
-        .unwrap()
+        .arg("--json");
+    command
 }
 
 #[test]
@@ -63,13 +68,7 @@ fn truncated_log_replays_the_complete_chunks() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("full.mcap");
     write_log(&log, 200);
-    let full = replay(&log, &dir.path().join("full"));
-    assert!(
-        full.status.success(),
-        "{}",
-        String::from_utf8_lossy(&full.stderr)
-    );
-    let f: serde_json::Value = serde_json::from_slice(&full.stdout).unwrap();
+    let f = common::json(&mut replay(&log, &dir.path().join("full")));
     assert_eq!(f["frames"]["fused"], 200);
     assert_eq!(f["log"]["truncated_tail"], false);
     assert_eq!(f["log"]["mission_complete"], 1);
@@ -77,12 +76,7 @@ fn truncated_log_replays_the_complete_chunks() {
     let bytes = std::fs::read(&log).unwrap();
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5]).unwrap();
-    let part = replay(&cut, &dir.path().join("cut"));
-    assert!(
-        part.status.success(),
-        "{}",
-        String::from_utf8_lossy(&part.stderr)
-    );
+    let part = common::succeeds(&mut replay(&cut, &dir.path().join("cut")));
     let p: serde_json::Value = serde_json::from_slice(&part.stdout).unwrap();
     assert_eq!(p["log"]["truncated_tail"], true);
     assert!(p["log"]["bytes_lost"].as_u64().unwrap() > 0);
@@ -107,7 +101,7 @@ fn garbage_and_missing_logs_fail_with_one_line() {
     let junk = dir.path().join("junk.mcap");
     std::fs::write(&junk, b"this is not an mcap file at all, just some text\n").unwrap();
     for path in [junk, dir.path().join("missing.mcap")] {
-        let out = replay(&path, &dir.path().join("o"));
+        let out = replay(&path, &dir.path().join("o")).output().unwrap();
         assert_eq!(
             out.status.code(),
             Some(1),

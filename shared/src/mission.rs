@@ -24,10 +24,9 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Checks, ConfigError};
+use crate::config::{Checks, ConfigError, parse_yaml, read_yaml_file};
 
 /// A whole mission.
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
@@ -347,7 +346,7 @@ impl SurveyLog {
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let text = read_text(path)?;
+        let text = read_yaml_file(path)?;
         Self::from_yaml_str(&text, &file)
     }
 
@@ -386,40 +385,6 @@ impl SurveyLog {
     }
 }
 
-/// Reads a file, naming it in the error.
-pub(crate) fn read_text(path: &Path) -> Result<String, ConfigError> {
-    crate::config::read_yaml_file(path)
-}
-
-/// Deserialises YAML, reporting the key path of the first error.
-pub(crate) fn parse_yaml<T: DeserializeOwned>(text: &str, file: &str) -> Result<T, ConfigError> {
-    crate::config::check_yaml_size(text, file)?;
-    let mut failed_path: Option<String> = None;
-    let parsed: Result<T, serde_saphyr::Error> =
-        serde_saphyr::with_deserializer_from_str_with_options(
-            text,
-            crate::config::yaml_options(),
-            |de| {
-                serde_path_to_error::deserialize::<_, T>(de).map_err(|e| {
-                    failed_path = Some(e.path().to_string());
-                    e.into_inner()
-                })
-            },
-        );
-    parsed.map_err(|e| ConfigError::Parse {
-        file: file.to_string(),
-        key: failed_path
-            .filter(|p| p != ".")
-            .unwrap_or_else(|| "(document)".into()),
-        message: e
-            .to_string()
-            .lines()
-            .next()
-            .unwrap_or("parse error")
-            .to_string(),
-    })
-}
-
 impl Mission {
     /// Loads and validates a mission; relative paths then resolve against
     /// the file's folder.
@@ -429,7 +394,7 @@ impl Mission {
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let text = read_text(path)?;
+        let text = read_yaml_file(path)?;
         let base = path.parent().unwrap_or_else(|| Path::new("."));
         let mut mission = Self::from_yaml_str(&text, &file, base)?;
         if mission.name.is_empty() {

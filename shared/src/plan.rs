@@ -27,8 +27,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Checks, ConfigError};
+use crate::config::{parse_yaml, read_yaml_file};
 use crate::kinematics::{Arm, Joints};
-use crate::mission::{parse_yaml, read_text};
 
 /// Plan format version written by this code.
 pub const PLAN_VERSION: u32 = 1;
@@ -202,7 +202,7 @@ stations:
     /// [`ConfigError`] naming the key.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
         let path = path.as_ref();
-        let text = read_text(path)?;
+        let text = read_yaml_file(path)?;
         Self::from_yaml_str(&text, &path.display().to_string())
     }
 

@@ -102,6 +102,35 @@ pub fn yaml_options() -> serde_saphyr::Options {
     }
 }
 
+/// Deserialises YAML (the robot configuration, a mission, a plan, a survey
+/// log), reporting the key path of the first error.
+pub(crate) fn parse_yaml<T: serde::de::DeserializeOwned>(
+    text: &str,
+    file: &str,
+) -> Result<T, ConfigError> {
+    check_yaml_size(text, file)?;
+    let mut failed_path: Option<String> = None;
+    let parsed: Result<T, serde_saphyr::Error> =
+        serde_saphyr::with_deserializer_from_str_with_options(text, yaml_options(), |de| {
+            serde_path_to_error::deserialize::<_, T>(de).map_err(|e| {
+                failed_path = Some(e.path().to_string());
+                e.into_inner()
+            })
+        });
+    parsed.map_err(|e| ConfigError::Parse {
+        file: file.to_string(),
+        key: failed_path
+            .filter(|p| p != ".")
+            .unwrap_or_else(|| "(document)".into()),
+        message: e
+            .to_string()
+            .lines()
+            .next()
+            .unwrap_or("parse error")
+            .to_string(),
+    })
+}
+
 /// Refuses YAML text longer than [`MAX_YAML_BYTES`] before parsing it.
 pub(crate) fn check_yaml_size(text: &str, file: &str) -> Result<(), ConfigError> {
     if text.len() > MAX_YAML_BYTES {
@@ -762,31 +791,7 @@ impl RobotConfig {
     /// # Errors
     /// [`ConfigError`] naming the key.
     pub fn from_yaml_str(text: &str, file: &str) -> Result<Self, ConfigError> {
-        check_yaml_size(text, file)?;
-        let mut failed_path: Option<String> = None;
-        let parsed: Result<Self, serde_saphyr::Error> =
-            serde_saphyr::with_deserializer_from_str_with_options(text, yaml_options(), |de| {
-                match serde_path_to_error::deserialize::<_, Self>(de) {
-                    Ok(v) => Ok(v),
-                    Err(e) => {
-                        failed_path = Some(e.path().to_string());
-                        Err(e.into_inner())
-                    }
-                }
-            });
-        let cfg = parsed.map_err(|e| ConfigError::Parse {
-            file: file.to_string(),
-            key: failed_path
-                .clone()
-                .filter(|p| p != ".")
-                .unwrap_or_else(|| "(document)".into()),
-            message: e
-                .to_string()
-                .lines()
-                .next()
-                .unwrap_or("parse error")
-                .to_string(),
-        })?;
+        let cfg: Self = parse_yaml(text, file)?;
         cfg.validate(file)?;
         Ok(cfg)
     }

@@ -945,9 +945,6 @@ struct Setting {
     robot_path: std::path::PathBuf,
     robot: RobotModel,
     part: TriangleMesh,
-    /// The part's bounds in the world.
-    lo: [f64; 3],
-    hi: [f64; 3],
     grid: OccupancyGrid,
     survey_scans: usize,
     /// Base clearance for paths, m.
@@ -1031,8 +1028,6 @@ fn load_setting(mission: &Mission, file: &str) -> Result<Setting, PlanError> {
         robot_path,
         robot,
         part,
-        lo,
-        hi,
         grid,
         survey_scans,
         drive,
@@ -1052,7 +1047,7 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
     };
     let setting = load_setting(mission, file)?;
     let (robot, part, grid) = (&setting.robot, &setting.part, &setting.grid);
-    let (lo, hi, drive) = (setting.lo, setting.hi, setting.drive);
+    let ((lo, hi), drive) = (part.bounds(), setting.drive);
     let cell = &mission.cell;
 
     // Coverage candidates.

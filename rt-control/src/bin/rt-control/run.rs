@@ -293,7 +293,7 @@ pub(crate) struct Parts {
     operator: Option<Arc<mobiscan_rt_control::command_server::CommandLink>>,
     trace: Option<TraceWriter>,
     telemetry: Option<Arc<Telemetry>>,
-    frame_tags: Option<Arc<FrameTags>>,
+    frame_tags: Arc<FrameTags>,
     tracker: Option<TrackerSource>,
     arm_poses: Option<Arc<ArmHistory>>,
     ecfg: ExecutiveConfig,
@@ -313,6 +313,7 @@ pub(crate) fn execute<B: CanBus, L: ArmLink, C: Clock>(
     let mut b = Executive::builder(parts.controller, bus, link, clock)
         .config(parts.ecfg)
         .lidar(parts.lidar)
+        .frame_tags(parts.frame_tags)
         .progress(parts.progress);
     if let Some(s) = parts.ctl {
         b = b.control(s);
@@ -325,9 +326,6 @@ pub(crate) fn execute<B: CanBus, L: ArmLink, C: Clock>(
     }
     if let Some(t) = parts.telemetry {
         b = b.telemetry(t);
-    }
-    if let Some(c) = parts.frame_tags {
-        b = b.frame_tags(c);
     }
     if let Some(t) = parts.tracker {
         b = b.tracker(t);
@@ -634,7 +632,7 @@ pub(crate) fn run(args: &RunArgs) -> Result<RunEnd> {
         operator,
         trace,
         telemetry: streams.telemetry.clone(),
-        frame_tags: Some(streams.frame_tags.clone()),
+        frame_tags: streams.frame_tags.clone(),
         tracker: streams.tracker.take(),
         arm_poses: streams.arm_poses.clone(),
         ecfg,
