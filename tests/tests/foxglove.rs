@@ -582,7 +582,7 @@ fn coverage_on_the_design_surface_reaches_foxglove_as_the_page_gets_it() {
     use mobiscan_processing::operator::LiveState;
     use mobiscan_processing::operator::coverage::{CoverageRegions, MAX_REGIONS, share_rgb};
     use mobiscan_processing::operator::live::{LiveFeed, LiveOptions};
-    use mobiscan_shared::frame::{FrameHeader, ScanPoint, flags};
+    use mobiscan_shared::frame::{FrameHeader, flags};
     let _one = ONE_AT_A_TIME
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
@@ -615,8 +615,9 @@ fn coverage_on_the_design_surface_reaches_foxglove_as_the_page_gets_it() {
     let mut client = Client::connect(stream.port(), &["/coverage"]);
     client.subscribe(&["/coverage"]);
     // Points on the upper half, one at the centre of each 5 mm preview
-    // cell they fall in: the live view's preview keeps them as they are, so
-    // they are the "fused" points coverage is measured from.
+    // cell they fall in, handed to the live view's tap as the transform
+    // stage would: the preview keeps them as they are, so they are the
+    // "fused" points coverage is measured from.
     let mut cells = std::collections::BTreeSet::new();
     let n = 60_000;
     for i in 0..n {
@@ -633,14 +634,8 @@ fn coverage_on_the_design_surface_reaches_foxglove_as_the_page_gets_it() {
         .iter()
         .map(|k| k.map(|v| ((v as f64 + 0.5) * 0.005) as f32))
         .collect();
-    let scan: Vec<ScanPoint> = points
-        .iter()
-        .map(|p| ScanPoint {
-            point_in_scanner: *p,
-            ..ScanPoint::default()
-        })
-        .collect();
-    for (k, chunk) in scan.chunks(400).enumerate() {
+    let tap = feed.tap();
+    for (k, chunk) in points.chunks(400).enumerate() {
         let header = FrameHeader {
             frame_id: k as u64,
             flags: flags::INTERPOLATED,
@@ -649,7 +644,7 @@ fn coverage_on_the_design_surface_reaches_foxglove_as_the_page_gets_it() {
             ..FrameHeader::default()
         };
         let t0 = Instant::now();
-        while !feed.offer(&header, chunk) {
+        while !tap.offer(&header, chunk) {
             assert!(t0.elapsed() < Duration::from_secs(60), "live thread stuck");
             std::thread::sleep(Duration::from_millis(5));
         }

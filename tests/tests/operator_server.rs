@@ -243,27 +243,22 @@ fn plate_points(x0: f64, x1: f64) -> Vec<[f32; 3]> {
     pts
 }
 
-/// Offers `points` (world = scanner: identity pose) as frames of 500.
+/// Hands `points` (world, m) to the live view's tap as validated frames of
+/// 500, as the pipeline's transform stage does.
 fn offer(feed: &mobiscan_processing::operator::live::LiveFeed, points: &[[f32; 3]], id0: u64) {
-    use mobiscan_shared::frame::{FrameHeader, ScanPoint, flags};
+    use mobiscan_shared::frame::{FrameHeader, flags};
+    let tap = feed.tap();
     for (k, chunk) in points.chunks(500).enumerate() {
-        let scan: Vec<ScanPoint> = chunk
-            .iter()
-            .map(|p| ScanPoint {
-                point_in_scanner: *p,
-                ..ScanPoint::default()
-            })
-            .collect();
         let header = FrameHeader {
             frame_id: id0 + k as u64,
             flags: flags::INTERPOLATED,
-            point_count: scan.len() as u32,
+            point_count: chunk.len() as u32,
             world_from_scanner: mobiscan_shared::pose::Pose3::from_xyz_rpy([0.0; 6]),
             ..FrameHeader::default()
         };
         // The live thread may be behind: offer again until taken.
         let t0 = std::time::Instant::now();
-        while !feed.offer(&header, &scan) {
+        while !tap.offer(&header, chunk) {
             assert!(t0.elapsed() < Duration::from_secs(60), "live thread stuck");
             std::thread::sleep(Duration::from_millis(5));
         }

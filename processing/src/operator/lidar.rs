@@ -34,8 +34,8 @@
 //! assert_eq!(world.map_points().len(), 1);
 //! ```
 
+use super::cell_means::CellMeans;
 use mobiscan_shared::frame::{LidarScanMsg, RobotState};
-use std::collections::HashMap;
 
 /// Robot states kept for interpolation (~5 s at 50 Hz).
 pub const POSE_HISTORY: usize = 256;
@@ -150,11 +150,8 @@ impl PoseHistory {
 #[derive(Debug, Clone)]
 pub struct LidarWorld {
     base_from_lidar: [f64; 3],
-    cell_m: f64,
-    max_cells: usize,
-    map: HashMap<[i32; 2], ([f64; 2], u32)>,
+    map: CellMeans<2>,
     scan: Vec<[f32; 3]>,
-    full: u64,
     scans: u64,
 }
 
@@ -165,11 +162,8 @@ impl LidarWorld {
     pub fn new(base_from_lidar: [f64; 3], cell_m: f64, max_cells: usize) -> Self {
         Self {
             base_from_lidar,
-            cell_m: cell_m.max(1e-3),
-            max_cells,
-            map: HashMap::with_capacity(max_cells.min(1 << 16)),
+            map: CellMeans::new(cell_m.max(1e-3), max_cells),
             scan: Vec::with_capacity(mobiscan_shared::frame::LIDAR_BEAMS),
-            full: 0,
             scans: 0,
         }
     }
@@ -211,26 +205,8 @@ impl LidarWorld {
                 point_in_world[1] as f32,
                 DRAW_HEIGHT_M,
             ]);
-            if !map {
-                continue;
-            }
-            let key = point_in_world.map(|v| (v / self.cell_m).floor());
-            if key.iter().any(|k| k.abs() > f64::from(i32::MAX - 1)) {
-                continue;
-            }
-            #[allow(clippy::cast_possible_truncation)]
-            let key = key.map(|k| k as i32);
-            let full = self.map.len() >= self.max_cells;
-            match self.map.get_mut(&key) {
-                Some(cell) => {
-                    cell.0[0] += point_in_world[0];
-                    cell.0[1] += point_in_world[1];
-                    cell.1 += 1;
-                }
-                None if full => self.full += 1,
-                None => {
-                    self.map.insert(key, (point_in_world, 1));
-                }
+            if map {
+                self.map.add(point_in_world);
             }
         }
         &self.scan
@@ -248,18 +224,15 @@ impl LidarWorld {
 
     /// Returns not mapped because the map was full.
     pub fn dropped_full(&self) -> u64 {
-        self.full
+        self.map.refused()
     }
 
     /// The map: one point per cell (the mean of its returns), world.
     pub fn map_points(&self) -> Vec<[f32; 3]> {
         #[allow(clippy::cast_possible_truncation)]
         self.map
-            .values()
-            .map(|(sum, n)| {
-                let n = f64::from(*n);
-                [(sum[0] / n) as f32, (sum[1] / n) as f32, DRAW_HEIGHT_M]
-            })
+            .means()
+            .map(|m| [m[0] as f32, m[1] as f32, DRAW_HEIGHT_M])
             .collect()
     }
 }

@@ -1,24 +1,29 @@
 //! The live feed of `processing serve`: what the operator page (and the
 //! Foxglove stream) show while the pipeline runs.
 //!
-//! The receive loop hands every frame to [`LiveFeed::offer`] before it
-//! submits it to the pipeline. `offer` never waits and never allocates: it
-//! takes a preallocated buffer from a pool (`try_recv`), copies the header
-//! and at most [`TAP_POINTS`] evenly spaced points, and passes it on with
-//! `try_send`; when the live thread is behind, the pool is empty and the
-//! frame is only counted as skipped. The pipeline's frames are untouched.
+//! The live view is a reader of the pipeline's own [`WorldTap`]
+//! ([`crate::pipeline::tap`]): the transform stage hands it each validated
+//! frame's kept points, already in the world and thinned to
+//! [`TAP_POINTS`], and the validate stage the header of each frame it
+//! rejects. So the view shows what the pipeline fuses, where the pipeline
+//! put it, and no decision of its own about which frames count. The tap
+//! never waits; a frame the live thread has no buffer for is only counted
+//! as skipped.
 //!
-//! The live thread ([`LiveFeed::spawn`]) moves the tapped points into the
-//! world, keeps a coarse preview grid (one centroid per
+//! The live thread ([`LiveFeed::spawn`]) shows each frame's line, keeps a
+//! coarse preview grid of the validated points (one mean per
 //! [`LiveOptions::preview_voxel_m`] cell, at most [`MAX_CLOUD_POINTS`]
-//! cells), and publishes into [`LiveState`] at bounded rates: the counters
-//! of the running pipeline ([`LiveFeed::set_pipeline`]) every
-//! [`LiveOptions::counters_every`], the decimated cloud every
+//! cells, [`CellMeans`]), and publishes into [`LiveState`] at bounded
+//! rates: the counters of the running pipeline ([`LiveFeed::set_pipeline`])
+//! every [`LiveOptions::counters_every`], the decimated cloud every
 //! [`LiveOptions::cloud_every`] when it changed, the coverage of the part
 //! every [`LiveOptions::coverage_every`] (the whole fraction and each
-//! region's share of the part, [`super::coverage`]). It also subscribes to
-//! rt-control's robot state and LiDAR services (iceoryx2,
-//! [`mobiscan_shared::ipc`]) for the pose, the phase and steps when the
+//! region's share of the part, [`super::coverage`]). A frame shows as soon
+//! as the transform stage is done with it, before the accumulate stage's
+//! pose and map checks judge it.
+//!
+//! It also subscribes to rt-control's robot state and LiDAR services
+//! (iceoryx2, [`mobiscan_shared::ipc`]) for the pose, the phase and steps when the
 //! command link is not there, and the LiDAR scans, which it places in the
 //! world at the base pose of their time and accumulates into a map
 //! ([`super::lidar`]), published every [`LiveOptions::lidar_every`].
@@ -28,6 +33,7 @@
 //! ```
 //! use mobiscan_processing::operator::LiveState;
 //! use mobiscan_processing::operator::live::{LiveFeed, LiveOptions};
+//! use mobiscan_processing::pipeline::{OwnedFrame, Pipeline, PipelineParams};
 //! use mobiscan_shared::frame::{FrameHeader, ScanPoint, flags};
 //! use mobiscan_shared::pose::Pose3;
 //! use std::time::Duration;
@@ -38,59 +44,53 @@
 //!     ..LiveOptions::default()
 //! };
 //! let feed = LiveFeed::spawn(state.clone(), options, Vec::new()).unwrap();
+//! // The running pipeline feeds the live view through the tap.
+//! let pipeline = Pipeline::try_start_tapped(&PipelineParams::default(), Some(feed.tap())).unwrap();
 //! let points: Vec<ScanPoint> = (0..100)
-//!     .map(|i| ScanPoint { point_in_scanner: [i as f32 * 1e-2, 0.0, 0.3], ..ScanPoint::default() })
+//!     .map(|i| ScanPoint { point_in_scanner: [(i as f32 + 0.5) * 1e-3, 0.0, 0.3], ..ScanPoint::default() })
 //!     .collect();
 //! let header = FrameHeader {
 //!     flags: flags::INTERPOLATED,
 //!     point_count: 100,
+//!     pose_quality: 1.0,
 //!     world_from_scanner: Pose3::from_xyz_rpy([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
 //!     ..FrameHeader::default()
 //! };
-//! assert!(feed.offer(&header, &points));
+//! pipeline.submit(OwnedFrame { header, points }).unwrap();
 //! let t0 = std::time::Instant::now();
 //! while state.snapshot().cloud_points == 0 {
 //!     assert!(t0.elapsed() < Duration::from_secs(20));
 //!     std::thread::sleep(Duration::from_millis(10));
 //! }
 //! assert_eq!(state.snapshot().scanner_in_world, Some([1.0, 0.0, 0.0]));
-//! assert_eq!(state.snapshot().cloud_points, 100);
+//! // 10 cm of line in 5 mm preview cells.
+//! assert_eq!(state.snapshot().cloud_points, 20);
+//! pipeline.finish().unwrap();
 //! ```
 
+use super::cell_means::{Added, CellMeans};
 use super::coverage::{CoverageRegions, MAX_REGIONS};
 use super::lidar::{LidarWorld, MAX_GAP_NS, MAX_MAP_TURN_RATE, PoseHistory};
 use super::state::{Counters, LiveState, MAX_CLOUD_POINTS, StageCounter};
 use crate::pipeline::stats::PipelineStats;
-use crossbeam::channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
+use crate::pipeline::tap::{self, TAP_QUEUE, TapReader, TappedFrame, WorldTap};
+use crossbeam::channel::RecvTimeoutError;
 use mobiscan_algorithms::inspect::analysis::coverage;
 use mobiscan_algorithms::mesh::TriangleMesh;
 use mobiscan_shared::command::phase;
-use mobiscan_shared::frame::{FrameHeader, LidarScanMsg, RobotState, ScanPoint, flags};
-use nalgebra::Point3;
-use std::collections::HashMap;
+use mobiscan_shared::frame::{FrameHeader, LidarScanMsg, RobotState};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
-/// Most points copied from one frame for the live view.
-pub const TAP_POINTS: usize = 512;
-/// Frames that may wait for the live thread (the pool's size).
-pub const TAP_QUEUE: usize = 64;
-
-/// A frame as the live thread sees it: the header and a few of its points.
-#[derive(Debug, Clone)]
-pub struct Tap {
-    /// The frame's header.
-    pub header: FrameHeader,
-    /// Evenly spaced points of the frame, in the scanner frame.
-    pub points_in_scanner: Vec<[f32; 3]>,
-}
+pub use crate::pipeline::tap::TAP_POINTS;
 
 /// Where the live thread sends what it sees besides [`LiveState`] (the
 /// Foxglove server). Called on the live thread only; an implementation must
 /// not block for long (it delays the next snapshot, never the pipeline).
 pub trait LiveSink: Send {
-    /// A frame's scan line in the world (the tapped points), with the pose.
+    /// A frame's scan line in the world (the tapped points, none for a
+    /// frame the pipeline rejected), with the pose.
     fn scan_line(&mut self, header: &FrameHeader, points_in_world: &[[f32; 3]]);
     /// The decimated fused cloud, world, m.
     fn cloud(&mut self, points_in_world: &[[f32; 3]]);
@@ -170,10 +170,8 @@ type PipelineSlot = Mutex<Option<(Arc<PipelineStats>, [usize; 5])>>;
 /// The feed; stops and joins its thread on drop.
 #[derive(Debug)]
 pub struct LiveFeed {
-    taps: Sender<Box<Tap>>,
-    pool: Receiver<Box<Tap>>,
+    tap: WorldTap,
     pipeline: Arc<PipelineSlot>,
-    skipped: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
     handle: Option<std::thread::JoinHandle<()>>,
 }
@@ -188,23 +186,15 @@ impl LiveFeed {
         options: LiveOptions,
         sinks: Vec<Box<dyn LiveSink>>,
     ) -> std::io::Result<Self> {
-        let (taps, taps_rx) = crossbeam::channel::bounded::<Box<Tap>>(TAP_QUEUE);
-        let (pool_tx, pool) = crossbeam::channel::bounded::<Box<Tap>>(TAP_QUEUE);
-        for _ in 0..TAP_QUEUE {
-            // The pool has room for exactly TAP_QUEUE buffers.
-            let _ = pool_tx.try_send(Box::new(Tap {
-                header: FrameHeader::default(),
-                points_in_scanner: Vec::with_capacity(TAP_POINTS),
-            }));
-        }
+        let (tap, reader) = tap::world_tap();
         let pipeline: Arc<PipelineSlot> = Arc::new(Mutex::new(None));
-        let skipped = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
         let lidar = LidarWorld::new(
             options.base_from_lidar,
             options.lidar_cell_m,
             options.lidar_max_cells,
         );
+        let preview_voxel_m = options.preview_voxel_m;
         let mut worker = Worker {
             state,
             regions: None,
@@ -216,53 +206,28 @@ impl LiveFeed {
             options,
             sinks,
             pipeline: pipeline.clone(),
-            skipped: skipped.clone(),
-            grid: HashMap::new(),
-            grid_full: 0,
+            skipped: tap.clone(),
+            preview: CellMeans::new(preview_voxel_m, MAX_CLOUD_POINTS),
             changed: false,
             coverage_stale: false,
-            line: Vec::with_capacity(TAP_POINTS),
         };
         let stop_flag = stop.clone();
         let handle = std::thread::Builder::new()
             .name("operator-live".into())
-            .spawn(move || worker.run(&taps_rx, &pool_tx, &stop_flag))?;
+            .spawn(move || worker.run(&reader, &stop_flag))?;
         Ok(Self {
-            taps,
-            pool,
+            tap,
             pipeline,
-            skipped,
             stop,
             handle: Some(handle),
         })
     }
 
-    /// Offers a frame to the live view; `false` when it was skipped (the
-    /// live thread is behind). Never blocks, never allocates.
-    pub fn offer(&self, header: &FrameHeader, points: &[ScanPoint]) -> bool {
-        let Ok(mut tap) = self.pool.try_recv() else {
-            self.skipped.fetch_add(1, Ordering::Relaxed);
-            return false;
-        };
-        tap.header = *header;
-        tap.points_in_scanner.clear();
-        let stride = points.len().div_ceil(TAP_POINTS).max(1);
-        tap.points_in_scanner.extend(
-            points
-                .iter()
-                .step_by(stride)
-                .map(|p| p.point_in_scanner)
-                .filter(|p| p.iter().all(|v| v.is_finite()) && p[2] > 0.0),
-        );
-        match self.taps.try_send(tap) {
-            Ok(()) => true,
-            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
-                // The buffer is lost to the pool only when the thread is
-                // gone; a full queue cannot happen (as many buffers as slots).
-                self.skipped.fetch_add(1, Ordering::Relaxed);
-                false
-            }
-        }
+    /// The tap to start the pipeline with
+    /// ([`crate::pipeline::Pipeline::try_start_tapped`]): what it hands
+    /// over is what the live view shows.
+    pub fn tap(&self) -> &WorldTap {
+        &self.tap
     }
 
     /// The counters of the pipeline now running (replaced per mission).
@@ -272,7 +237,7 @@ impl LiveFeed {
 
     /// Frames not shown because the live thread was behind.
     pub fn skipped(&self) -> u64 {
-        self.skipped.load(Ordering::Relaxed)
+        self.tap.skipped()
     }
 }
 
@@ -284,9 +249,6 @@ impl Drop for LiveFeed {
         }
     }
 }
-
-/// One preview cell: sum of the points and their count.
-type Cell = ([f64; 3], u32);
 
 /// LiDAR scans that may wait for the robot state after them.
 const PENDING_SCANS: usize = 8;
@@ -302,12 +264,11 @@ struct Worker {
     options: LiveOptions,
     sinks: Vec<Box<dyn LiveSink>>,
     pipeline: Arc<PipelineSlot>,
-    skipped: Arc<AtomicU64>,
-    grid: HashMap<[i32; 3], Cell>,
-    grid_full: u64,
+    /// The tap's skip counter.
+    skipped: WorldTap,
+    preview: CellMeans<3>,
     changed: bool,
     coverage_stale: bool,
-    line: Vec<[f32; 3]>,
 }
 
 /// rt-control's robot state and LiDAR subscribers (ports stay on the
@@ -338,7 +299,7 @@ fn open_robot_ports() -> Result<RobotPorts, String> {
 }
 
 impl Worker {
-    fn run(&mut self, taps: &Receiver<Box<Tap>>, pool: &Sender<Box<Tap>>, stop: &AtomicBool) {
+    fn run(&mut self, reader: &TapReader, stop: &AtomicBool) {
         if let Some(part) = &self.options.part {
             self.state.set_part(part.vertices(), part.triangles());
             let regions = CoverageRegions::new(part, self.options.max_coverage_regions);
@@ -361,15 +322,17 @@ impl Worker {
         let mut last_coverage: Option<Instant> = None;
         let mut last_lidar = Instant::now();
         while !stop.load(Ordering::Relaxed) {
-            match taps.recv_timeout(Duration::from_millis(50)) {
-                Ok(tap) => {
-                    self.take(&tap);
-                    let _ = pool.try_send(tap);
+            match reader.recv_timeout(Duration::from_millis(50)) {
+                Ok(frame) => {
+                    self.take(&frame);
+                    reader.recycle(frame);
                     // Everything else waiting, up to one pool's worth.
                     for _ in 0..TAP_QUEUE {
-                        let Ok(tap) = taps.try_recv() else { break };
-                        self.take(&tap);
-                        let _ = pool.try_send(tap);
+                        let Some(frame) = reader.try_recv() else {
+                            break;
+                        };
+                        self.take(&frame);
+                        reader.recycle(frame);
                     }
                 }
                 Err(RecvTimeoutError::Timeout) => {}
@@ -402,55 +365,21 @@ impl Worker {
         }
     }
 
-    fn take(&mut self, tap: &Tap) {
-        let h = &tap.header;
-        if !h.world_from_scanner.is_valid() {
-            return;
-        }
-        let world_from_scanner = h.world_from_scanner.to_isometry();
-        self.line.clear();
-        for p in &tap.points_in_scanner {
-            let [x, y, z] = p.map(f64::from);
-            let point_in_world = world_from_scanner * Point3::new(x, y, z);
-            #[allow(clippy::cast_possible_truncation)]
-            self.line.push([
-                point_in_world.x as f32,
-                point_in_world.y as f32,
-                point_in_world.z as f32,
-            ]);
-        }
+    fn take(&mut self, frame: &TappedFrame) {
+        let h = &frame.header;
         for sink in &mut self.sinks {
-            sink.scan_line(h, &self.line);
+            sink.scan_line(h, &frame.points_in_world);
         }
-        let t = world_from_scanner.translation.vector;
+        let t = h.world_from_scanner.to_isometry().translation.vector;
         self.state
             .update(|s| s.scanner_in_world = Some([t.x, t.y, t.z]));
-        // Only frames the pipeline would fuse go into the preview cloud.
-        if h.flags & flags::INTERPOLATED == 0 || h.flags & flags::NOT_FUSABLE != 0 {
+        if !frame.validated {
             return;
         }
-        let edge = self.options.preview_voxel_m.max(1e-4);
-        for p in &self.line {
-            let key = p.map(|v| (f64::from(v) / edge).floor());
-            if key.iter().any(|k| k.abs() > f64::from(i32::MAX - 1)) {
-                continue;
-            }
-            #[allow(clippy::cast_possible_truncation)]
-            let key = key.map(|k| k as i32);
-            let full = self.grid.len() >= MAX_CLOUD_POINTS;
-            match self.grid.get_mut(&key) {
-                Some(cell) => {
-                    for (s, v) in cell.0.iter_mut().zip(p) {
-                        *s += f64::from(*v);
-                    }
-                    cell.1 += 1;
-                }
-                None if full => self.grid_full += 1,
-                None => {
-                    self.grid.insert(key, (p.map(f64::from), 1));
-                    self.changed = true;
-                    self.coverage_stale = true;
-                }
+        for p in &frame.points_in_world {
+            if self.preview.add(p.map(f64::from)) == Added::NewCell {
+                self.changed = true;
+                self.coverage_stale = true;
             }
         }
     }
@@ -556,7 +485,7 @@ impl Worker {
             .lock()
             .unwrap_or_else(PoisonError::into_inner)
             .clone();
-        let skipped = self.skipped.load(Ordering::Relaxed);
+        let skipped = self.skipped.skipped();
         let Some((stats, caps)) = slot else { return };
         let ld = |a: &AtomicU64| a.load(Ordering::Relaxed);
         let stage = |name: &str, s: &crate::pipeline::stats::StageStats, cap: usize| StageCounter {
@@ -590,10 +519,7 @@ impl Worker {
 
     fn centroids(&self) -> Vec<[f32; 3]> {
         #[allow(clippy::cast_possible_truncation)]
-        self.grid
-            .values()
-            .map(|(sum, n)| sum.map(|v| (v / f64::from(*n)) as f32))
-            .collect()
+        self.preview.means().map(|m| m.map(|v| v as f32)).collect()
     }
 
     fn publish_cloud(&mut self) {
@@ -603,10 +529,10 @@ impl Worker {
         for sink in &mut self.sinks {
             sink.cloud(&points);
         }
-        if self.grid_full > 0 {
+        if self.preview.refused() > 0 {
             tracing::debug!(
                 "operator live view: preview grid full, {} points not shown",
-                self.grid_full
+                self.preview.refused()
             );
         }
     }

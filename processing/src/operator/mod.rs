@@ -36,6 +36,7 @@
 //! assert!(answer.contains("\"name\":\"doc\""));
 //! ```
 
+pub mod cell_means;
 pub mod commands;
 pub mod coverage;
 pub mod files;

@@ -13,7 +13,9 @@
 //! - `accumulate`: validated order again, sweeps, the [`pose_check`] and
 //!   the [`map_check`], fusion into the [`voxel`] map.
 //! - [`output`]: the files of a finished pipeline; [`ipc`]: the live
-//!   frame source; [`stats`]: the counters every stage writes.
+//!   frame source; [`stats`]: the counters every stage writes; [`tap`]:
+//!   what the live view gets of each frame (the transform stage's world
+//!   points, thinned, never waited for).
 //!
 //! The pipeline is generic over where frames come from ([`FrameData`]): a
 //! live iceoryx2 sample is processed in place, straight from shared memory,
@@ -69,6 +71,7 @@ pub mod map_check;
 pub mod output;
 pub mod pose_check;
 pub mod stats;
+pub mod tap;
 mod transform;
 pub mod validate;
 pub mod voxel;
@@ -87,6 +90,7 @@ use filter::{FilterParams, KeepMask};
 use map_check::MapCheckParams;
 use pose_check::{ArmPose, PoseCheckParams};
 use stats::PipelineStats;
+use tap::WorldTap;
 use voxel::{VoxelMap, VoxelPoint};
 
 /// One scanner frame as the pipeline sees it: a header and its points,
@@ -309,6 +313,18 @@ impl<F: FrameData> Pipeline<F> {
     /// # Errors
     /// [`PipelineError::BadVoxel`], or a thread that could not start.
     pub fn try_start(params: &PipelineParams) -> Result<Self, PipelineError> {
+        Self::try_start_tapped(params, None)
+    }
+
+    /// Starts the stage threads, handing each frame's world points to
+    /// `tap` (the live view, [`tap`]) when given.
+    ///
+    /// # Errors
+    /// As [`Pipeline::try_start`].
+    pub fn try_start_tapped(
+        params: &PipelineParams,
+        tap: Option<&WorldTap>,
+    ) -> Result<Self, PipelineError> {
         if !(params.voxel_m.is_finite() && params.voxel_m > 0.0) {
             return Err(PipelineError::BadVoxel(params.voxel_m));
         }
@@ -341,8 +357,9 @@ impl<F: FrameData> Pipeline<F> {
             let stats = Arc::clone(&stats);
             let window = params.id_window;
             let stations = params.stations;
+            let tap = tap.cloned();
             spawn("validate", move || {
-                validate::run(in_rx, &val_tx, window, stations, &stats)
+                validate::run(in_rx, &val_tx, window, stations, tap.as_ref(), &stats)
             })?
         };
         for _ in 0..workers {
@@ -367,10 +384,19 @@ impl<F: FrameData> Pipeline<F> {
             let pool_rx = pool_rx.clone();
             let mask_tx = mask_tx.clone();
             let voxel_m = params.voxel_m;
+            let tap = tap.cloned();
             threads.push((
                 "transform",
                 spawn("transform", move || {
-                    transform::run(&fil_rx, &pool_rx, &mask_tx, &tr_tx, voxel_m, &stats);
+                    transform::run(
+                        &fil_rx,
+                        &pool_rx,
+                        &mask_tx,
+                        &tr_tx,
+                        voxel_m,
+                        tap.as_ref(),
+                        &stats,
+                    );
                 })?,
             ));
         }
@@ -526,6 +552,58 @@ mod tests {
         assert!(b.summary()["frames"]["out_of_order"].as_u64().unwrap() > 0);
         assert_eq!(a.map.points(), (40 - lost) * 400);
         assert_eq!(s["points"]["fused"], (40 - lost) * 400);
+    }
+
+    /// The live view's tap gets, for each validated frame, the transform
+    /// stage's own world points of it (every kept one here: 400 fit), and
+    /// for a rejected frame its header alone; the fusion is unchanged.
+    #[test]
+    fn the_tap_sees_the_fused_world_points_and_the_rejected_headers() {
+        let (tap, reader) = tap::world_tap();
+        let p = Pipeline::try_start_tapped(&PipelineParams::default(), Some(&tap)).unwrap();
+        let mut frames = Vec::new();
+        for id in 0..20u64 {
+            let f = if id == 4 {
+                flags::POSE_LOST
+            } else {
+                flags::INTERPOLATED
+            };
+            let mut fr = frame(id, id as f64 * 0.002, f);
+            // One point out of range: the filter drops it, so does the tap.
+            fr.points[7].point_in_scanner = [0.0, 0.0, 50.0];
+            frames.push(fr.clone());
+            p.submit(fr).unwrap();
+        }
+        let fusion = p.finish().unwrap();
+        assert_eq!(fusion.fused_ids.len(), 19);
+        let mut seen = BTreeMap::new();
+        while let Some(t) = reader.try_recv() {
+            seen.insert(t.header.frame_id, (t.validated, t.points_in_world.to_vec()));
+            reader.recycle(t);
+        }
+        assert_eq!(seen.len(), 20);
+        assert_eq!(tap.skipped(), 0);
+        for f in &frames {
+            let (validated, points) = &seen[&f.header.frame_id];
+            if f.header.frame_id == 4 {
+                assert!(!validated && points.is_empty());
+                continue;
+            }
+            assert!(validated);
+            let world_from_scanner = f.header.world_from_scanner.to_isometry();
+            let want: Vec<[f32; 3]> = f
+                .points
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| *i != 7)
+                .map(|(_, p)| {
+                    let [x, y, z] = p.point_in_scanner.map(f64::from);
+                    let w = world_from_scanner * nalgebra::Point3::new(x, y, z);
+                    [w.x as f32, w.y as f32, w.z as f32]
+                })
+                .collect();
+            assert_eq!(points, &want, "frame {}", f.header.frame_id);
+        }
     }
 
     /// A slow frame followed by many quick ones: the quick ones overtake it

@@ -3,7 +3,8 @@
 //! the scanner (`point_in_world = world_from_scanner · point_in_scanner`),
 //! into a buffer from the pool. The frame's source memory (a live
 //! shared-memory sample) is released as soon as that is done. It also picks
-//! the ends of the kept line, the probes of the pose check.
+//! the ends of the kept line, the probes of the pose check, and hands a
+//! thinned copy of the world points to the live view's [`WorldTap`].
 
 use std::sync::atomic::Ordering;
 use std::time::Instant;
@@ -15,17 +16,20 @@ use nalgebra::{Point3, Vector3};
 use super::filter::KeepMask;
 use super::pose_check::ArmPose;
 use super::stats::PipelineStats;
+use super::tap::{self, WorldTap};
 use super::voxel::VoxelPoint;
 use super::{Filtered, FrameData, Transformed, elapsed_ns};
 
 /// Runs until `input` or `output` closes. `buffers` lends the output point
-/// buffers, `masks` takes the filter's masks back.
+/// buffers, `masks` takes the filter's masks back; `tap` (when there) gets
+/// every frame's world points, thinned, without waiting.
 pub(super) fn run<F: FrameData>(
     input: &Receiver<Filtered<F>>,
     buffers: &Receiver<Vec<VoxelPoint>>,
     masks: &Sender<Box<KeepMask>>,
     output: &Sender<Transformed>,
     voxel_m: f64,
+    tap: Option<&WorldTap>,
     stats: &PipelineStats,
 ) {
     for Filtered {
@@ -46,7 +50,9 @@ pub(super) fn run<F: FrameData>(
         let mut out_of_map = 0u64;
         // The two ends of the kept line, for the pose check.
         let mut ends: Option<[Vector3<f64>; 2]> = None;
-        for i in keep.iter() {
+        let mut tapped = tap.and_then(WorldTap::take);
+        let tap_stride = tap::stride(keep.count());
+        for (n, i) in keep.iter().enumerate() {
             let Some(p) = points.get(i) else { break };
             let [x, y, z] = p.point_in_scanner.map(f64::from);
             let here = Vector3::new(x, y, z);
@@ -59,6 +65,11 @@ pub(super) fn run<F: FrameData>(
             }
             let point_in_world = world_from_scanner * Point3::new(x, y, z);
             let point_in_world = [point_in_world.x, point_in_world.y, point_in_world.z];
+            if let Some(t) = tapped.as_mut().filter(|_| n % tap_stride == 0) {
+                // At most TAP_POINTS by the stride.
+                #[allow(clippy::cast_possible_truncation)]
+                let _ = t.points_in_world.push(point_in_world.map(|v| v as f32));
+            }
             match VoxelPoint::try_from_world(point_in_world, voxel_m, p.intensity) {
                 Some(v) => out.push(v.seen_from(point_in_world, scanner_in_world)),
                 None => out_of_map += 1,
@@ -68,6 +79,11 @@ pub(super) fn run<F: FrameData>(
         // before anything else can wait.
         drop(frame);
         let _ = masks.try_send(keep);
+        if let (Some(tap), Some(mut t)) = (tap, tapped) {
+            t.header = h;
+            t.validated = true;
+            tap.send(t);
+        }
         stats
             .points_out_of_map
             .fetch_add(out_of_map, Ordering::Relaxed);

@@ -25,6 +25,7 @@ use crossbeam::channel::{Receiver, Sender};
 use mobiscan_shared::frame::{FrameHeader, MAX_POINTS, NO_STEP, flags};
 
 use super::stats::PipelineStats;
+use super::tap::WorldTap;
 use super::{FrameData, Validated, elapsed_ns};
 
 /// Why a frame is not fused.
@@ -228,12 +229,15 @@ impl Validator {
 /// it sees, and numbers the frames it passes in the order they came
 /// (`seq`), by which the accumulate stage later restores that order.
 /// Runs until `input` closes or `output` does; returns how often the frame
-/// ids restarted (a new rt-control run).
+/// ids restarted (a new rt-control run). A rejected frame whose pose is
+/// still a valid transform goes to `tap` as its header alone (the live view
+/// shows where the scanner is, and no line).
 pub(super) fn run<F: FrameData>(
     input: Receiver<F>,
     output: &Sender<Validated<F>>,
     id_window: usize,
     stations: bool,
+    tap: Option<&WorldTap>,
     stats: &PipelineStats,
 ) -> u64 {
     let mut validator = Validator::new(id_window);
@@ -255,6 +259,9 @@ pub(super) fn run<F: FrameData>(
             Verdict::Reject(why) => {
                 stats.reject(why);
                 stats.validate.done(elapsed_ns(t));
+                if let Some(tap) = tap.filter(|_| h.world_from_scanner.is_valid()) {
+                    tap.rejected(&h);
+                }
                 // `frame` drops here: a sample goes back at once.
             }
             Verdict::Fuse {

@@ -173,7 +173,10 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
     let _watchdog =
         Watchdog::spawn(notifier, Arc::clone(&progress)).context("systemd watchdog thread")?;
     let started = Instant::now();
-    let mut pipeline = Pipeline::try_start(&params)?;
+    // The live view shows what the pipeline hands its tap: the transform
+    // stage's world points (see `operator::live`).
+    let start_pipeline = || Pipeline::try_start_tapped(&params, Some(live.feed().tap()));
+    let mut pipeline = start_pipeline()?;
     live.feed()
         .set_pipeline(Arc::clone(pipeline.stats()), pipeline.capacities());
     let ready = format!(
@@ -206,8 +209,6 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
         // take everything waiting before closing the mission.
         while let Some(frame) = receiver.receive_frame()? {
             busy = true;
-            live.feed()
-                .offer(FrameData::header(&frame), FrameData::points(&frame));
             pipeline.submit(frame)?;
         }
         let stop = mobiscan_shared::signals::termination_requested()
@@ -222,7 +223,7 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
                 "events": events_seen,
                 "seconds": started.elapsed().as_secs_f64(),
             });
-            let done = std::mem::replace(&mut pipeline, Pipeline::try_start(&params)?);
+            let done = std::mem::replace(&mut pipeline, start_pipeline()?);
             if stop || args.exit_on_complete {
                 let _ = notifier.stopping();
             }
