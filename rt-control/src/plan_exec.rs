@@ -22,7 +22,6 @@
 //! assert_eq!(program.initial_pose().x, 0.0);
 //! ```
 
-use heapless::Vec as HVec;
 use mobiscan_shared::frame::NO_STEP;
 use mobiscan_shared::mobile::Pose2;
 use mobiscan_shared::plan::{Plan, PlanStep};
@@ -32,10 +31,10 @@ use crate::controller::{MAX_STEPS, Step};
 /// A plan turned into controller steps.
 #[derive(Debug, Clone)]
 pub struct PlanProgram {
-    steps: HVec<Step, MAX_STEPS>,
+    steps: Vec<Step>,
     /// Per step: the station id its frames carry, [`NO_STEP`] when the
     /// scanner is off.
-    frame_tags: HVec<u32, MAX_STEPS>,
+    frame_tags: Vec<u32>,
     initial_pose: Pose2,
 }
 
@@ -66,29 +65,17 @@ impl PlanProgram {
     /// [`PlanProgramError`] when the plan does not fit.
     pub fn try_from_plan(plan: &Plan) -> Result<Self, PlanProgramError> {
         let plan_steps = plan.to_steps();
-        let needed = plan_steps
-            .iter()
-            .filter(|s| {
-                !matches!(
-                    s,
-                    PlanStep::ScannerOn
-                        | PlanStep::ScannerOff
-                        | PlanStep::StationStart(_)
-                        | PlanStep::StationEnd(_)
-                )
-            })
-            .count();
+        let needed = plan.controller_steps();
         if needed > MAX_STEPS {
             return Err(PlanProgramError::TooManySteps { needed });
         }
-        let mut steps = HVec::new();
-        let mut frame_tags = HVec::new();
+        let mut steps = Vec::with_capacity(needed);
+        let mut frame_tags = Vec::with_capacity(needed);
         let mut station = 0usize;
         let mut scanner_on = false;
         let mut push = |step: Step, tag: u32| {
-            // Capacity was checked above.
-            let _ = steps.push(step);
-            let _ = frame_tags.push(tag);
+            steps.push(step);
+            frame_tags.push(tag);
         };
         for s in plan_steps {
             match s {
@@ -122,7 +109,7 @@ impl PlanProgram {
     }
 
     /// The controller's mission steps.
-    pub fn steps(&self) -> &HVec<Step, MAX_STEPS> {
+    pub fn steps(&self) -> &[Step] {
         &self.steps
     }
 
@@ -156,12 +143,26 @@ mod tests {
         assert!(matches!(program.steps()[0], Step::Base(_)));
     }
 
+    /// Thousands of steps (a 20 m blade): the old 255-step cap refused
+    /// a 1.6 m panel's 258.
+    #[test]
+    fn a_plan_of_thousands_of_steps_runs() {
+        let mut plan = Plan::from_yaml_str(Plan::EXAMPLE_YAML, "example").unwrap();
+        let sweep = plan.stations[0].sweeps[0].clone();
+        plan.stations[0].sweeps = vec![sweep; 3000];
+        let program = PlanProgram::try_from_plan(&plan).unwrap();
+        assert!(program.steps().len() > 6000, "{}", program.steps().len());
+        assert_eq!(program.steps().len(), plan.controller_steps());
+        assert_eq!(program.frame_tags().len(), program.steps().len());
+    }
+
     #[test]
     fn a_plan_longer_than_the_controller_holds_is_refused_before_anything_moves() {
         let mut plan = Plan::from_yaml_str(Plan::EXAMPLE_YAML, "example").unwrap();
         let station = plan.stations[0].clone();
         let sweep = station.sweeps[0].clone();
-        plan.stations[0].sweeps = vec![sweep; 200];
+        // Two steps a sweep: one more sweep than half the bound.
+        plan.stations[0].sweeps = vec![sweep; MAX_STEPS / 2 + 1];
         let err = PlanProgram::try_from_plan(&plan).unwrap_err();
         assert!(
             matches!(err, PlanProgramError::TooManySteps { needed } if needed > MAX_STEPS),

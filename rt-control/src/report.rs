@@ -229,14 +229,14 @@ pub enum Event {
     /// A reset was refused because this fault's cause persists.
     ResetRefused(Fault),
     /// A mission step started.
-    StepStarted(u8),
+    StepStarted(u32),
     /// A mission step finished.
-    StepDone(u8),
+    StepDone(u32),
     /// At a station the tracker put the base this far from odometry
     /// (mm, mm, mrad) and odometry took the tracker's pose.
     BaseLocalised {
         /// Step.
-        step: u8,
+        step: u32,
         /// Correction along world x, mm.
         dx_mm: i32,
         /// Correction along world y, mm.
@@ -249,7 +249,7 @@ pub enum Event {
     /// hand-eye or tracker placement must not teleport the base).
     BaseLocalisationRejected {
         /// Step.
-        step: u8,
+        step: u32,
         /// The distance, mm.
         distance_mm: i32,
     },

@@ -243,8 +243,8 @@ fn publishers(publish: bool) -> anyhow::Result<Option<Pubs>> {
 /// The project's mission event for a controller event, if it is one.
 pub fn mission_event(e: &Event, host_time_ns: u64) -> Option<MissionEvent> {
     let (kind, value) = match *e {
-        Event::StepStarted(i) => (event_kind::STEP_STARTED, u32::from(i)),
-        Event::StepDone(i) => (event_kind::STEP_DONE, u32::from(i)),
+        Event::StepStarted(i) => (event_kind::STEP_STARTED, i),
+        Event::StepDone(i) => (event_kind::STEP_DONE, i),
         Event::Milestone("mission complete", v) => (event_kind::MISSION_COMPLETE, v),
         Event::FaultLatched(r) => (event_kind::FAULT, r.fault as u32),
         Event::StopComplete(_) => (event_kind::STOPPED, 0),

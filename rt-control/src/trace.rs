@@ -2,7 +2,7 @@
 //! without allocation into a buffer reserved at start-up, and replayed into
 //! a fresh controller to check that the outputs are bit-identical.
 //!
-//! File layout (little-endian): `"MSTRACE2"`, `u32` length + robot config
+//! File layout (little-endian): `"MSTRACE3"`, `u32` length + robot config
 //! YAML, `u32` length + run options, then one record per cycle: `"CYC1"`,
 //! cycle `u64`, now `u64`, late `u64`, flags `u8` (bit 0 arm error, bit 1
 //! a tracker fix follows the commands: host time `u64`, translation 3 ×
@@ -26,7 +26,7 @@ use crate::controller::{Command, CycleInput, LidarBuf, RunOptions, RxCan, Step, 
 use mobiscan_shared::canopen::CanFrame;
 use mobiscan_shared::mobile::Pose2;
 
-const MAGIC: &[u8; 8] = b"MSTRACE2";
+const MAGIC: &[u8; 8] = b"MSTRACE3";
 const FLAG_ARM_ERROR: u8 = 1;
 const FLAG_TRACKER: u8 = 2;
 const FIX_LEN: usize = 8 + 7 * 8;
@@ -49,7 +49,7 @@ fn encode_options(o: &RunOptions, out: &mut Vec<u8>) {
         out.extend_from_slice(&t.to_le_bytes());
         out.push(c.code());
     }
-    out.push(o.steps.len() as u8);
+    out.extend_from_slice(&(o.steps.len() as u32).to_le_bytes());
     for s in &o.steps {
         let (tag, vals): (u8, [f64; 6]) = match *s {
             Step::Base(p) => (0, [p.x, p.y, p.theta, 0.0, 0.0, 0.0]),
@@ -300,7 +300,11 @@ impl TraceReader {
             let t = c.u64()?;
             o.scripted.push((t, Command::from_code(c.u8()?))).ok()?;
         }
-        let n = c.u8()?;
+        let n = c.u32()? as usize;
+        if n > crate::controller::MAX_STEPS {
+            return None;
+        }
+        o.steps.reserve_exact(n);
         for _ in 0..n {
             let tag = c.u8()?;
             let mut v = [0.0; 6];
@@ -318,7 +322,7 @@ impl TraceReader {
                 3 => Step::Wait(v[0]),
                 _ => return None,
             };
-            o.steps.push(s).ok()?;
+            o.steps.push(s);
         }
         Some(o)
     }

@@ -37,6 +37,14 @@ pub const PLAN_VERSION: u32 = 1;
 /// step means an IK branch flip, which a line sweep must never contain.
 pub const MAX_WAYPOINT_STEP: f64 = 0.5;
 
+/// Most controller steps one mission may take: a 20 m blade needs a few
+/// thousand, an 80 m one tens of thousands. rt-control holds a mission's
+/// steps in one allocation made when it loads the mission (the cycle only
+/// indexes it), and step indices are `u32` in its events and frame tags;
+/// the bound keeps that allocation to tens of MB. [`Plan::validate`]
+/// refuses a larger plan, so the planner and the controller agree.
+pub const MAX_MISSION_STEPS: usize = 1 << 20;
+
 /// A scan plan.
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -281,6 +289,15 @@ stations:
         if self.stations.is_empty() {
             return Err(bad("stations".into(), "the plan has no stations".into()));
         }
+        let needed = self.controller_steps();
+        if needed > MAX_MISSION_STEPS {
+            return Err(bad(
+                "stations".into(),
+                format!(
+                    "the plan needs {needed} controller steps, at most {MAX_MISSION_STEPS} run: split the mission"
+                ),
+            ));
+        }
         if s.stations != self.stations.len() {
             return Err(bad(
                 "summary.stations".into(),
@@ -388,6 +405,24 @@ stations:
             }
         }
         Ok(())
+    }
+
+    /// How many steps the controller runs for this plan: those of
+    /// [`Plan::to_steps`] that move or wait (the scanner switches and
+    /// station marks become frame tags, not steps).
+    pub fn controller_steps(&self) -> usize {
+        self.to_steps()
+            .iter()
+            .filter(|s| {
+                !matches!(
+                    s,
+                    PlanStep::ScannerOn
+                        | PlanStep::ScannerOff
+                        | PlanStep::StationStart(_)
+                        | PlanStep::StationEnd(_)
+                )
+            })
+            .count()
     }
 
     /// The plan as execution steps: per station, the base path, a settle

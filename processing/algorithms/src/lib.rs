@@ -19,6 +19,7 @@
 //! - [`plan`]: missions: environment model, coverage planning, stations, base paths.
 //! - [`survey`]: LiDAR survey scans with base poses from a recorded log, for the planner.
 //! - [`calib`]: hand-eye calibration (AX = XB).
+//! - [`bundle`]: tracker stations tied into one world by reference targets (the bundle, with `faer`).
 //!
 //! ```
 //! use mobiscan_algorithms::cloud::PointCloud;
@@ -26,6 +27,7 @@
 //! assert_eq!(cloud.len(), 2);
 //! ```
 
+pub mod bundle;
 pub mod calib;
 pub mod cloud;
 pub mod denoise;

@@ -223,16 +223,18 @@ pub enum Step {
     Wait(f64),
 }
 
-/// Most mission steps a run holds: a scan plan of a dozen stations with
-/// five or six sweeps each needs about 250. Bounded by the `u8` step index
-/// in [`crate::report::Event::StepStarted`] and the trace format.
-pub const MAX_STEPS: usize = 255;
+/// Most mission steps a run holds: the planner's bound
+/// ([`mobiscan_shared::plan::MAX_MISSION_STEPS`]), so a plan the planner
+/// writes always runs. The steps are one allocation made before the first
+/// cycle; the cycle only indexes them.
+pub const MAX_STEPS: usize = mobiscan_shared::plan::MAX_MISSION_STEPS;
 
 /// Run options not in the robot config.
 #[derive(Debug, Clone, Default)]
 pub struct RunOptions {
-    /// The mission.
-    pub steps: HVec<Step, MAX_STEPS>,
+    /// The mission (at most [`MAX_STEPS`]; made before the run, never
+    /// grown during it).
+    pub steps: Vec<Step>,
     /// Finish the run once the mission is done (or stopped on a fault).
     pub exit_when_done: bool,
     /// Initial base pose.
@@ -379,7 +381,7 @@ pub struct Controller {
     motion: ArmMotion,
     last_fix: Option<TrackerFix>,
     localising: Localising,
-    steps: HVec<Step, MAX_STEPS>,
+    steps: Vec<Step>,
     step_idx: usize,
     step_started: bool,
     step_t0: u64,

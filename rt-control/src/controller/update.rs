@@ -194,7 +194,7 @@ impl Controller {
         if !self.step_started {
             self.step_started = true;
             self.step_t0 = now;
-            self.report.event(Event::StepStarted(self.step_idx as u8));
+            self.report.event(Event::StepStarted(self.step_idx as u32));
             match step {
                 Step::ArmJoints(q) => {
                     match JointMove::try_new(&self.q_cmd, &q, self.arm_model.limits()) {
@@ -252,7 +252,7 @@ impl Controller {
             Step::ArmJoints(_) | Step::ArmLine(_) => (Twist2::default(), self.arm_motion_done()),
         };
         if done {
-            self.report.event(Event::StepDone(self.step_idx as u8));
+            self.report.event(Event::StepDone(self.step_idx as u32));
             self.step_idx += 1;
             self.step_started = false;
         }
@@ -314,7 +314,7 @@ impl Controller {
         let (dx, dy) = (measured.x - odo.x, measured.y - odo.y);
         let dtheta = mobiscan_shared::mobile::wrap_angle(measured.theta - odo.theta);
         let distance = dx.hypot(dy);
-        let step = self.step_idx as u8;
+        let step = self.step_idx as u32;
         l.attempts += 1;
         l.rest_since = None;
         if distance > max_m {

@@ -84,8 +84,8 @@ impl FrameTags {
             Event::StepStarted(i) => {
                 // A plan tags frames with the station (or switches the
                 // scanner off); plain steps tag them with the step.
-                let tag = self.plan.get().map_or(u32::from(i), |tags| {
-                    tags.get(usize::from(i)).copied().unwrap_or(NO_STEP)
+                let tag = self.plan.get().map_or(i, |tags| {
+                    tags.get(i as usize).copied().unwrap_or(NO_STEP)
                 });
                 self.step.store(tag, Ordering::Relaxed);
             }

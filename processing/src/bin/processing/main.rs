@@ -14,6 +14,7 @@ mod register_multi;
 mod replay;
 mod serve;
 mod survey;
+mod tracker_bundle;
 
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -53,6 +54,8 @@ enum Command {
     Replay(replay::ReplayArgs),
     /// LiDAR survey scans with their base poses from a recorded log, for `plan`.
     Survey(survey::SurveyArgs),
+    /// Tie tracker stations into one world by the reference targets each measured (the bundle).
+    TrackerBundle(tracker_bundle::TrackerBundleArgs),
 }
 
 fn main() {
@@ -76,6 +79,7 @@ fn main() {
         Command::Plan(args) => plan::run(&args),
         Command::Replay(args) => replay::run(&args),
         Command::Survey(args) => survey::run(&args),
+        Command::TrackerBundle(args) => tracker_bundle::run(&args),
     };
     if let Err(error) = result {
         // One line: the chain of causes, outermost first.

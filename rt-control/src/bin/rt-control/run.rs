@@ -376,7 +376,7 @@ fn run_options(
         ..RunOptions::default()
     };
     if let Some(p) = program {
-        opts.steps = p.steps().clone();
+        opts.steps = p.steps().to_vec();
         opts.initial_pose = p.initial_pose();
     }
     if let Some(text) = &args.initial_pose {
@@ -388,12 +388,14 @@ fn run_options(
         };
     }
     let mut push = |s: Step| {
-        opts.steps.push(s).map_err(|_| {
-            anyhow::anyhow!(
+        if opts.steps.len() >= mobiscan_rt_control::controller::MAX_STEPS {
+            anyhow::bail!(
                 "at most {} mission steps",
                 mobiscan_rt_control::controller::MAX_STEPS
-            )
-        })
+            );
+        }
+        opts.steps.push(s);
+        Ok(())
     };
     for s in &args.steps {
         push(parse_step(s)?)?;
