@@ -433,15 +433,13 @@ mod tests {
     #[test]
     fn round_trip_and_truncation() {
         let mut opts = RunOptions::default();
-        opts.steps.push(Step::ArmLine([0.1, 0.2, 0.3])).unwrap();
+        opts.steps.push(Step::ArmLine([0.1, 0.2, 0.3]));
         opts.scripted.push((5, Command::Reset)).unwrap();
-        opts.steps
-            .push(Step::Base(Pose2 {
-                x: 1.0,
-                y: 2.0,
-                theta: 0.5,
-            }))
-            .unwrap();
+        opts.steps.push(Step::Base(Pose2 {
+            x: 1.0,
+            y: 2.0,
+            theta: 0.5,
+        }));
         let mut w = TraceWriter::with_capacity(8192, "yaml", &opts);
         let can = [
             RxCan::Frame(CanFrame::new(0x181, [1, 2, 3, 4, 5, 6, 0, 0], 6)),

@@ -208,14 +208,12 @@ fn run(cycles: u64, late: Option<(u64, u64)>, drop_from: Option<u64>) -> Outcome
         initial_pose: Pose2::default(),
         ..RunOptions::default()
     };
-    opts.steps
-        .push(Step::Base(Pose2 {
-            x: 0.6,
-            y: 0.2,
-            theta: 0.3,
-        }))
-        .unwrap();
-    opts.steps.push(Step::ArmLine([0.5, 0.1, 0.6])).unwrap();
+    opts.steps.push(Step::Base(Pose2 {
+        x: 0.6,
+        y: 0.2,
+        theta: 0.3,
+    }));
+    opts.steps.push(Step::ArmLine([0.5, 0.1, 0.6]));
     let mut c = Controller::new(&cfg, opts).unwrap();
     let mut peer = Peer::new();
     let scan = [empty_scan()];

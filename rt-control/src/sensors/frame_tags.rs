@@ -84,9 +84,10 @@ impl FrameTags {
             Event::StepStarted(i) => {
                 // A plan tags frames with the station (or switches the
                 // scanner off); plain steps tag them with the step.
-                let tag = self.plan.get().map_or(i, |tags| {
-                    tags.get(i as usize).copied().unwrap_or(NO_STEP)
-                });
+                let tag = self
+                    .plan
+                    .get()
+                    .map_or(i, |tags| tags.get(i as usize).copied().unwrap_or(NO_STEP));
                 self.step.store(tag, Ordering::Relaxed);
             }
             Event::StepDone(_) => self.step.store(NO_STEP, Ordering::Relaxed),

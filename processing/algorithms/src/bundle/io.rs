@@ -53,7 +53,14 @@ fn rows(path: &Path, header: &str) -> Result<Vec<(usize, Vec<String>)>, ReadBund
         .enumerate()
         .map(|(i, l)| (i + 1, l.trim()))
         .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
-        .map(|(i, l)| (i, l.split(',').map(|f| f.trim().to_string()).collect::<Vec<_>>()))
+        .map(|(i, l)| {
+            (
+                i,
+                l.split(',')
+                    .map(|f| f.trim().to_string())
+                    .collect::<Vec<_>>(),
+            )
+        })
         .filter(|(_, f)| !f[0].eq_ignore_ascii_case(header))
         .collect())
 }
@@ -80,7 +87,10 @@ fn numbers<const N: usize>(
             .ok_or_else(|| parse_error(format!("`{f}` is not a finite number")))?;
     }
     if fields.len() > N {
-        return Err(parse_error(format!("expected {N} numbers, found {}", fields.len())));
+        return Err(parse_error(format!(
+            "expected {N} numbers, found {}",
+            fields.len()
+        )));
     }
     Ok(out)
 }
@@ -255,9 +265,16 @@ mod tests {
         let nominals = dir.path().join("nominals.csv");
         let obs = dir.path().join("obs.csv");
         std::fs::write(&nominals, "target,x_m,y_m,z_m\nA,0,0,0\nB,1,0,0\n").unwrap();
-        std::fs::write(&obs, "station,target,x_m,y_m,z_m\nS1,A,0,0,1\n# note\nS1,C,0,0,1\n").unwrap();
+        std::fs::write(
+            &obs,
+            "station,target,x_m,y_m,z_m\nS1,A,0,0,1\n# note\nS1,C,0,0,1\n",
+        )
+        .unwrap();
         let e = read_input(&obs, &nominals).unwrap_err().to_string();
-        assert!(e.contains("obs.csv:4:") && e.contains("`C` has no nominal"), "{e}");
+        assert!(
+            e.contains("obs.csv:4:") && e.contains("`C` has no nominal"),
+            "{e}"
+        );
         std::fs::write(&obs, "S1,A,0,zero,1\n").unwrap();
         let e = read_input(&obs, &nominals).unwrap_err().to_string();
         assert!(e.contains("obs.csv:1:") && e.contains("`zero`"), "{e}");

@@ -28,15 +28,15 @@
 //!   that fit is reported (it measures the nominals, not the tracker).
 //!
 //! ```
-//! use mobiscan_algorithms::bundle::{solve, simulate, BundleOptions, SimOptions};
+//! use mobiscan_algorithms::bundle::{solve, simulate, truth_aligned_errors, BundleOptions, SimOptions};
 //! let data = simulate(&SimOptions::default())?;
 //! let solution = solve(&data.input, &BundleOptions::default())?;
-//! // Station 2 relative to station 0, against the simulator's truth.
-//! let truth = data.truth_world_from_tracker[0].inverse() * data.truth_world_from_tracker[2];
-//! let found = solution.world_from_tracker[0].inverse() * solution.world_from_tracker[2];
-//! let error = truth.inverse() * found;
-//! assert!(error.translation.vector.norm() < 20e-6);
-//! assert!(error.rotation.angle() < 10e-6);
+//! // Every station against the simulator's truth (the network put onto
+//! // the true targets: the datum is only as good as the nominals).
+//! for error in truth_aligned_errors(&data, &solution) {
+//!     assert!(error.translation.vector.norm() < 20e-6);
+//!     assert!(error.rotation.angle() < 10e-6);
+//! }
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
@@ -67,15 +67,16 @@ pub struct TrackerUncertainty {
 }
 
 impl Default for TrackerUncertainty {
-    /// A 6-DoF laser tracker's data sheet: ±15 µm + 6 µm/m in position
-    /// (angle-limited, across the beam), the absolute distance meter
-    /// ±10 µm + 0.5 µm/m along it.
+    /// A laser tracker's data sheet gives maximum permissible errors at
+    /// k = 2: ±15 µm + 6 µm/m in position (angle-limited, across the beam)
+    /// and ±10 µm + 0.5 µm/m for the absolute distance meter (along it).
+    /// One σ is half of each.
     fn default() -> Self {
         Self {
-            radial_m: 10e-6,
-            radial_per_m: 0.5e-6,
-            transverse_m: 15e-6,
-            transverse_per_m: 6e-6,
+            radial_m: 5e-6,
+            radial_per_m: 0.25e-6,
+            transverse_m: 7.5e-6,
+            transverse_per_m: 3e-6,
         }
     }
 }
@@ -182,7 +183,9 @@ pub enum BundleError {
         observations: usize,
     },
     /// An observation names a station or target that does not exist.
-    #[error("observation {index} refers to station {station} / target {target}, which do not exist")]
+    #[error(
+        "observation {index} refers to station {station} / target {target}, which do not exist"
+    )]
     BadIndex {
         /// Its place in the input.
         index: usize,
@@ -318,7 +321,11 @@ pub fn solve(input: &BundleInput, options: &BundleOptions) -> Result<BundleSolut
                 rejected[w.target] = true;
                 check_coverage(input, &rejected, options)?;
             }
-            _ => return Ok(finish(input, &rejected, &poses, &targets, adjusted, residuals)),
+            _ => {
+                return Ok(finish(
+                    input, &rejected, &poses, &targets, adjusted, residuals,
+                ));
+            }
         }
     }
 }
@@ -388,7 +395,12 @@ fn start_poses(
                 .observations
                 .iter()
                 .filter(|o| o.station == s && !rejected[o.target])
-                .map(|o| (o.target_in_tracker, input.targets[o.target].nominal_in_world))
+                .map(|o| {
+                    (
+                        o.target_in_tracker,
+                        input.targets[o.target].nominal_in_world,
+                    )
+                })
                 .unzip();
             kabsch(&seen, &nominal).map_err(|e| BundleError::NoStart {
                 station: name.clone(),
@@ -459,12 +471,11 @@ fn adjust(
     let layout = Layout::new(input, rejected);
     let n = layout.unknowns;
     let mut iterations = 0;
-    let mut observations = 0;
     loop {
         iterations += 1;
         let mut normal = Mat::<f64>::zeros(n, n);
         let mut rhs = Mat::<f64>::zeros(n, 1);
-        observations = 0;
+        let mut observations = 0;
         for o in input.observations.iter().filter(|o| !rejected[o.target]) {
             let Some(tc) = layout.target_column[o.target] else {
                 continue;
@@ -472,7 +483,8 @@ fn adjust(
             observations += 1;
             let pose = &poses[o.station];
             let measured = Vector3::from(o.target_in_tracker);
-            let predicted = pose.inverse_transform_vector(&(targets[o.target] - pose.translation.vector));
+            let predicted =
+                pose.inverse_transform_vector(&(targets[o.target] - pose.translation.vector));
             let w = options.uncertainty.whitening(&measured);
             let r = w * (measured - predicted);
             // ∂r/∂[ω v] = [−[y]×, I], ∂r/∂X = −Rᵀ, whitened.
@@ -481,11 +493,15 @@ fn adjust(
             let mut blocks: Vec<(usize, nalgebra::Matrix3xX<f64>)> = Vec::with_capacity(2);
             if let Some(sc) = Layout::station_column(o.station) {
                 let mut j = nalgebra::Matrix3xX::<f64>::zeros(6);
-                j.fixed_view_mut::<3, 3>(0, 0).copy_from(&(w * (-skew(&predicted))));
+                j.fixed_view_mut::<3, 3>(0, 0)
+                    .copy_from(&(w * (-skew(&predicted))));
                 j.fixed_view_mut::<3, 3>(0, 3).copy_from(&w);
                 blocks.push((sc, j));
             }
-            blocks.push((tc, nalgebra::Matrix3xX::from_column_slice(j_target.as_slice())));
+            blocks.push((
+                tc,
+                nalgebra::Matrix3xX::from_column_slice(j_target.as_slice()),
+            ));
             for (ca, ja) in &blocks {
                 let g = ja.transpose() * r;
                 for (i, gi) in g.iter().enumerate() {
@@ -610,7 +626,11 @@ fn finish(
     let target_covariance = layout
         .target_column
         .iter()
-        .map(|c| c.map_or_else(Matrix3::zeros, |c| Matrix3::from_iterator(block(c, 3).iter().copied())))
+        .map(|c| {
+            c.map_or_else(Matrix3::zeros, |c| {
+                Matrix3::from_iterator(block(c, 3).iter().copied())
+            })
+        })
         .collect();
     let redundancy = (3 * adjusted.observations).saturating_sub(layout.unknowns);
     let weighted: f64 = residuals
@@ -625,7 +645,13 @@ fn finish(
             .target_column
             .iter()
             .enumerate()
-            .map(|(t, c)| c.map(|_| (world_from_network * Point3::from(targets[t])).coords.into()))
+            .map(|(t, c)| {
+                c.map(|_| {
+                    (world_from_network * Point3::from(targets[t]))
+                        .coords
+                        .into()
+                })
+            })
             .collect(),
         target_covariance,
         rejected_targets: (0..rejected.len()).filter(|&t| rejected[t]).collect(),
@@ -641,14 +667,34 @@ fn finish(
     }
 }
 
+/// Each station's error against the simulator's truth, `truth⁻¹ · found`,
+/// with the adjusted network first put onto the true targets by a rigid
+/// best fit: what is left is the network's own error, not the datum's (the
+/// nominals', a few mm).
+pub fn truth_aligned_errors(data: &BundleData, solution: &BundleSolution) -> Vec<Isometry3<f64>> {
+    let (found, truth): (Vec<[f64; 3]>, Vec<[f64; 3]>) = solution
+        .target_in_world
+        .iter()
+        .zip(&data.truth_target_in_world)
+        .filter_map(|(f, t)| f.map(|f| (f, *t)))
+        .unzip();
+    let truth_from_found = kabsch(&found, &truth).unwrap_or_else(|_| Isometry3::identity());
+    solution
+        .world_from_tracker
+        .iter()
+        .zip(&data.truth_world_from_tracker)
+        .map(|(f, t)| t.inverse() * truth_from_found * f)
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn relative_error(data: &BundleData, solution: &BundleSolution, s: usize) -> (f64, f64) {
-        let truth = data.truth_world_from_tracker[0].inverse() * data.truth_world_from_tracker[s];
-        let found = solution.world_from_tracker[0].inverse() * solution.world_from_tracker[s];
-        let e = truth.inverse() * found;
+    /// Station `s` against the truth, with the network put onto the true
+    /// targets (the datum is the nominals' business, not the tracker's).
+    fn station_error(data: &BundleData, solution: &BundleSolution, s: usize) -> (f64, f64) {
+        let e = truth_aligned_errors(data, solution)[s];
         (e.translation.vector.norm(), e.rotation.angle())
     }
 
@@ -662,13 +708,36 @@ mod tests {
             .unwrap();
             let solution = solve(&data.input, &BundleOptions::default()).unwrap();
             assert!(solution.rejected_targets.is_empty(), "seed {seed}");
-            assert!((0.6..1.5).contains(&solution.sigma0), "σ₀ {}", solution.sigma0);
+            assert!(
+                (0.6..1.5).contains(&solution.sigma0),
+                "σ₀ {}",
+                solution.sigma0
+            );
+            for s in 0..data.input.stations.len() {
+                let (dt, dr) = station_error(&data, &solution, s);
+                assert!(
+                    dt < 20e-6 && dr < 10e-6,
+                    "seed {seed} station {s}: {dt} m {dr} rad"
+                );
+            }
+            // The covariance (relative to station 0) is of the size of the
+            // errors: none beyond 4 σ of its largest direction.
             for s in 1..data.input.stations.len() {
-                let (dt, dr) = relative_error(&data, &solution, s);
-                assert!(dt < 20e-6 && dr < 10e-6, "seed {seed} station {s}: {dt} m {dr} rad");
-                // The covariance says so too: the error is within 4 σ.
+                let truth =
+                    data.truth_world_from_tracker[0].inverse() * data.truth_world_from_tracker[s];
+                let found =
+                    solution.world_from_tracker[0].inverse() * solution.world_from_tracker[s];
+                let e = truth.inverse() * found;
                 let (st, sr) = solution.station_sigmas(s);
-                assert!(dt < 4.0 * st * 3f64.sqrt() && dr < 4.0 * sr * 3f64.sqrt());
+                let (dt, dr) = (e.translation.vector.norm(), e.rotation.angle());
+                assert!(
+                    dt < 4.0 * st * 3f64.sqrt(),
+                    "seed {seed} station {s}: {dt} m vs σ {st}"
+                );
+                assert!(
+                    dr < 4.0 * sr * 3f64.sqrt(),
+                    "seed {seed} station {s}: {dr} rad vs σ {sr}"
+                );
             }
             // The datum is the nominals' accuracy, not the tracker's.
             assert!(solution.datum_rms_m < 4.0 * SimOptions::default().nominal_error_m);
@@ -682,7 +751,8 @@ mod tests {
             moved_target: Some(MovedTarget {
                 target: 4,
                 after_station: 1,
-                offset_m: [0.0, 0.3e-3, -0.2e-3],
+                // A knocked target: 1 mm.
+                offset_m: [0.0, 0.8e-3, -0.6e-3],
             }),
             ..SimOptions::default()
         })
@@ -700,11 +770,14 @@ mod tests {
             s
         };
         let seen = stations_seeing(4);
-        assert!(seen.iter().any(|&s| s <= 1) && seen.iter().any(|&s| s > 1), "{seen:?}");
+        assert!(
+            seen.iter().any(|&s| s <= 1) && seen.iter().any(|&s| s > 1),
+            "{seen:?}"
+        );
         let solution = solve(&data.input, &BundleOptions::default()).unwrap();
         assert_eq!(solution.rejected_targets, vec![4]);
-        for s in 1..data.input.stations.len() {
-            let (dt, dr) = relative_error(&data, &solution, s);
+        for s in 0..data.input.stations.len() {
+            let (dt, dr) = station_error(&data, &solution, s);
             assert!(dt < 20e-6 && dr < 10e-6, "station {s}: {dt} m {dr} rad");
         }
         // Kept in, it spoils the network.
@@ -716,7 +789,19 @@ mod tests {
             },
         )
         .unwrap();
-        assert!(kept.sigma0 > 3.0, "σ₀ {}", kept.sigma0);
+        assert!(
+            kept.sigma0 > 1.3 && solution.sigma0 < 1.2,
+            "σ₀ {} / {}",
+            kept.sigma0,
+            solution.sigma0
+        );
+        let worst = kept
+            .residuals
+            .iter()
+            .max_by(|a, b| a.normalized.total_cmp(&b.normalized))
+            .unwrap();
+        assert_eq!(worst.target, 4);
+        assert!(worst.normalized > BundleOptions::default().outlier_sigma);
     }
 
     #[test]

@@ -46,15 +46,16 @@ pub struct SimOptions {
 }
 
 impl Default for SimOptions {
-    /// A cell for a 20 m blade: 26 m × 8 m, 4 stations, 24 targets, a
-    /// tracker of 15 m range.
+    /// A cell for a 20 m blade: 26 m × 8 m, 5 tracker stations along the
+    /// part, 48 targets (one every 1.1 m on each long wall), a tracker of
+    /// 15 m range.
     fn default() -> Self {
         Self {
             seed: 1,
             cell_length_m: 26.0,
             cell_width_m: 8.0,
-            stations: 4,
-            targets: 24,
+            stations: 5,
+            targets: 48,
             range_m: 15.0,
             uncertainty: TrackerUncertainty::default(),
             nominal_error_m: 2e-3,
@@ -113,11 +114,19 @@ fn station_poses(o: &SimOptions, rng: &mut ChaCha8Rng) -> Vec<Isometry3<f64>> {
 
 /// Noise of one measurement at `target_in_tracker`: along and across the
 /// line of sight.
-fn noise(u: &TrackerUncertainty, target_in_tracker: &Vector3<f64>, rng: &mut ChaCha8Rng) -> Vector3<f64> {
+fn noise(
+    u: &TrackerUncertainty,
+    target_in_tracker: &Vector3<f64>,
+    rng: &mut ChaCha8Rng,
+) -> Vector3<f64> {
     let d = target_in_tracker.norm();
     let (along, across) = u.sigmas(d);
     let los = target_in_tracker / d;
-    let helper = if los.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let helper = if los.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
     let a = los.cross(&helper).normalize();
     let b = los.cross(&a);
     let g = |rng: &mut ChaCha8Rng| rng.sample::<f64, _>(StandardNormal);
@@ -136,14 +145,18 @@ pub fn simulate(o: &SimOptions) -> Result<BundleData, BundleError> {
     for (s, world_from_tracker) in truth_stations.iter().enumerate() {
         for (t, target) in truth_targets.iter().enumerate() {
             let mut target_in_world = *target;
-            if let Some(m) = o.moved_target.filter(|m| m.target == t && s > m.after_station) {
+            if let Some(m) = o
+                .moved_target
+                .filter(|m| m.target == t && s > m.after_station)
+            {
                 target_in_world += Vector3::from(m.offset_m);
             }
             let target_in_tracker = world_from_tracker.inverse() * Point3::from(target_in_world);
             if target_in_tracker.coords.norm() > o.range_m {
                 continue;
             }
-            let measured = target_in_tracker.coords + noise(&o.uncertainty, &target_in_tracker.coords, &mut rng);
+            let measured = target_in_tracker.coords
+                + noise(&o.uncertainty, &target_in_tracker.coords, &mut rng);
             observations.push(Observation {
                 station: s,
                 target: t,

@@ -28,17 +28,17 @@ pub(crate) struct TrackerBundleArgs {
     /// With --simulate: move target T by DX,DY,DZ mm after station S (`T:S:DX,DY,DZ`).
     #[arg(long, value_name = "T:S:DX,DY,DZ")]
     move_target: Option<String>,
-    /// Tracker σ across the beam, µm (at 0 m).
-    #[arg(long, default_value_t = 15.0)]
+    /// Tracker 1σ across the beam, µm at 0 m (half the data sheet's k = 2 MPE).
+    #[arg(long, default_value_t = 7.5)]
     transverse_um: f64,
-    /// Tracker σ across the beam, growth, µm per m.
-    #[arg(long, default_value_t = 6.0)]
+    /// Tracker 1σ across the beam, growth, µm per m.
+    #[arg(long, default_value_t = 3.0)]
     transverse_um_per_m: f64,
-    /// Tracker σ along the beam, µm (at 0 m).
-    #[arg(long, default_value_t = 10.0)]
+    /// Tracker 1σ along the beam (distance meter), µm at 0 m.
+    #[arg(long, default_value_t = 5.0)]
     radial_um: f64,
-    /// Tracker σ along the beam, growth, µm per m.
-    #[arg(long, default_value_t = 0.5)]
+    /// Tracker 1σ along the beam, growth, µm per m.
+    #[arg(long, default_value_t = 0.25)]
     radial_um_per_m: f64,
     /// Leave out a target with a residual above this many σ.
     #[arg(long, default_value_t = 5.0)]
