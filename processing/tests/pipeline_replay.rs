@@ -72,6 +72,16 @@ fn truncated_log_replays_the_complete_chunks() {
     assert_eq!(f["frames"]["fused"], 200);
     assert_eq!(f["log"]["truncated_tail"], false);
     assert_eq!(f["log"]["mission_complete"], 1);
+    // Seam closing is part of the end of every run, and says what it did.
+    assert_eq!(f["seams"]["closed"], false);
+    assert!(
+        f["seams"]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("pipeline.close_seams"),
+        "{}",
+        f["seams"]
+    );
 
     let bytes = std::fs::read(&log).unwrap();
     let cut = dir.path().join("cut.mcap");

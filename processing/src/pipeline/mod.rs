@@ -15,7 +15,8 @@
 //! - [`output`]: the files of a finished pipeline; [`ipc`]: the live
 //!   frame source; [`stats`]: the counters every stage writes; [`tap`]:
 //!   what the live view gets of each frame (the transform stage's world
-//!   points, thinned, never waited for).
+//!   points, thinned, never waited for); [`seams`]: the stations registered
+//!   to each other at mission end before the final fusion.
 //!
 //! The pipeline is generic over where frames come from ([`FrameData`]): a
 //! live iceoryx2 sample is processed in place, straight from shared memory,
@@ -70,6 +71,7 @@ pub mod ipc;
 pub mod map_check;
 pub mod output;
 pub mod pose_check;
+pub mod seams;
 pub mod stats;
 pub mod tap;
 mod transform;

@@ -212,6 +212,59 @@ impl VoxelMap {
         self.cells.get(&pack(key))
     }
 
+    /// Adds every voxel of `other` (exact: the integer sums add).
+    pub fn merge(&mut self, other: &VoxelMap) {
+        for (k, o) in &other.cells {
+            let acc = self.cells.entry(*k).or_default();
+            for a in 0..3 {
+                acc.sum[a] += o.sum[a];
+                acc.view_sum[a] = acc.view_sum[a].saturating_add(o.view_sum[a]);
+            }
+            acc.intensity_sum += o.intensity_sum;
+            acc.count += o.count;
+        }
+        self.points += other.points;
+    }
+
+    /// This map moved rigidly by `moved_from_here`: each voxel's mean point
+    /// goes to its new place and is keyed there with its count, intensity
+    /// and (rotated) view sums; voxels that land in one cell merge. The
+    /// points inside a voxel are not kept, so a moved voxel is its mean
+    /// `count` times: what the fused cloud (the centroids) shows is the
+    /// same as if every point had been moved, to the fixed-point
+    /// resolution. Deterministic: the result does not depend on the
+    /// order of the cells.
+    #[must_use]
+    pub fn moved(&self, moved_from_here: &nalgebra::Isometry3<f64>) -> VoxelMap {
+        let mut out = VoxelMap::new(self.voxel_m);
+        for (k, acc) in &self.cells {
+            let key = unpack(*k);
+            let n = acc.count as f64;
+            let mean = [0, 1, 2].map(|a| {
+                (f64::from(key[a]) + (acc.sum[a] as f64 / n + 0.5) / OFFSET_SCALE) * self.voxel_m
+            });
+            let there = moved_from_here * nalgebra::Point3::from(mean);
+            let Some(p) = VoxelPoint::try_from_world(there.coords.into(), self.voxel_m, 0) else {
+                continue;
+            };
+            let view =
+                moved_from_here.rotation * nalgebra::Vector3::from(acc.view_sum.map(f64::from));
+            let moved = out.cells.entry(p.packed_key()).or_default();
+            for a in 0..3 {
+                moved.sum[a] += u64::from(p.offset[a]) * acc.count;
+                moved.view_sum[a] = moved.view_sum[a].saturating_add(
+                    view[a]
+                        .round()
+                        .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32,
+                );
+            }
+            moved.intensity_sum += acc.intensity_sum;
+            moved.count += acc.count;
+            out.points += acc.count;
+        }
+        out
+    }
+
     /// Voxel centroids as a cloud (sorted by key, so equal maps give
     /// byte-identical clouds), with mean intensities, relative to an origin
     /// at the smallest key's voxel corner (metre-rounded) so the `f32`
@@ -253,6 +306,44 @@ impl VoxelMap {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_moved_map_has_its_centroids_moved_and_merges_exactly() {
+        let voxel = 0.002;
+        let mut map = VoxelMap::new(voxel);
+        for i in 0..400 {
+            let t = f64::from(i);
+            let p = [1.0 + t * 7e-4, 0.5 + (t * 0.3).sin() * 0.01, 0.2];
+            map.add(
+                &VoxelPoint::try_from_world(p, voxel, 100)
+                    .unwrap()
+                    .seen_from(p, [1.0, 0.5, 1.0]),
+            );
+        }
+        let shift = nalgebra::Isometry3::translation(0.010, -0.004, 0.020);
+        let moved = map.moved(&shift);
+        assert_eq!(moved.points(), map.points());
+        assert_eq!(moved.len(), map.len());
+        let (a, b) = (map.centroids(), moved.centroids());
+        for i in 0..a.len() {
+            let (p, q) = (a.point_in_frame(i), b.point_in_frame(i));
+            for k in 0..3 {
+                let d = q[k] - p[k] - [0.010, -0.004, 0.020][k];
+                assert!(d.abs() < 1e-6, "{i} {k}: {d}");
+            }
+        }
+        // The identity keeps every centroid (to the fixed point: a voxel's
+        // mean is rounded to it); merging adds exactly.
+        let same = map.moved(&nalgebra::Isometry3::identity()).centroids();
+        for i in 0..a.len() {
+            let (p, q) = (a.point_in_frame(i), same.point_in_frame(i));
+            assert!((0..3).all(|k| (p[k] - q[k]).abs() < 1e-7));
+        }
+        let mut twice = map.clone();
+        twice.merge(&map);
+        assert_eq!(twice.points(), 2 * map.points());
+        assert_eq!(twice.centroids(), map.centroids());
+    }
 
     #[test]
     fn keys_pack_and_bound() {

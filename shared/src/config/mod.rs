@@ -324,6 +324,15 @@ pub struct PipelineConfig {
     /// A frame whose two poses put its laser line this far apart is
     /// rejected, m (bounded by the arm's accuracy over a station's reach).
     pub pose_check_max_offset_m: f64,
+    /// At mission end, register every station's cloud to its overlapping
+    /// neighbours (ICP from the tracker poses, one pose graph with the
+    /// tracker placement as a prior) and move each by its correction
+    /// before the final fusion: closes the seams a tracker relocation or
+    /// drift leaves. Off by default: on a thin part ICP still pairs the
+    /// two faces of an edge seen from opposite sides, and on the
+    /// single-tracker demo blade that moves stations the tracker placed
+    /// right (deviation RMS 0.0291 mm instead of 0.0227 mm).
+    pub close_seams: bool,
 }
 
 impl Default for PipelineConfig {
@@ -342,6 +351,7 @@ impl Default for PipelineConfig {
             map_check_max_offset_m: 3e-4,
             pose_check: false,
             pose_check_max_offset_m: 3e-4,
+            close_seams: false,
         }
     }
 }

@@ -74,6 +74,32 @@ pub struct MultiConfig {
     /// identity, so the result is each view's correction, a check of the
     /// tracking between stations.
     pub in_place: bool,
+    /// With [`MultiConfig::in_place`]: each view's placement is itself a
+    /// measurement (the tracker's) of this uncertainty, a prior in the pose
+    /// graph. Directions the overlaps constrain well follow the overlaps;
+    /// directions they hardly see (a slide along a smooth blade, a turn
+    /// about its span) stay where the tracker put them instead of drifting.
+    /// The edges are then weighted as measurements too: each ICP normal
+    /// matrix divided by [`PosePrior::surface_sigma_m`]² and by
+    /// [`EDGE_CORRELATION`].
+    pub prior: Option<PosePrior>,
+}
+
+/// How much less an edge's ICP normal matrix is worth than independent
+/// point pairs would be: neighbouring residuals are correlated (the same
+/// surface, the same sweep), so the matrix over-states the information.
+pub const EDGE_CORRELATION: f64 = 10.0;
+
+/// A view's placement as a measurement (1 σ).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PosePrior {
+    /// Rotation, rad.
+    pub rotation_rad: f64,
+    /// Translation of the view's centre, m.
+    pub translation_m: f64,
+    /// The clouds' point-to-plane noise (the scanner's), m: what one ICP
+    /// pair's residual is worth.
+    pub surface_sigma_m: f64,
 }
 
 impl Default for MultiConfig {
@@ -86,6 +112,7 @@ impl Default for MultiConfig {
             max_edge_displacement: 1.0,
             refine_rounds: 2,
             in_place: false,
+            prior: None,
         }
     }
 }
@@ -113,6 +140,12 @@ pub struct EdgeReport {
     pub residual_deg: f64,
     /// Residual displacement of the source centroid.
     pub residual_displacement: f64,
+    /// The pair's own measured motion against the identity, degrees: for
+    /// views already in one frame ([`MultiConfig::in_place`]), how far
+    /// the seam between them is open before any correction.
+    pub measured_deg: f64,
+    /// ...and the displacement of the source centroid it makes.
+    pub measured_displacement: f64,
 }
 
 /// Time per step.
@@ -286,6 +319,8 @@ impl EdgeReport {
             reason: Some(reason),
             residual_deg: f64::NAN,
             residual_displacement: f64::NAN,
+            measured_deg: f64::NAN,
+            measured_displacement: f64::NAN,
         }
     }
 }
@@ -359,12 +394,14 @@ pub fn register_multi(
     } else {
         spanning_tree(n, config.reference, &edges)
     };
+    let prior = config.prior.as_ref().filter(|_| config.in_place);
     let mut dropped = robust_optimise(
         &mut poses,
         &mut edges,
         config.reference,
         &centroids,
         &limits,
+        prior,
     );
     seconds.optimise += t0.elapsed().as_secs_f64();
     // 4. Re-register every pair by ICP from the prediction.
@@ -390,6 +427,7 @@ pub fn register_multi(
             config.reference,
             &centroids,
             &limits,
+            prior,
         );
         seconds.optimise += t0.elapsed().as_secs_f64();
         // Keep the refinement unless it disconnected a view.
@@ -415,6 +453,7 @@ pub fn register_multi(
             (Some(ti), Some(tj)) => residual(e, &(tj.inverse() * ti), centroids[e.source]),
             _ => (f64::NAN, f64::NAN),
         };
+        let (md, mt) = residual(e, &Rigid::identity(), centroids[e.source]);
         reports.push(EdgeReport {
             source: e.source,
             target: e.target,
@@ -426,6 +465,8 @@ pub fn register_multi(
             reason,
             residual_deg: rd,
             residual_displacement: rt,
+            measured_deg: md,
+            measured_displacement: mt,
         });
     }
     reports.sort_by_key(|r| (r.source, r.target));
@@ -532,10 +573,11 @@ fn robust_optimise(
     reference: usize,
     centroids: &[[f64; 3]],
     limits: &Limits,
+    prior: Option<&PosePrior>,
 ) -> Vec<(Edge, String)> {
     let mut dropped = Vec::new();
     loop {
-        optimise(poses, edges, reference, centroids);
+        optimise(poses, edges, reference, centroids, prior);
         let worst = edges
             .iter()
             .enumerate()
@@ -557,15 +599,25 @@ fn robust_optimise(
             format!("disagrees with the other views by {rd:.2}° / {rt:.3e}"),
         ));
         // Re-seed from a spanning tree of what is left, so that a wrong
-        // tree edge does not bias the next round.
-        let seeded = spanning_tree(poses.len(), reference, edges);
-        *poses = seeded;
+        // tree edge does not bias the next round (or, with a prior, from
+        // where the views were placed).
+        *poses = if prior.is_some() {
+            vec![Some(Rigid::identity()); poses.len()]
+        } else {
+            spanning_tree(poses.len(), reference, edges)
+        };
     }
     dropped
 }
 
 /// Gauss–Newton on the pose graph, reference fixed.
-fn optimise(poses: &mut [Option<Rigid>], edges: &[Edge], reference: usize, centroids: &[[f64; 3]]) {
+fn optimise(
+    poses: &mut [Option<Rigid>],
+    edges: &[Edge],
+    reference: usize,
+    centroids: &[[f64; 3]],
+    prior: Option<&PosePrior>,
+) {
     // Variables: every placed view but the reference.
     let vars: Vec<usize> = (0..poses.len())
         .filter(|&k| k != reference && poses[k].is_some())
@@ -586,7 +638,11 @@ fn optimise(poses: &mut [Option<Rigid>], edges: &[Edge], reference: usize, centr
             let (Some(ti), Some(tj)) = (poses[e.source], poses[e.target]) else {
                 continue;
             };
-            let w = weight(&e.info);
+            let w = match prior {
+                // As a measurement, beside the priors.
+                Some(p) => weight(&e.info) / (p.surface_sigma_m.powi(2) * EDGE_CORRELATION),
+                None => weight(&e.info),
+            };
             let e0 = edge_error(&ti, &tj, e);
             // Numeric Jacobians with respect to the two views' motions.
             let ends = [(e.source, ti), (e.target, tj)];
@@ -625,6 +681,36 @@ fn optimise(poses: &mut [Option<Rigid>], edges: &[Edge], reference: usize, centr
                             h[(6 * a.0 + r, 6 * b.0 + c)] += block[(r, c)];
                         }
                     }
+                }
+                any = true;
+            }
+        }
+        if let Some(p) = prior {
+            // Each view stays near where it was placed: e = its motion from
+            // there, about its own centre (small: ∂e/∂δ ≈ I).
+            let w = Matrix6::from_diagonal(&Vector6::new(
+                p.rotation_rad.powi(-2),
+                p.rotation_rad.powi(-2),
+                p.rotation_rad.powi(-2),
+                p.translation_m.powi(-2),
+                p.translation_m.powi(-2),
+                p.translation_m.powi(-2),
+            ));
+            for (idx, &k) in vars.iter().enumerate() {
+                let Some(t) = poses[k] else { continue };
+                let c = Vector3::from(centroids[k]);
+                let to_c =
+                    Isometry3::from_parts(Translation3::from(-c), UnitQuaternion::identity());
+                let from_c =
+                    Isometry3::from_parts(Translation3::from(c), UnitQuaternion::identity());
+                let m = to_c * t * from_c;
+                let r = m.rotation.scaled_axis();
+                let tr = m.translation.vector;
+                let e = Vector6::new(r[0], r[1], r[2], tr[0], tr[1], tr[2]);
+                let ge = w * e;
+                for r in 0..6 {
+                    g[6 * idx + r] += ge[r];
+                    h[(6 * idx + r, 6 * idx + r)] += w[(r, r)];
                 }
                 any = true;
             }
@@ -763,7 +849,7 @@ mod tests {
             rotation_deg: 1.0,
             displacement: 0.01,
         };
-        let dropped = robust_optimise(&mut poses, &mut edges, 0, &centroids, &limits);
+        let dropped = robust_optimise(&mut poses, &mut edges, 0, &centroids, &limits, None);
         assert_eq!(dropped.len(), 1);
         assert_eq!((dropped[0].0.source, dropped[0].0.target), (3, 1));
         for k in 0..4 {

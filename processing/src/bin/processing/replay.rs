@@ -16,6 +16,7 @@ use mobiscan_shared::frame::event_kind;
 use mobiscan_shared::record::{LogItem, LogReader};
 
 use crate::serve::finish_and_write;
+use mobiscan_processing::pipeline::seams::SeamOptions;
 
 #[derive(Args, Debug)]
 pub(crate) struct ReplayArgs {
@@ -140,6 +141,10 @@ pub(crate) fn run(args: &ReplayArgs) -> Result<()> {
             "problems": st.problems,
         },
     });
-    finish_and_write(pipeline, &args.out, !args.no_sor, args.json, &extra)?;
+    let seams = SeamOptions {
+        enabled: pipeline_config.close_seams,
+        ..SeamOptions::default()
+    };
+    finish_and_write(pipeline, &args.out, !args.no_sor, args.json, &seams, &extra)?;
     Ok(())
 }

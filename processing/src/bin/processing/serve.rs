@@ -20,6 +20,7 @@ use serde_json::{Value, json};
 
 use mobiscan_processing::pipeline::ipc::{FrameReceiver, ServiceNames};
 use mobiscan_processing::pipeline::output::{OutputOptions, write_outputs_with};
+use mobiscan_processing::pipeline::seams::{SeamOptions, close_seams};
 use mobiscan_processing::pipeline::{FrameData, Fusion, Pipeline, PipelineParams};
 use mobiscan_shared::config::RobotConfig;
 use mobiscan_shared::frame::event_kind;
@@ -63,9 +64,18 @@ pub(crate) fn finish_and_write<F: FrameData>(
     out: &Path,
     sor: bool,
     json_out: bool,
+    seams: &SeamOptions,
     extra: &Value,
 ) -> Result<Fusion> {
-    let fusion = pipeline.finish().context("pipeline")?;
+    let mut fusion = pipeline.finish().context("pipeline")?;
+    // Registration closes the seams between stations before anything is
+    // written (`pipeline::seams`).
+    let seams = close_seams(&mut fusion, seams);
+    let mut extra = extra.clone();
+    if let Some(o) = extra.as_object_mut() {
+        o.insert("seams".into(), seams);
+    }
+    let extra = &extra;
     let written = write_outputs_with(
         out,
         &fusion,
@@ -151,6 +161,10 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
     settle_allocator();
     let config = RobotConfig::load(&args.config)?;
     let params = PipelineParams::from_config(&config.pipeline);
+    let seams = SeamOptions {
+        enabled: config.pipeline.close_seams,
+        ..SeamOptions::default()
+    };
     let out = args
         .out
         .clone()
@@ -227,7 +241,7 @@ pub(crate) fn run(args: &ServeArgs) -> Result<()> {
             if stop || args.exit_on_complete {
                 let _ = notifier.stopping();
             }
-            finish_and_write(done, &out, !args.no_sor, args.json, &extra)?;
+            finish_and_write(done, &out, !args.no_sor, args.json, &seams, &extra)?;
             if stop || args.exit_on_complete {
                 return Ok(());
             }
