@@ -323,7 +323,7 @@ pub fn solve(input: &BundleInput, options: &BundleOptions) -> Result<BundleSolut
             }
             _ => {
                 return Ok(finish(
-                    input, &rejected, &poses, &targets, adjusted, residuals,
+                    input, &rejected, &poses, &targets, &adjusted, residuals,
                 ));
             }
         }
@@ -523,7 +523,7 @@ fn adjust(
         let step = llt.solve(&rhs);
         // δ solves (JᵀJ) δ = −Jᵀ r with r = measured − predicted, J = ∂r/∂x.
         let mut largest = 0f64;
-        for s in 1..poses.len() {
+        for (s, pose) in poses.iter_mut().enumerate().skip(1) {
             let c = 6 * (s - 1);
             let omega = -Vector3::new(step[(c, 0)], step[(c + 1, 0)], step[(c + 2, 0)]);
             let v = -Vector3::new(step[(c + 3, 0)], step[(c + 4, 0)], step[(c + 5, 0)]);
@@ -532,7 +532,7 @@ fn adjust(
                 Translation3::from(v),
                 UnitQuaternion::from_scaled_axis(omega),
             );
-            poses[s] *= delta;
+            *pose *= delta;
         }
         for (t, column) in layout.target_column.iter().enumerate() {
             if let Some(c) = column {
@@ -584,7 +584,7 @@ fn finish(
     rejected: &[bool],
     poses: &[Isometry3<f64>],
     targets: &[Vector3<f64>],
-    adjusted: Adjusted,
+    adjusted: &Adjusted,
     residuals: Vec<Residual>,
 ) -> BundleSolution {
     let layout = &adjusted.layout;
