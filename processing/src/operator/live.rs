@@ -16,7 +16,8 @@
 //! cells, [`CellMeans`]), and publishes into [`LiveState`] at bounded
 //! rates: the counters of the running pipeline ([`LiveFeed::set_pipeline`])
 //! every [`LiveOptions::counters_every`], the decimated cloud every
-//! [`LiveOptions::cloud_every`] when it changed, the coverage of the part
+//! [`LiveOptions::cloud_every`] when it changed (and to the sinks again
+//! every five of those when it did not), the coverage of the part
 //! every [`LiveOptions::coverage_every`] (the whole fraction and each
 //! region's share of the part, [`super::coverage`]). A frame shows as soon
 //! as the transform stage is done with it, before the accumulate stage's
@@ -250,6 +251,10 @@ impl Drop for LiveFeed {
     }
 }
 
+/// An unchanged preview cloud goes to the sinks again every this many
+/// [`LiveOptions::cloud_every`].
+const CLOUD_RESEND: u32 = 5;
+
 /// LiDAR scans that may wait for the robot state after them.
 const PENDING_SCANS: usize = 8;
 
@@ -319,6 +324,7 @@ impl Worker {
         };
         let mut last_counters = Instant::now();
         let mut last_cloud = Instant::now();
+        let mut last_cloud_resent = last_cloud;
         let mut last_coverage: Option<Instant> = None;
         let mut last_lidar = Instant::now();
         while !stop.load(Ordering::Relaxed) {
@@ -350,7 +356,19 @@ impl Worker {
             }
             if self.changed && last_cloud.elapsed() >= self.options.cloud_every {
                 last_cloud = Instant::now();
+                last_cloud_resent = last_cloud;
                 self.publish_cloud();
+            } else if !self.preview.is_empty()
+                && last_cloud_resent.elapsed() >= CLOUD_RESEND * self.options.cloud_every
+            {
+                // Unchanged, sent again to the sinks: a subscriber that
+                // joined late, or whose server dropped the message while
+                // it lagged behind the scan lines, still gets the cloud.
+                last_cloud_resent = Instant::now();
+                let points = self.centroids();
+                for sink in &mut self.sinks {
+                    sink.cloud(&points);
+                }
             }
             if self.coverage_stale
                 && last_coverage.is_none_or(|t| t.elapsed() >= self.options.coverage_every)
