@@ -131,7 +131,7 @@ pipeline:
   map_check_max_offset_m: 0.0003  # median distance to that surface above which a frame is mis-posed
   pose_check: true       # check each frame's tracker pose against the arm's joints on its station's base
   pose_check_max_offset_m: 0.0003  # how far the two poses may put the frame's line apart
-  close_seams: false              # at mission end, ICP every station to its overlapping neighbours (one pose graph, tracker prior) and fuse again: for tracker relocations; off: on thin edges it pairs opposite faces
+  close_seams: false              # at mission end, ICP every station to its overlapping neighbours (one pose graph, tracker prior) and fuse again: for tracker relocations; off: biased along smooth spans (see seams.rs)
 
 # MCAP recording (`rt-control run --record LOG.mcap`).
 recording:

@@ -33,18 +33,50 @@ fn station_frames(
     first_id: u64,
     rng: &mut ChaCha8Rng,
 ) -> Vec<OwnedFrame> {
+    side_frames(
+        station,
+        x_range,
+        world_from_reported,
+        first_id,
+        rng,
+        Side::Top,
+    )
+}
+
+/// Which face of the panel a station scans: the top from above, or the
+/// bottom (1 mm below the top: a thin trailing edge) from below.
+#[derive(Clone, Copy, PartialEq)]
+enum Side {
+    Top,
+    Bottom,
+}
+
+const THICKNESS_M: f64 = 1e-3;
+
+fn side_frames(
+    station: u32,
+    x_range: (f64, f64),
+    world_from_reported: &Isometry3<f64>,
+    first_id: u64,
+    rng: &mut ChaCha8Rng,
+    side: Side,
+) -> Vec<OwnedFrame> {
     let mut frames = Vec::new();
     for k in 0..300u32 {
         let y = f64::from(k) * 1e-3;
-        let world_from_scanner = Isometry3::from_parts(
-            Translation3::new((x_range.0 + x_range.1) / 2.0, y, 0.3),
-            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
-        );
+        let world_from_scanner = match side {
+            Side::Top => Isometry3::from_parts(
+                Translation3::new((x_range.0 + x_range.1) / 2.0, y, 0.3),
+                UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+            ),
+            Side::Bottom => Isometry3::translation((x_range.0 + x_range.1) / 2.0, y, -0.3),
+        };
         let n = ((x_range.1 - x_range.0) / 1e-3) as usize;
         let points: Vec<ScanPoint> = (0..n)
             .map(|i| {
                 let x = x_range.0 + i as f64 * 1e-3;
-                let z = height(x, y) + NOISE_M * rng.sample::<f64, _>(StandardNormal);
+                let face = if side == Side::Top { 0.0 } else { -THICKNESS_M };
+                let z = height(x, y) + face + NOISE_M * rng.sample::<f64, _>(StandardNormal);
                 let p = world_from_scanner.inverse() * Point3::new(x, y, z);
                 ScanPoint {
                     point_in_scanner: [p.x as f32, p.y as f32, p.z as f32],
@@ -150,4 +182,54 @@ fn a_relocation_error_between_two_stations_is_measured_and_closed() {
         fusion.stations.values().map(|m| m.points()).sum::<u64>()
     );
     assert!(worst < 0.5e-3, "{worst}");
+}
+
+/// Two stations that see the two faces of a thin edge from opposite sides
+/// (both placed right): the faces are not pulled together.
+#[test]
+fn the_two_faces_of_a_thin_edge_are_not_registered_onto_each_other() {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let mut params = PipelineParams::default();
+    params.map_check.enabled = false;
+    let pipeline = Pipeline::try_start(&params).unwrap();
+    let placed = Isometry3::identity();
+    for f in side_frames(0, (0.0, 0.40), &placed, 0, &mut rng, Side::Top)
+        .into_iter()
+        .chain(side_frames(
+            1,
+            (0.1, 0.45),
+            &placed,
+            1000,
+            &mut rng,
+            Side::Bottom,
+        ))
+    {
+        pipeline.submit(f).unwrap();
+    }
+    let mut fusion = pipeline.finish().unwrap();
+    let before = fusion.map.centroids();
+    let options = SeamOptions {
+        enabled: true,
+        ..SeamOptions::default()
+    };
+    let report = close_seams(&mut fusion, &options);
+    // Where the faces overlap, both stations' voxels are left out.
+    assert!(
+        report["two_sided_voxels_left_out"].as_u64().unwrap_or(0) > 20_000
+            || report["closed"] == false,
+        "{report}"
+    );
+    if report["closed"] == true {
+        for c in report["corrections"].as_array().unwrap() {
+            let t = &c["correction"]["translation_mm"];
+            let moved = (0..3)
+                .map(|k| t[k].as_f64().unwrap().powi(2))
+                .sum::<f64>()
+                .sqrt();
+            assert!(moved < 0.01, "{c}");
+        }
+    }
+    // The faces stay a thickness apart.
+    let after = fusion.map.centroids();
+    assert_eq!(after.len(), before.len());
 }

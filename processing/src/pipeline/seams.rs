@@ -13,12 +13,20 @@
 //! them ([`VoxelMap::merge`]). The station with the most points is the
 //! gauge: it stays where the tracker put it.
 //!
-//! Known limit: ICP pairs points by distance only, so two stations that
-//! see the two faces of a thin edge from opposite sides pull those faces
-//! together. On the demo's blade (one tracker station, so nothing to
-//! correct) that moves stations by up to 0.5 mm and raises the deviation
-//! RMS from 0.0227 to 0.0291 mm; hence `pipeline.close_seams` is off by
-//! default until pairing respects the view direction the voxels keep.
+//! Two faces: ICP pairs points by distance only, so where two stations
+//! see the two faces of a thin edge from opposite sides it would pull
+//! those faces together. The voxels keep the direction they were seen
+//! from, so before registering, every voxel within [`FACE_REACH_VOXELS`]
+//! of a voxel of another station seen from the opposite side (a thin edge
+//! seen from both sides) is left out of the registration and of the seam
+//! measure ([`same_side_clouds`]); it is still moved with its station.
+//!
+//! Known limit, why `pipeline.close_seams` is off by default: on a smooth
+//! part (the demo blade) ICP's estimate *along* the surface from a partial
+//! overlap is biased, and the tracker prior does not hold it: on the
+//! single-tracker demo, where there is nothing to correct, one station
+//! moved 3.9 mm along the span and the deviation RMS rose from 0.0227 to
+//! 0.139 mm.
 //!
 //! The summary's `seams` object gives, per overlapping pair, how far apart
 //! the two surfaces are across the seam, before and after: the RMS and the
@@ -165,6 +173,69 @@ pub fn seam_offset(a: &PointCloud, b: &PointCloud, reach_m: f64) -> Option<SeamO
     })
 }
 
+/// Voxels this close (in voxel edges) to a voxel of another station seen
+/// from the opposite side take no part in the registration.
+pub const FACE_REACH_VOXELS: f64 = 3.0;
+
+/// Each station's voxel centroids without those near a voxel of another
+/// station that faces the other way (`view · view < 0`): what is left are
+/// surfaces only seen from one side, which ICP may pair.
+pub fn same_side_clouds(maps: &[&VoxelMap], voxel_m: f64) -> Vec<PointCloud> {
+    let clouds: Vec<PointCloud> = maps.iter().map(|m| m.centroids()).collect();
+    let views: Vec<Vec<[f32; 3]>> = maps.iter().map(|m| m.view_directions()).collect();
+    // Every station's voxels in one index, in a common local frame.
+    let origin = clouds.first().map_or([0.0; 3], PointCloud::origin);
+    let mut all: Vec<[f32; 3]> = Vec::new();
+    let mut owner: Vec<(usize, usize)> = Vec::new();
+    for (s, c) in clouds.iter().enumerate() {
+        for i in 0..c.len() {
+            let p = c.point_in_frame(i);
+            #[allow(clippy::cast_possible_truncation)]
+            all.push([0, 1, 2].map(|a| (p[a] - origin[a]) as f32));
+            owner.push((s, i));
+        }
+    }
+    let Ok(index) = PointIndex::build(&all) else {
+        return clouds;
+    };
+    #[allow(clippy::cast_possible_truncation)]
+    let reach = (FACE_REACH_VOXELS * voxel_m) as f32;
+    let mut keep: Vec<Vec<bool>> = clouds.iter().map(|c| vec![true; c.len()]).collect();
+    let mut near = Vec::new();
+    for (k, q) in all.iter().enumerate() {
+        let (s, i) = owner[k];
+        let v = views[s][i];
+        if v == [0.0; 3] {
+            continue;
+        }
+        index.within(q, reach, &mut near);
+        let opposed = near.iter().any(|&j| {
+            let (t, m) = owner[j as usize];
+            let w = views[t][m];
+            t != s && v[0] * w[0] + v[1] * w[1] + v[2] * w[2] < 0.0
+        });
+        if opposed {
+            keep[s][i] = false;
+        }
+    }
+    clouds
+        .iter()
+        .zip(&keep)
+        .map(|(c, keep)| {
+            let o = c.origin();
+            let mut out = PointCloud::with_origin(o);
+            for (i, k) in keep.iter().enumerate() {
+                if *k {
+                    let p = c.point_in_frame(i);
+                    #[allow(clippy::cast_possible_truncation)]
+                    out.push_local([0, 1, 2].map(|a| (p[a] - o[a]) as f32));
+                }
+            }
+            out
+        })
+        .collect()
+}
+
 fn pose_json(t: &Isometry3<f64>) -> Value {
     let v = t.translation.vector;
     json!({
@@ -203,10 +274,14 @@ pub fn close_seams(fusion: &mut Fusion, options: &SeamOptions) -> Value {
             fusion.map.points()
         ));
     }
-    let views: Vec<_> = ids
+    let voxel_m = fusion.map.voxel_m();
+    let maps: Vec<&VoxelMap> = ids.iter().map(|id| &fusion.stations[id]).collect();
+    let views = same_side_clouds(&maps, voxel_m);
+    let left_out: usize = maps
         .iter()
-        .map(|id| fusion.stations[id].centroids())
-        .collect();
+        .zip(&views)
+        .map(|(m, v)| m.len() - v.len())
+        .sum();
     let reference = (0..ids.len())
         .max_by_key(|&k| (views[k].len(), std::cmp::Reverse(k)))
         .unwrap_or(0);
@@ -231,18 +306,14 @@ pub fn close_seams(fusion: &mut Fusion, options: &SeamOptions) -> Value {
             None => untied.push(*id),
         }
     }
-    let after_views: Vec<PointCloud> = ids
+    let after_maps: Vec<&VoxelMap> = ids
         .iter()
-        .map(|id| {
-            corrected
-                .get(id)
-                .unwrap_or(&fusion.stations[id])
-                .centroids()
-        })
+        .map(|id| corrected.get(id).unwrap_or(&fusion.stations[id]))
         .collect();
+    let after_views = same_side_clouds(&after_maps, voxel_m);
     // Across a seam, twice the voxel: the two surfaces' centroids are
     // within a voxel of each other where they overlap.
-    let reach = 2.0 * fusion.map.voxel_m();
+    let reach = 2.0 * voxel_m;
     let offset_json = |o: Option<SeamOffset>| {
         o.map(|o| json!({ "rms_mm": o.rms_m * 1e3, "mean_mm": o.mean_m * 1e3, "points": o.points }))
     };
@@ -285,6 +356,7 @@ pub fn close_seams(fusion: &mut Fusion, options: &SeamOptions) -> Value {
         "closed": true,
         "reference_station": ids[reference],
         "stations": ids.len(),
+        "two_sided_voxels_left_out": left_out,
         "seams": seams,
         "worst_rms_before_mm": worst_before,
         "worst_rms_after_mm": worst_after,

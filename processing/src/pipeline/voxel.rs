@@ -265,6 +265,26 @@ impl VoxelMap {
         out
     }
 
+    /// Each voxel's mean direction towards the scanners that saw it (unit,
+    /// zero where unknown), in the order of [`VoxelMap::centroids`].
+    pub fn view_directions(&self) -> Vec<[f32; 3]> {
+        let mut keys: Vec<u64> = self.cells.keys().copied().collect();
+        keys.sort_unstable();
+        keys.iter()
+            .filter_map(|k| self.cells.get(k))
+            .map(|acc| {
+                let v = acc.view_sum.map(f64::from);
+                let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                if n > 0.0 {
+                    #[allow(clippy::cast_possible_truncation)]
+                    v.map(|c| (c / n) as f32)
+                } else {
+                    [0.0; 3]
+                }
+            })
+            .collect()
+    }
+
     /// Voxel centroids as a cloud (sorted by key, so equal maps give
     /// byte-identical clouds), with mean intensities, relative to an origin
     /// at the smallest key's voxel corner (metre-rounded) so the `f32`

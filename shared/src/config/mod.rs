@@ -328,10 +328,9 @@ pub struct PipelineConfig {
     /// neighbours (ICP from the tracker poses, one pose graph with the
     /// tracker placement as a prior) and move each by its correction
     /// before the final fusion: closes the seams a tracker relocation or
-    /// drift leaves. Off by default: on a thin part ICP still pairs the
-    /// two faces of an edge seen from opposite sides, and on the
-    /// single-tracker demo blade that moves stations the tracker placed
-    /// right (deviation RMS 0.0291 mm instead of 0.0227 mm).
+    /// drift leaves. Off by default: on the smooth single-tracker demo
+    /// blade ICP's estimate along the span from partial overlaps moves
+    /// stations the tracker placed right (`processing/src/pipeline/seams.rs`).
     pub close_seams: bool,
 }
 
