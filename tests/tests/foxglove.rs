@@ -431,20 +431,25 @@ fn live_mission_streams_transforms_scan_line_cloud_and_lidar() {
             .spawn()
             .unwrap(),
     );
-    // /tf carries robot-state transforms (world → base), with each LiDAR
-    // scan world → base → lidar and with each scan line world → base and
-    // base → scanner: wait for the last.
+    // Every live topic once...
+    let got = client.collect(&live, 120);
+    // ...then /tf until one is a scan line's: /tf carries robot-state
+    // transforms (world → base, 50 Hz), with each LiDAR scan world → base
+    // → lidar and with each scan line world → base and base → scanner.
+    // (Waiting for all topics again each time would outlast the mission:
+    // the newest /tf when the rarest topic arrives is often the robot's.)
     let t0 = Instant::now();
-    let (tf, got) = loop {
-        let got = client.collect(&live, 120);
-        let tf = FrameTransforms::decode(got["/tf"].as_slice()).unwrap();
+    let mut newest_tf = got["/tf"].clone();
+    let tf = loop {
+        let tf = FrameTransforms::decode(newest_tf.as_slice()).unwrap();
         if tf.transforms.iter().any(|t| t.child_frame_id == "scanner") {
-            break (tf, got);
+            break tf;
         }
         assert!(
             t0.elapsed() < Duration::from_secs(120),
             "no scanner transform"
         );
+        newest_tf = client.collect(&["/tf"], 120)["/tf"].clone();
     };
     let names: Vec<(&str, &str)> = tf
         .transforms
@@ -452,10 +457,22 @@ fn live_mission_streams_transforms_scan_line_cloud_and_lidar() {
         .map(|t| (t.parent_frame_id.as_str(), t.child_frame_id.as_str()))
         .collect();
     assert_eq!(names, [("world", "base"), ("base", "scanner")]);
-    let line = PointCloud::decode(got["/scanner/line"].as_slice()).unwrap();
-    assert_eq!(line.frame_id, "world");
-    let points = floats(&line);
-    assert!(!points.is_empty());
+    // A frame the pipeline rejects (the first ones, before the clocks
+    // settle) draws an empty line: wait for a fused frame's.
+    let mut newest_line = got["/scanner/line"].clone();
+    let points = loop {
+        let line = PointCloud::decode(newest_line.as_slice()).unwrap();
+        assert_eq!(line.frame_id, "world");
+        let points = floats(&line);
+        if !points.is_empty() {
+            break points;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "only empty scan lines"
+        );
+        newest_line = client.collect(&["/scanner/line"], 120)["/scanner/line"].clone();
+    };
     assert!(points.iter().flatten().all(|v| v.is_finite()));
     let cloud = PointCloud::decode(got["/cloud/fused"].as_slice()).unwrap();
     assert!(!floats(&cloud).is_empty());
