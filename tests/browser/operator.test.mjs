@@ -27,6 +27,11 @@ await check('the page loads before the mission and shows it running', async () =
   // rt-control starts now (run.sh waits for this file).
   if (process.env.READY_FILE) writeFileSync(process.env.READY_FILE, 'ready\n');
   await page.waitForFunction(() => document.body.dataset.phase === 'running', null, { timeout: 120000 });
+  // The phase can come from rt-control's robot state before the command
+  // link's first status poll (every 250 ms) says it is connected.
+  await page
+    .waitForFunction(() => document.querySelector('#rt-status').textContent.includes('connected'), null, { timeout: 10000 })
+    .catch(() => {});
   assert((await text('#rt-status')).includes('connected'), 'rt-control not connected');
 });
 
