@@ -65,7 +65,7 @@ impl PlanProgram {
     /// [`PlanProgramError`] when the plan does not fit.
     pub fn try_from_plan(plan: &Plan) -> Result<Self, PlanProgramError> {
         let plan_steps = plan.to_steps();
-        let needed = plan.controller_steps();
+        let needed = plan_steps.iter().filter(|s| s.is_controller_step()).count();
         if needed > MAX_STEPS {
             return Err(PlanProgramError::TooManySteps { needed });
         }

@@ -301,7 +301,9 @@ impl TraceReader {
             o.scripted.push((t, Command::from_code(c.u8()?))).ok()?;
         }
         let n = c.u32()? as usize;
-        if n > crate::controller::MAX_STEPS {
+        // A step is a tag and six f64: a count the bytes left cannot hold
+        // is refused before anything is reserved for it.
+        if n > crate::controller::MAX_STEPS || n.checked_mul(1 + 6 * 8)? > c.b.len() - c.pos {
             return None;
         }
         o.steps.reserve_exact(n);

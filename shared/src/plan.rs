@@ -168,6 +168,17 @@ pub enum PlanStep {
     StationEnd(usize),
 }
 
+impl PlanStep {
+    /// Whether the controller runs it as a step of its own (it moves or
+    /// waits); the scanner switches and station marks become frame tags.
+    pub fn is_controller_step(&self) -> bool {
+        !matches!(
+            self,
+            Self::ScannerOn | Self::ScannerOff | Self::StationStart(_) | Self::StationEnd(_)
+        )
+    }
+}
+
 impl Plan {
     /// A small valid plan (two stations), for examples and tests.
     pub const EXAMPLE_YAML: &'static str = r"version: 1
@@ -413,15 +424,7 @@ stations:
     pub fn controller_steps(&self) -> usize {
         self.to_steps()
             .iter()
-            .filter(|s| {
-                !matches!(
-                    s,
-                    PlanStep::ScannerOn
-                        | PlanStep::ScannerOff
-                        | PlanStep::StationStart(_)
-                        | PlanStep::StationEnd(_)
-                )
-            })
+            .filter(|s| s.is_controller_step())
             .count()
     }
 

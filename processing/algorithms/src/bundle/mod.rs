@@ -455,6 +455,16 @@ struct Adjusted {
     observations: usize,
 }
 
+/// Where a station at `world_from_tracker` should see a target:
+/// `tracker_from_world · target_in_world`, the observation's model.
+fn target_in_tracker(
+    world_from_tracker: &Isometry3<f64>,
+    target_in_world: &Vector3<f64>,
+) -> Vector3<f64> {
+    world_from_tracker
+        .inverse_transform_vector(&(target_in_world - world_from_tracker.translation.vector))
+}
+
 /// `[y]×`, the cross-product matrix.
 fn skew(y: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -y.z, y.y, y.z, 0.0, -y.x, -y.y, y.x, 0.0)
@@ -483,8 +493,7 @@ fn adjust(
             observations += 1;
             let pose = &poses[o.station];
             let measured = Vector3::from(o.target_in_tracker);
-            let predicted =
-                pose.inverse_transform_vector(&(targets[o.target] - pose.translation.vector));
+            let predicted = target_in_tracker(pose, &targets[o.target]);
             let w = options.uncertainty.whitening(&measured);
             let r = w * (measured - predicted);
             // ∂r/∂[ω v] = [−[y]×, I], ∂r/∂X = −Rᵀ, whitened.
@@ -564,8 +573,7 @@ fn residuals(
         .map(|o| {
             let pose = &poses[o.station];
             let measured = Vector3::from(o.target_in_tracker);
-            let predicted =
-                pose.inverse_transform_vector(&(targets[o.target] - pose.translation.vector));
+            let predicted = target_in_tracker(pose, &targets[o.target]);
             let r = measured - predicted;
             Residual {
                 station: o.station,
