@@ -221,3 +221,51 @@ fn cli_plans_the_default_mission() {
     let plan = Plan::load(&out).unwrap();
     assert_eq!(plan.summary.views as u64, v["views"].as_u64().unwrap());
 }
+
+#[test]
+fn bad_blade_sizes_and_tracker_keys_are_refused_naming_the_key() {
+    let text = std::fs::read_to_string(missions_dir().join("blade-20m.yaml")).unwrap();
+    let cases = [
+        ("span: 20.0", "span: -20.0", "part.model.blade.span"),
+        (
+            "thickness: [0.24, 0.15]",
+            "thickness: [1.2, 0.15]",
+            "part.model.blade.thickness",
+        ),
+        (
+            "section_spacing: 0.05",
+            "section_spacing: 0.00001",
+            "part.model.blade.section_spacing",
+        ),
+        ("span: 20.0", "spam: 20.0", "part"),
+        ("range: 10.0", "range: 1.0", "tracker.min_range"),
+        ("min_targets: 6", "min_targets: 2", "tracker.min_targets"),
+        ("min_targets: 6", "min_targets: 60", "tracker.targets"),
+        ("keep_out: 1.0", "keep_away: 1.0", "tracker"),
+    ];
+    for (from, to, key) in cases {
+        assert!(text.contains(from), "{from}");
+        let edited = text.replacen(from, to, 1);
+        let msg = Mission::from_yaml_str(&edited, "edited.yaml", &missions_dir())
+            .unwrap_err()
+            .to_string();
+        assert!(msg.starts_with("edited.yaml"), "{key}: {msg}");
+        assert!(msg.contains(key), "{key}: {msg}");
+    }
+}
+
+#[test]
+fn a_tracker_too_short_for_the_cell_is_refused_naming_the_station() {
+    // The default blade with a tracker whose range reaches no station.
+    let text = default_text().replacen(
+        "survey:",
+        "tracker:\n  range: 2.0\n  min_range: 1.5\n  min_targets: 3\n  targets: [[-1.0, -2.9, 1.0], [0.0, -2.9, 1.0], [1.0, -2.9, 2.0], [2.0, -2.9, 1.0]]\n\nsurvey:",
+        1,
+    );
+    let mission = Mission::from_yaml_str(&text, "edited.yaml", &missions_dir()).unwrap();
+    let msg = plan_mission(&mission, "edited.yaml")
+        .unwrap_err()
+        .to_string();
+    assert!(msg.starts_with("edited.yaml: key `tracker`"), "{msg}");
+    assert!(msg.contains("station") || msg.contains("targets"), "{msg}");
+}

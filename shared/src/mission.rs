@@ -55,6 +55,11 @@ pub struct Mission {
     /// Optional base stations to prefer (`[x, y, theta]` in the world).
     #[serde(default)]
     pub stations: Vec<[f64; 3]>,
+    /// The laser tracker's range, line of sight and the cell's reference
+    /// targets: with it the planner chooses where the tracker stands and
+    /// when it moves; without it one tracker sees the whole cell.
+    #[serde(default)]
+    pub tracker: Option<TrackerSpec>,
     /// Where results go.
     #[serde(default)]
     pub outputs: Outputs,
@@ -67,7 +72,9 @@ pub struct Mission {
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PartSpec {
-    /// Design model: `{ builtin: blade }` or `{ file: PATH.stl|PATH.obj }`.
+    /// Design model: `{ builtin: blade }` (the 2 m section), `{ blade:
+    /// { span: 20, chord: [1.8, 0.5], ... } }` (a blade of any size) or
+    /// `{ file: PATH.stl|PATH.obj }`.
     pub model: ModelSource,
     /// Model units to metres (e.g. 0.001 for a model in millimetres).
     #[serde(default = "one")]
@@ -83,8 +90,58 @@ pub struct PartSpec {
 pub enum ModelSource {
     /// A generated part (no file needed).
     Builtin(BuiltinPart),
+    /// The built-in blade with its size and shape given.
+    Blade(BladeParams),
     /// An STL or OBJ file.
     File(String),
+}
+
+/// The built-in blade's shape: NACA four-digit aerofoils stacked along the
+/// span (model +z), chord along model x, linear taper, twist and thickness
+/// from root to tip. Every key defaults to the 2 m demo section's value.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct BladeParams {
+    /// Span, m.
+    pub span: f64,
+    /// Chord at the root and at the tip, m.
+    pub chord: [f64; 2],
+    /// Twist at the root and at the tip about the span axis, degrees.
+    pub twist_deg: [f64; 2],
+    /// Thickness as a fraction of the chord at the root and at the tip.
+    pub thickness: [f64; 2],
+    /// Maximum camber as a fraction of the chord (NACA "m").
+    pub camber: f64,
+    /// Position of the maximum camber as a fraction of the chord (NACA "p").
+    pub camber_position: f64,
+    /// Spacing of the aerofoil sections along the span, m (the model is
+    /// ruled between sections).
+    pub section_spacing: f64,
+}
+
+impl Default for BladeParams {
+    fn default() -> Self {
+        Self {
+            span: 2.0,
+            chord: [0.8, 0.5],
+            twist_deg: [12.0, 2.0],
+            thickness: [0.24, 0.15],
+            camber: 0.04,
+            camber_position: 0.4,
+            section_spacing: 0.05,
+        }
+    }
+}
+
+impl ModelSource {
+    /// The blade's shape when the model is a built-in blade.
+    pub fn blade(&self) -> Option<BladeParams> {
+        match self {
+            Self::Builtin(BuiltinPart::Blade) => Some(BladeParams::default()),
+            Self::Blade(params) => Some(params.clone()),
+            Self::File(_) => None,
+        }
+    }
 }
 
 /// Generated parts.
@@ -93,6 +150,58 @@ pub enum ModelSource {
 pub enum BuiltinPart {
     /// The 2 m wind-turbine blade section (NACA profiles, twist, taper).
     Blade,
+}
+
+/// The laser tracker as the planner sees it: how far and from where it can
+/// follow the scanner's marker, and the fixed reference targets (cell
+/// monuments) every tracker station measures to tie itself into the world.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrackerSpec {
+    /// Longest distance at which the tracker follows the marker in 6 DoF, m.
+    pub range: f64,
+    /// Shortest such distance, m.
+    #[serde(default = "default_tracker_min_range")]
+    pub min_range: f64,
+    /// Height of the tracker's head on its stand, m.
+    #[serde(default = "default_tracker_height")]
+    pub height: f64,
+    /// Spacing of the candidate tracker positions on the floor, m.
+    #[serde(default = "default_tracker_spacing")]
+    pub candidate_spacing: f64,
+    /// How far the stand keeps from the robot's stations and paths and from
+    /// the part, m.
+    #[serde(default = "default_tracker_keep_out")]
+    pub keep_out: f64,
+    /// Reference targets each tracker station must measure.
+    #[serde(default = "default_tracker_min_targets")]
+    pub min_targets: usize,
+    /// Moving the tracker and measuring the targets again, s (an operator
+    /// step on the real cell).
+    #[serde(default = "default_tracker_relocation_s")]
+    pub relocation_s: f64,
+    /// The reference targets' nominal positions `[x, y, z]` in the world
+    /// (known to a few mm; the bundle finds where they really are).
+    pub targets: Vec<[f64; 3]>,
+}
+
+fn default_tracker_min_range() -> f64 {
+    1.5
+}
+fn default_tracker_height() -> f64 {
+    1.7
+}
+fn default_tracker_spacing() -> f64 {
+    1.0
+}
+fn default_tracker_keep_out() -> f64 {
+    1.0
+}
+fn default_tracker_min_targets() -> usize {
+    6
+}
+fn default_tracker_relocation_s() -> f64 {
+    600.0
 }
 
 /// Tolerances.
@@ -443,6 +552,74 @@ impl Mission {
                     "part.model.file",
                     format!("{path:?}: give an .stl or .obj file"),
                 ));
+            }
+        }
+        if let ModelSource::Blade(b) = &self.part.model {
+            let key = |k: &str| format!("part.model.blade.{k}");
+            check.positive(&key("span"), b.span)?;
+            for (name, pair) in [("chord", b.chord), ("thickness", b.thickness)] {
+                for v in pair {
+                    check.positive(&key(name), v)?;
+                }
+            }
+            if b.thickness.iter().any(|t| *t >= 1.0) {
+                return Err(check.bad(&key("thickness"), "a fraction of the chord, below 1".into()));
+            }
+            check.finite(&key("twist_deg"), &b.twist_deg)?;
+            if !(0.0..0.2).contains(&b.camber) {
+                return Err(check.bad(&key("camber"), format!("{} is not in [0, 0.2)", b.camber)));
+            }
+            if !(b.camber_position > 0.0 && b.camber_position < 1.0) {
+                return Err(check.bad(
+                    &key("camber_position"),
+                    format!("{} is not in (0, 1)", b.camber_position),
+                ));
+            }
+            check.positive(&key("section_spacing"), b.section_spacing)?;
+            if b.span / b.section_spacing > 100_000.0 {
+                return Err(check.bad(
+                    &key("section_spacing"),
+                    format!(
+                        "{} m gives more than 100000 sections over the span",
+                        b.section_spacing
+                    ),
+                ));
+            }
+        }
+        if let Some(t) = &self.tracker {
+            check.positive("tracker.range", t.range)?;
+            check.positive("tracker.min_range", t.min_range)?;
+            if t.min_range >= t.range {
+                return Err(check.bad(
+                    "tracker.min_range",
+                    format!(
+                        "{} m is not below tracker.range ({} m)",
+                        t.min_range, t.range
+                    ),
+                ));
+            }
+            check.positive("tracker.height", t.height)?;
+            check.positive("tracker.candidate_spacing", t.candidate_spacing)?;
+            check.non_negative("tracker.keep_out", t.keep_out)?;
+            check.non_negative("tracker.relocation_s", t.relocation_s)?;
+            if t.min_targets < 3 {
+                return Err(check.bad(
+                    "tracker.min_targets",
+                    "a station needs at least 3 targets to fix its 6 degrees of freedom".into(),
+                ));
+            }
+            if t.targets.len() < t.min_targets {
+                return Err(check.bad(
+                    "tracker.targets",
+                    format!(
+                        "{} targets, fewer than tracker.min_targets ({}) one station must see",
+                        t.targets.len(),
+                        t.min_targets
+                    ),
+                ));
+            }
+            for (i, p) in t.targets.iter().enumerate() {
+                check.finite(&format!("tracker.targets[{i}]"), p)?;
             }
         }
         check.positive("part.scale", self.part.scale)?;

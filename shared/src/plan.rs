@@ -65,6 +65,27 @@ pub struct Plan {
     pub summary: PlanSummary,
     /// Stations in execution order.
     pub stations: Vec<Station>,
+    /// Where the laser tracker stands, in the order it moves (empty: one
+    /// tracker, placed by the robot configuration, sees the whole cell).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub tracker_stations: Vec<TrackerStation>,
+}
+
+/// One place the laser tracker stands during the mission.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrackerStation {
+    /// Position in the plan (0, 1, 2, …).
+    pub id: usize,
+    /// Where its head is, world, m.
+    pub position: [f64; 3],
+    /// The reference targets it measures (indices into the mission's
+    /// `tracker.targets`).
+    pub targets: Vec<usize>,
+    /// Predicted 1 σ of its position after the bundle, m.
+    pub predicted_sigma_m: f64,
+    /// Predicted 1 σ of its rotation after the bundle, rad.
+    pub predicted_sigma_rad: f64,
 }
 
 /// Joint position limits.
@@ -95,8 +116,14 @@ pub struct PlanSummary {
     pub base_path_length_m: f64,
     /// Total sweep length, m.
     pub sweep_length_m: f64,
-    /// Predicted mission time, s.
+    /// Predicted mission time, s (tracker relocations included).
     pub predicted_time_s: f64,
+    /// Tracker stations (0: the robot configuration's one tracker).
+    #[serde(default)]
+    pub tracker_stations: usize,
+    /// Times the tracker moves during the mission.
+    #[serde(default)]
+    pub tracker_relocations: usize,
 }
 
 /// One base station.
@@ -113,6 +140,10 @@ pub struct Station {
     pub settle_s: f64,
     /// Sweeps in execution order.
     pub sweeps: Vec<Sweep>,
+    /// The tracker station that follows the scanner here (an index into
+    /// the plan's `tracker_stations`; absent with one tracker).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tracker_station: Option<usize>,
 }
 
 /// One line-scan pass.
@@ -369,7 +400,53 @@ stations:
             for (k, sw) in st.sweeps.iter().enumerate() {
                 sw.validate(&check, lim, &format!("stations[{i}].sweeps[{k}]"))?;
             }
+            match (st.tracker_station, self.tracker_stations.len()) {
+                (None, 0) => {}
+                (Some(t), n) if t < n => {}
+                (Some(t), n) => {
+                    return Err(bad(
+                        key("tracker_station"),
+                        format!("is {t} but the plan lists {n} tracker stations"),
+                    ));
+                }
+                (None, _) => {
+                    return Err(bad(
+                        key("tracker_station"),
+                        "is missing: the plan lists tracker stations, so each station names the one that follows it".into(),
+                    ));
+                }
+            }
             previous = st.pose;
+        }
+        for (i, t) in self.tracker_stations.iter().enumerate() {
+            let key = |rest: &str| format!("tracker_stations[{i}].{rest}");
+            if t.id != i {
+                return Err(bad(key("id"), format!("is {} (expected {i})", t.id)));
+            }
+            finite(key("position"), &t.position)?;
+            if t.targets.len() < 3 {
+                return Err(bad(
+                    key("targets"),
+                    "a tracker station needs at least 3 reference targets".into(),
+                ));
+            }
+        }
+        let relocations = self
+            .stations
+            .windows(2)
+            .filter(|w| w[0].tracker_station != w[1].tracker_station)
+            .count();
+        if s.tracker_stations != self.tracker_stations.len() || s.tracker_relocations != relocations
+        {
+            return Err(bad(
+                "summary.tracker_relocations".into(),
+                format!(
+                    "says {} tracker stations and {} relocations but the plan has {} and {relocations}",
+                    s.tracker_stations,
+                    s.tracker_relocations,
+                    self.tracker_stations.len()
+                ),
+            ));
         }
         Ok(())
     }

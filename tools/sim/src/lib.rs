@@ -226,6 +226,9 @@ pub struct SimOptions {
     pub faults: Vec<(u64, FaultCommand)>,
     /// Obstacles present from the start.
     pub obstacles: Vec<Obstacle>,
+    /// The hall's walls as `[x0, y0, x1, y1]`: an empty hall of that size
+    /// instead of the default one (a 24 m × 14 m hall with a part outline).
+    pub walls: Option<[f64; 4]>,
     /// Initial base pose.
     pub start: Pose2,
     /// Initial arm joints.
@@ -475,7 +478,10 @@ impl Sim {
             )),
             None => None,
         };
-        let mut cell = Cell::default();
+        let mut cell = match opts.walls {
+            Some([x0, y0, x1, y1]) => Cell::hall([x0, y0], [x1, y1]),
+            None => Cell::default(),
+        };
         cell.obstacles.extend(opts.obstacles.iter().copied());
         let mut faults = opts.faults.clone();
         faults.sort_by_key(|(t, _)| *t);

@@ -64,6 +64,10 @@ enum Cmd {
         /// Obstacle X,Y,R present from the start.
         #[arg(long = "obstacle", allow_hyphen_values = true)]
         obstacles: Vec<String>,
+        /// The hall's walls X0,Y0,X1,Y1 (default: a 24 m x 14 m hall with a
+        /// part outline at (8, 3)).
+        #[arg(long, allow_hyphen_values = true)]
+        walls: Option<String>,
         /// Initial base pose X,Y,THETA.
         #[arg(long, allow_hyphen_values = true)]
         start: Option<String>,
@@ -179,6 +183,7 @@ fn real_main() -> Result<()> {
             lidar_port,
             faults,
             obstacles,
+            walls,
             start,
             arm_start,
             max_seconds,
@@ -226,6 +231,16 @@ fn real_main() -> Result<()> {
                     })
                 })
                 .collect::<Result<Vec<_>>>()?;
+            let walls = match walls {
+                Some(w) => {
+                    let v = floats(&w, 4, "--walls")?;
+                    if !(v[0] < v[2] && v[1] < v[3]) {
+                        bail!("--walls {w}: give X0,Y0,X1,Y1 with X0 < X1 and Y0 < Y1");
+                    }
+                    Some([v[0], v[1], v[2], v[3]])
+                }
+                None => None,
+            };
             let start = match start {
                 Some(s) => {
                     let v = floats(&s, 3, "--start")?;
@@ -251,6 +266,7 @@ fn real_main() -> Result<()> {
                 lidar_port: port,
                 faults,
                 obstacles,
+                walls,
                 start,
                 arm_start,
                 max_seconds,

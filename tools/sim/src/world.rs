@@ -32,6 +32,22 @@ pub struct Cell {
     pub obstacles: Vec<Obstacle>,
 }
 
+impl Cell {
+    /// An empty rectangular hall with its walls at `min` and `max` (x, y).
+    pub fn hall(min: [f64; 2], max: [f64; 2]) -> Self {
+        let ([x0, y0], [x1, y1]) = (min, max);
+        Self {
+            segments: vec![
+                ((x0, y0), (x1, y0)),
+                ((x1, y0), (x1, y1)),
+                ((x1, y1), (x0, y1)),
+                ((x0, y1), (x0, y0)),
+            ],
+            obstacles: Vec::new(),
+        }
+    }
+}
+
 impl Default for Cell {
     /// A 24 m × 14 m hall with a 6 m blade-like part footprint at (8, 3).
     fn default() -> Self {

@@ -33,13 +33,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 use serde_json::{Value, json};
 
-use mobiscan_algorithms::mesh::shapes::{BladeSpec, turbine_blade};
 use mobiscan_algorithms::mesh::{TriangleMesh, write_stl};
+use mobiscan_algorithms::plan::load_part;
 use mobiscan_shared::ipc::PREFIX_ENV;
-use mobiscan_shared::mission::{BuiltinPart, Mission, ModelSource};
+use mobiscan_shared::mission::{Mission, ModelSource};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -145,6 +144,11 @@ fn run(args: &Args) -> Result<()> {
         },
         started.elapsed().as_secs_f64()
     );
+    eprintln!(
+        "[demo] peak memory: serve {:.0} MiB, inspect {:.0} MiB",
+        serve["peak_rss_mib"].as_f64().unwrap_or(f64::NAN),
+        inspection["peak_rss_mib"].as_f64().unwrap_or(f64::NAN)
+    );
     println!("{}", report_dir.display());
     Ok(())
 }
@@ -175,12 +179,7 @@ impl Demo {
         let timeout = Duration::from_secs_f64(args.phase_timeout.max(10.0));
 
         // The part, in the world frame, for the simulator's scanner and the inspection.
-        let mut part_in_world = load_design(&mission)?;
-        let world_from_part = pose6(mission.part.pose);
-        part_in_world.map_vertices(|v| {
-            let p = world_from_part * Point3::new(v[0], v[1], v[2]);
-            [p.x, p.y, p.z]
-        });
+        let part_in_world = load_part(&mission, &mission_path.display().to_string())?;
         let part_path = out.join("part.stl");
         write_stl(&part_path, &part_in_world).context("cannot write the part")?;
         let run_dir = out.join("sim");
@@ -233,6 +232,11 @@ impl Demo {
             sim_args.push("--fault-at".into());
             sim_args.push(f.clone());
         }
+        // The hall's walls 2 m outside the mission's cell: the LiDAR sees
+        // the walls of the hall the mission was planned for.
+        let ([x0, y0], [x1, y1]) = (mission.cell.min, mission.cell.max);
+        sim_args.push("--walls".into());
+        sim_args.push(csv(&[x0 - 2.0, y0 - 2.0, x1 + 2.0, y1 + 2.0]));
         for o in &mission.cell.obstacles {
             sim_args.push("--obstacle".into());
             sim_args.push(csv(&[o.x, o.y, o.r]));
@@ -333,6 +337,12 @@ impl Demo {
             100.0 * plan["predicted_coverage"].as_f64().unwrap_or(f64::NAN),
             plan["predicted_time_s"].as_f64().unwrap_or(f64::NAN)
         );
+        if plan["tracker_stations"].as_u64().unwrap_or(0) > 0 {
+            eprintln!(
+                "[demo]     tracker: {} stations, {} relocations",
+                plan["tracker_stations"], plan["tracker_relocations"]
+            );
+        }
         Ok((plan, plan_path))
     }
 
@@ -442,37 +452,22 @@ fn require_done(phase: &str, summary: &Value) -> Result<()> {
     )
 }
 
-/// The design model in its own frame, scaled.
-fn load_design(mission: &Mission) -> Result<TriangleMesh> {
-    let mut mesh = match &mission.part.model {
-        ModelSource::Builtin(BuiltinPart::Blade) => turbine_blade(&BladeSpec::default()),
-        ModelSource::File(file) => {
-            let path = mission.resolve(file);
-            TriangleMesh::read(&path).with_context(|| format!("design model {}", path.display()))?
-        }
-    };
-    let scale = mission.part.scale;
-    if (scale - 1.0).abs() > f64::EPSILON {
-        mesh.map_vertices(|v| v.map(|c| c * scale));
-    }
-    Ok(mesh)
-}
-
-fn pose6(p: [f64; 6]) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(p[0], p[1], p[2]),
-        UnitQuaternion::from_euler_angles(p[3], p[4], p[5]),
-    )
-}
-
-/// Two stands under the part, as the LiDAR sees them (the part itself is
-/// above the LiDAR's plane).
+/// The stands under the part, as the LiDAR sees them (the part itself is
+/// above the LiDAR's plane): two under a short part at 20 % and 80 % of
+/// its length, and on a long one no more than 4 m apart over the same
+/// stretch.
 fn part_stands(part: &TriangleMesh) -> Vec<[f64; 3]> {
     let (lo, hi) = part.bounds();
     let (cy, length) = (0.5 * (lo[1] + hi[1]), hi[0] - lo[0]);
-    [0.2, 0.8]
-        .iter()
-        .map(|f| [lo[0] + f * length, cy, 0.08])
+    let supported = 0.6 * length;
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    let gaps = ((supported / 4.0).ceil() as usize).max(1);
+    (0..=gaps)
+        .map(|i| {
+            #[allow(clippy::cast_precision_loss)]
+            let f = 0.2 + 0.6 * i as f64 / gaps as f64;
+            [lo[0] + f * length, cy, 0.08]
+        })
         .collect()
 }
 

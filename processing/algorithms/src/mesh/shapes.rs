@@ -48,6 +48,32 @@ impl Default for BladeSpec {
     }
 }
 
+impl From<&mobiscan_shared::mission::BladeParams> for BladeSpec {
+    /// The mission's blade; the aerofoil resolution follows the chord and
+    /// the sections follow `section_spacing` (the demo section's defaults
+    /// give exactly [`BladeSpec::default`]).
+    fn from(p: &mobiscan_shared::mission::BladeParams) -> Self {
+        let default = Self::default();
+        let widest = p.chord[0].max(p.chord[1]);
+        // Keep the demo's aerofoil spacing (0.8 m chord over 60 points) on
+        // wider chords, so a 1.8 m root is no coarser than the demo.
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let chord_points = ((widest / 0.8 * 60.0).ceil() as usize).max(default.chord_points);
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let stations = ((p.span / p.section_spacing).round() as usize).max(2);
+        Self {
+            span: p.span,
+            chord: (p.chord[0], p.chord[1]),
+            twist_deg: (p.twist_deg[0], p.twist_deg[1]),
+            camber: p.camber,
+            camber_position: p.camber_position,
+            thickness: (p.thickness[0], p.thickness[1]),
+            chord_points,
+            stations,
+        }
+    }
+}
+
 /// The upper and lower surface of a NACA four-digit aerofoil of unit chord,
 /// from the trailing edge over the upper side to the leading edge and back
 /// along the lower side (a closed loop, trailing edge not repeated).
@@ -335,6 +361,11 @@ mod tests {
     #[test]
     fn blade_is_closed_and_outward() {
         let blade = turbine_blade(&BladeSpec::default());
+        assert_eq!(
+            BladeSpec::from(&mobiscan_shared::mission::BladeParams::default()),
+            BladeSpec::default(),
+            "the mission's default blade is the demo section"
+        );
         // Closed: every edge is shared by exactly two triangles, in opposite directions.
         let mut edges = std::collections::HashMap::new();
         for t in blade.triangles() {

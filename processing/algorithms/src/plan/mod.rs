@@ -25,6 +25,7 @@ pub mod coverage;
 pub mod grid;
 pub mod order;
 pub mod reach;
+pub mod tracker;
 
 use nalgebra::{Isometry3, Point3};
 use rayon::prelude::*;
@@ -34,7 +35,9 @@ use mobiscan_shared::config::{ConfigError, RobotConfig};
 use mobiscan_shared::kinematics::{JointMove, Joints, Trapezoid};
 use mobiscan_shared::mission::{BuiltinPart, Mission, ModelSource, SurveyLog};
 use mobiscan_shared::mobile::wrap_angle;
-use mobiscan_shared::plan::{PLAN_VERSION, Plan, PlanJointLimits, PlanSummary, Station, Sweep};
+use mobiscan_shared::plan::{
+    PLAN_VERSION, Plan, PlanJointLimits, PlanSummary, Station, Sweep, TrackerStation,
+};
 use mobiscan_shared::pose::Pose3;
 
 use crate::mesh::TriangleMesh;
@@ -88,6 +91,14 @@ pub enum PlanError {
         /// What is wrong and what to change.
         message: String,
     },
+    /// No tracker layout follows every station (`tracker` in the mission).
+    #[error("{file}: key `tracker`: {cause}")]
+    Tracker {
+        /// Mission file.
+        file: String,
+        /// Why.
+        cause: tracker::TrackerLayoutError,
+    },
     /// A base path between stations could not be found.
     #[error("{file}: station {station} at ({:.2}, {:.2}): {cause}; clear the way or add a `stations` hint elsewhere", at[0], at[1])]
     NoPath {
@@ -131,6 +142,10 @@ pub struct PlanReport {
     pub base_path_length_m: f64,
     /// Predicted mission time, s.
     pub predicted_time_s: f64,
+    /// Tracker stations (0: one tracker from the robot configuration).
+    pub tracker_stations: usize,
+    /// Times the tracker moves.
+    pub tracker_relocations: usize,
     /// LiDAR scans in the survey.
     pub survey_scans: usize,
     /// Grid cells: free, occupied, part, unknown.
@@ -161,6 +176,7 @@ pub struct PlanOutcome {
 pub fn load_part(mission: &Mission, file: &str) -> Result<TriangleMesh, PlanError> {
     let mut mesh = match &mission.part.model {
         ModelSource::Builtin(BuiltinPart::Blade) => turbine_blade(&BladeSpec::default()),
+        ModelSource::Blade(params) => turbine_blade(&BladeSpec::from(params)),
         ModelSource::File(path) => {
             let resolved = mission.resolve(path);
             TriangleMesh::read(&resolved).map_err(|e| PlanError::Model {
@@ -610,6 +626,8 @@ struct Tour {
     totals: Totals,
     /// Base path length, m.
     path_length: f64,
+    /// Where the tracker stands (empty: one tracker for the whole cell).
+    tracker_stations: Vec<TrackerStation>,
 }
 
 /// How many candidates each planning stage had, for the report.
@@ -657,8 +675,15 @@ fn assemble(
             base_path_length_m: tour.path_length,
             sweep_length_m: tour.totals.sweep_length,
             predicted_time_s: tour.totals.time,
+            tracker_stations: tour.tracker_stations.len(),
+            tracker_relocations: tour
+                .stations
+                .windows(2)
+                .filter(|w| w[0].tracker_station != w[1].tracker_station)
+                .count(),
         },
         stations: tour.stations,
+        tracker_stations: tour.tracker_stations,
     };
     let (free, occupied, part_cells, unknown) = setting.grid.counts();
     let report = PlanReport {
@@ -675,6 +700,8 @@ fn assemble(
         min_view_overlap: min_overlap,
         base_path_length_m: tour.path_length,
         predicted_time_s: tour.totals.time,
+        tracker_stations: plan.summary.tracker_stations,
+        tracker_relocations: plan.summary.tracker_relocations,
         survey_scans: setting.survey_scans,
         grid_cells: [free, occupied, part_cells, unknown],
     };
@@ -1159,9 +1186,43 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
             base_path,
             settle_s: mission.robot.settle_s,
             sweeps,
+            tracker_station: None,
         });
         at = pose;
     }
+    let tracker_stations = match &mission.tracker {
+        Some(spec) => {
+            let query = part.to_query().map_err(|e| PlanError::Model {
+                file: file.into(),
+                message: e.to_string(),
+            })?;
+            let body = tracker::RobotBody {
+                footprint: robot.footprint,
+                height: robot.base_from_arm.translation.vector.z,
+                marker_from_scanner: robot.marker_from_scanner,
+            };
+            let layout = tracker::plan_tracker(
+                spec,
+                &query,
+                &body,
+                grid,
+                (cell.min, cell.max),
+                &plan_stations,
+            )
+            .map_err(|cause| PlanError::Tracker {
+                file: file.into(),
+                cause,
+            })?;
+            for (st, t) in plan_stations.iter_mut().zip(&layout.assignment) {
+                st.tracker_station = Some(*t);
+            }
+            #[allow(clippy::cast_precision_loss)]
+            let moves = layout.stations.len().saturating_sub(1) as f64;
+            totals.time += moves * spec.relocation_s;
+            layout.stations
+        }
+        None => Vec::new(),
+    };
     let counts = CandidateCounts {
         samples: n,
         surface_area_m2: surface.area,
@@ -1178,6 +1239,7 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
             stations: plan_stations,
             totals,
             path_length,
+            tracker_stations,
         },
         &counts,
     ))

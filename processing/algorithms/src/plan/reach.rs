@@ -41,6 +41,8 @@ pub struct RobotModel {
     pub base_from_arm: Isometry3<f64>,
     /// Scanner on the flange.
     pub flange_from_scanner: Isometry3<f64>,
+    /// The tracker's marker on the scanner (hand-eye).
+    pub marker_from_scanner: Isometry3<f64>,
     /// Footprint length and width, m.
     pub footprint: (f64, f64),
     /// The safety field's margin around the footprint, m.
@@ -139,6 +141,7 @@ impl RobotModel {
             arm: cfg.arm_model()?,
             base_from_arm: iso_from(cfg.sensors.base_from_arm),
             flange_from_scanner: iso_from(cfg.sensors.flange_from_scanner),
+            marker_from_scanner: iso_from(cfg.sensors.marker_from_scanner),
             footprint: (cfg.base.footprint.length, cfg.base.footprint.width),
             protective_margin: cfg.safety.protective_margin,
             link_radius,

@@ -74,7 +74,15 @@ pub(crate) fn run(args: &InspectArgs) -> Result<()> {
     if args.json {
         let text = std::fs::read_to_string(args.report.join("report.json"))
             .context("cannot read back report.json")?;
-        println!("{}", text.replace('\n', " "));
+        let mut value: serde_json::Value =
+            serde_json::from_str(&text).context("cannot read back report.json")?;
+        if let Some(o) = value.as_object_mut() {
+            o.insert(
+                "peak_rss_mib".into(),
+                serde_json::json!(mobiscan_processing::memory::peak_rss_mib()),
+            );
+        }
+        println!("{value}");
     }
     eprintln!(
         "{}: {} — coverage {:.1} %, deviation mean {:+.4} mm, σ {:.4} mm, RMS {:.4} mm, {:.2} % within ±{} mm ({:.1} s)",

@@ -69,6 +69,24 @@ pub(crate) fn run(args: &PlanArgs) -> Result<()> {
             100.0 * s.coverage_target,
             100.0 * r.min_view_overlap
         );
+        for t in &outcome.plan.tracker_stations {
+            println!(
+                "tracker station {}: at ({:.2}, {:.2}, {:.2}), {} reference targets, predicted 1 sigma {:.1} um / {:.1} urad",
+                t.id,
+                t.position[0],
+                t.position[1],
+                t.position[2],
+                t.targets.len(),
+                1e6 * t.predicted_sigma_m,
+                1e6 * t.predicted_sigma_rad
+            );
+        }
+        if r.tracker_stations > 0 {
+            println!(
+                "tracker: {} stations, {} relocations",
+                r.tracker_stations, r.tracker_relocations
+            );
+        }
         println!("predicted time: {:.0} s", r.predicted_time_s);
         println!("plan: {}", out.display());
     }

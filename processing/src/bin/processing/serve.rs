@@ -88,6 +88,10 @@ pub(crate) fn finish_and_write<F: FrameData>(
     let mut summary = fusion.summary();
     if let Some(o) = summary.as_object_mut() {
         o.insert("output".into(), written.json());
+        o.insert(
+            "peak_rss_mib".into(),
+            json!(mobiscan_processing::memory::peak_rss_mib()),
+        );
         if let Some(extra) = extra.as_object() {
             for (k, v) in extra {
                 o.insert(k.clone(), v.clone());
