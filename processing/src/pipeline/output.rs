@@ -20,11 +20,16 @@ use std::path::{Path, PathBuf};
 use serde_json::{Value, json};
 
 use mobiscan_algorithms::cloud::PointCloud;
+use mobiscan_algorithms::denoise::tiled::TileOptions;
 use mobiscan_algorithms::denoise::{self, AutoSorConfig};
 use mobiscan_algorithms::io::{self, Encoding, WriteOptions};
 
 use super::Fusion;
 use super::voxel::VoxelMap;
+
+/// Above this many fused points the final SOR runs in tiles
+/// ([`denoise::tiled`]): the same points kept, about half the memory.
+pub const TILED_SOR_ABOVE_POINTS: usize = 2_000_000;
 
 /// What to write.
 #[derive(Debug, Clone)]
@@ -126,7 +131,15 @@ pub fn global_sor(cloud: &PointCloud) -> (PointCloud, Value) {
             json!({"skipped": format!("{} points: too few for k = {}", cloud.len(), config.k)}),
         );
     }
-    match denoise::auto_parameters(cloud.positions(), &config, &|_| {}) {
+    // A large cloud is denoised in tiles: the same kept set, with the
+    // neighbour index bounded by a tile instead of the part.
+    let result = if cloud.len() > TILED_SOR_ABOVE_POINTS {
+        denoise::tiled::tiled_auto_parameters(cloud.positions(), &config, &TileOptions::default())
+            .map(|(choice, outcome, _)| (choice, outcome))
+    } else {
+        denoise::auto_parameters(cloud.positions(), &config, &|_| {})
+    };
+    match result {
         Ok((choice, outcome)) => {
             let kept = cloud.select(&outcome.kept);
             let figures = json!({

@@ -3,6 +3,7 @@
 
 pub mod auto;
 pub mod sor;
+pub mod tiled;
 
 pub use auto::{AutoSorConfig, auto_parameters};
 pub use sor::{SorError, SorMode, SorOutcome, SorParams, statistical_outlier_removal};

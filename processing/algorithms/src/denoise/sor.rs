@@ -110,6 +110,9 @@ pub enum SorError {
     /// Open3D refuses a non-positive ratio; the open3d mode follows it.
     #[error("open3d mode needs a positive std ratio (Open3D refuses {0})")]
     NonPositiveStdRatio(f64),
+    /// Tiles and halos must be positive lengths.
+    #[error("tile {0} m and halo {1} m must both be positive")]
+    BadTiles(f64, f64),
     /// The neighbour search failed.
     #[error(transparent)]
     Search(#[from] KnnError),
@@ -196,45 +199,53 @@ pub fn mean_neighbour_distances_with_stats<S: Real>(
     mode: SorMode,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<(Vec<f64>, SearchStats), KnnError> {
+    search.map_k_nearest_with_stats(
+        neighbours_queried(k, mode),
+        |d2| mean_distance(mode, k, d2),
+        progress,
+    )
+}
+
+/// How many nearest points (the point itself included) `mode` asks the
+/// search for.
+pub fn neighbours_queried(k: usize, mode: SorMode) -> usize {
+    match mode {
+        SorMode::Paper | SorMode::Pcl => k + 1,
+        SorMode::Open3d => k,
+    }
+}
+
+/// A point's `d_i` under `mode` from the ascending squared distances to its
+/// [`neighbours_queried`] nearest points (itself first).
+#[inline]
+pub fn mean_distance<S: Real>(mode: SorMode, k: usize, d2: &[S]) -> f64 {
     #[allow(clippy::cast_precision_loss)]
     let k_f64 = k as f64;
     match mode {
-        SorMode::Paper => search.map_k_nearest_with_stats(
-            k + 1,
-            |d2| {
-                let sum: f64 = d2[1..].iter().map(|&d| Into::<f64>::into(d).sqrt()).sum();
-                sum / k_f64
-            },
-            progress,
-        ),
-        SorMode::Pcl => search.map_k_nearest_with_stats(
-            k + 1,
-            |d2| {
-                // PCL: float squared distances from FLANN, `sqrt` of each,
-                // summed in double, the mean rounded to float.
-                let mut sum = 0.0f64;
-                for &d in &d2[1..] {
-                    sum += pcl_sqrt(d.into());
-                }
-                #[allow(clippy::cast_possible_truncation)]
-                let mean = (sum / k_f64) as f32;
-                f64::from(mean)
-            },
-            progress,
-        ),
-        SorMode::Open3d => search.map_k_nearest_with_stats(
-            k,
-            |d2| {
-                let mut sum = 0.0f64;
-                for &d in d2 {
-                    sum += Into::<f64>::into(d).sqrt();
-                }
-                #[allow(clippy::cast_precision_loss)]
-                let len = d2.len() as f64;
-                sum / len
-            },
-            progress,
-        ),
+        SorMode::Paper => {
+            let sum: f64 = d2[1..].iter().map(|&d| Into::<f64>::into(d).sqrt()).sum();
+            sum / k_f64
+        }
+        SorMode::Pcl => {
+            // PCL: float squared distances from FLANN, `sqrt` of each,
+            // summed in double, the mean rounded to float.
+            let mut sum = 0.0f64;
+            for &d in &d2[1..] {
+                sum += pcl_sqrt(d.into());
+            }
+            #[allow(clippy::cast_possible_truncation)]
+            let mean = (sum / k_f64) as f32;
+            f64::from(mean)
+        }
+        SorMode::Open3d => {
+            let mut sum = 0.0f64;
+            for &d in d2 {
+                sum += Into::<f64>::into(d).sqrt();
+            }
+            #[allow(clippy::cast_precision_loss)]
+            let len = d2.len() as f64;
+            sum / len
+        }
     }
 }
 

@@ -97,3 +97,45 @@ impl<'a, S: Real> KdTreeSearch<'a, S> {
         Ok(result)
     }
 }
+
+impl<S: Real> KdTreeSearch<'_, S> {
+    /// For each of `queries` (points that are themselves among the indexed
+    /// ones), calls `reduce` with the ascending squared distances to its `k`
+    /// nearest indexed points, itself included: the same numbers
+    /// [`super::NeighbourSearch::map_k_nearest`] hands over for that point,
+    /// for a few points of a large set without solving all of them.
+    ///
+    /// # Errors
+    /// `k == 0`.
+    pub fn map_k_nearest_of<V, F>(
+        &self,
+        queries: &[[S; 3]],
+        k: usize,
+        reduce: F,
+    ) -> Result<Vec<V>, KnnError>
+    where
+        V: Send + Copy + Default,
+        F: Fn(&[S]) -> V + Sync,
+    {
+        let k = NonZero::new(k.min(self.points.len().max(1))).ok_or(KnnError::ZeroK)?;
+        let Some(tree) = &self.tree else {
+            return Ok(vec![V::default(); queries.len()]);
+        };
+        Ok(queries
+            .par_iter()
+            .map_init(
+                || (Vec::new(), Vec::new()),
+                |(nearest, distances): &mut (Vec<u32>, Vec<S>), p| {
+                    S::nearest(tree, p, k, nearest);
+                    distances.clear();
+                    distances.extend(nearest.iter().map(|&j| {
+                        let q = self.points[j as usize];
+                        squared(*p, q[0], q[1], q[2])
+                    }));
+                    distances.sort_unstable_by_key(|d| d.to_key());
+                    reduce(distances)
+                },
+            )
+            .collect())
+    }
+}
