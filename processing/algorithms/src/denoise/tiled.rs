@@ -84,9 +84,8 @@ pub fn tiled_mean_distances<S: Real>(
     options: &TileOptions,
 ) -> Result<(Vec<f64>, TiledStats), SorError> {
     validate(points.len(), params)?;
-    if !(options.tile_m.is_finite() && options.tile_m > 0.0)
-        || !(options.halo_m.is_finite() && options.halo_m > 0.0)
-    {
+    let positive = |v: f64| v.is_finite() && v > 0.0;
+    if !(positive(options.tile_m) && positive(options.halo_m)) {
         return Err(SorError::BadTiles(options.tile_m, options.halo_m));
     }
     let (lo, hi) = bounds(points);

@@ -96,8 +96,8 @@ pub enum PlanError {
     Tracker {
         /// Mission file.
         file: String,
-        /// Why.
-        cause: tracker::TrackerLayoutError,
+        /// Why (boxed: the station-by-station detail is large).
+        cause: Box<tracker::TrackerLayoutError>,
     },
     /// A base path between stations could not be found.
     #[error("{file}: station {station} at ({:.2}, {:.2}): {cause}; clear the way or add a `stations` hint elsewhere", at[0], at[1])]
@@ -1211,7 +1211,7 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
             )
             .map_err(|cause| PlanError::Tracker {
                 file: file.into(),
-                cause,
+                cause: Box::new(cause),
             })?;
             for (st, t) in plan_stations.iter_mut().zip(&layout.assignment) {
                 st.tracker_station = Some(*t);
