@@ -126,3 +126,26 @@ fn the_20m_blade_plans_with_tracker_relocations() {
     runs.dedup();
     assert_eq!(runs, (0..plan.tracker_stations.len()).collect::<Vec<_>>());
 }
+
+#[test]
+fn the_demo_arm_cannot_reach_the_20m_blades_root_and_says_so() {
+    let file = mission_path();
+    let text = std::fs::read_to_string(&file).unwrap().replace(
+        "config: ../robot-omni-xl.yaml",
+        "config: ../robot-omni.yaml",
+    );
+    let mission =
+        Mission::from_yaml_str(&text, "blade-20m-demo-arm.yaml", file.parent().unwrap()).unwrap();
+    let msg = plan_mission(&mission, "blade-20m-demo-arm.yaml")
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("planning.coverage_target"), "{msg}");
+    let share: f64 = msg
+        .split("at most ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{msg}"));
+    // Measured 69.7 %: the root's upper and lower thirds are out of reach.
+    assert!(share < 75.0, "{msg}");
+}

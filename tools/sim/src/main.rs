@@ -64,6 +64,12 @@ enum Cmd {
         /// Obstacle X,Y,R present from the start.
         #[arg(long = "obstacle", allow_hyphen_values = true)]
         obstacles: Vec<String>,
+        /// The tracker's 6-DoF range, m: beyond it, and wherever the part or
+        /// the robot's base stands between the tracker and the marker (ray
+        /// cast), the tracker reports "not visible" (default: it sees
+        /// everywhere but for --occlusion-rate).
+        #[arg(long)]
+        tracker_range: Option<f64>,
         /// The hall's walls X0,Y0,X1,Y1 (default: a 24 m x 14 m hall with a
         /// part outline at (8, 3)).
         #[arg(long, allow_hyphen_values = true)]
@@ -184,6 +190,7 @@ fn real_main() -> Result<()> {
             faults,
             obstacles,
             walls,
+            tracker_range,
             start,
             arm_start,
             max_seconds,
@@ -287,6 +294,13 @@ fn real_main() -> Result<()> {
                     truth_out,
                     seed: seed ^ 0x5EED,
                     part: part_spec.clone(),
+                    tracker_sight: tracker_range.map(|range_m| {
+                        mobiscan_sim::sensors::TrackerSight {
+                            range_m,
+                            footprint_m: (cfg.base.footprint.length, cfg.base.footprint.width),
+                            base_height_m: cfg.sensors.base_from_arm[2],
+                        }
+                    }),
                     ..Default::default()
                 }),
             };

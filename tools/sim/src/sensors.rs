@@ -5,7 +5,10 @@
 //! - Tracker (~1 kHz): the true `tracker_from_marker` (base pose + arm FK +
 //!   mount + hand-eye, through the fixed `world_from_tracker`) with
 //!   Gaussian noise, a fixed transport latency plus exponential jitter,
-//!   random line-of-sight occlusions (status "not visible").
+//!   random line-of-sight occlusions (status "not visible"), and with a
+//!   [`TrackerSight`] the marker seen only within the tracker's range and
+//!   while neither the part nor the robot's base is in the way (ray cast,
+//!   the planner's model: `mobiscan_algorithms::plan::tracker`).
 //! - Scanner (~300 Hz × ~4000 points): a fan of rays in the scanner's x–z
 //!   plane ray-cast against the part mesh from the scanner's true pose;
 //!   range noise along the ray, dropouts that grow with the incidence angle,
@@ -517,6 +520,73 @@ pub struct SensorOptions {
     /// The part: an STL file (metres) and `world_from_part` as
     /// x, y, z, roll, pitch, yaw; `None`: a panel facing the start pose.
     pub part: Option<(PathBuf, [f64; 6])>,
+    /// The tracker's range and line of sight (`None`: it sees the marker
+    /// everywhere but for the random occlusions).
+    pub tracker_sight: Option<TrackerSight>,
+}
+
+/// What the tracker can see: the marker within `range_m`, with neither
+/// the part nor the base (a box over the footprint, from the floor to
+/// `base_height_m`) between.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackerSight {
+    /// Longest 6-DoF distance, m.
+    pub range_m: f64,
+    /// Base footprint length and width, m.
+    pub footprint_m: (f64, f64),
+    /// Height of the base's top, m.
+    pub base_height_m: f64,
+}
+
+/// Why a tracker sample saw the marker or not.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Seen {
+    Yes,
+    OutOfRange,
+    BehindPart,
+    BehindBase,
+}
+
+impl TrackerSight {
+    /// Whether the tracker at `world_from_tracker` sees the marker at
+    /// `marker_in_world` with the base at `base` (`[x, y, theta]`).
+    fn sees(
+        &self,
+        part: &Part,
+        world_from_tracker: &Isometry3<f64>,
+        marker_in_world: &Vector3<f64>,
+        base: [f64; 3],
+    ) -> Seen {
+        let tracker = world_from_tracker.translation.vector;
+        let d = marker_in_world - tracker;
+        let distance = d.norm();
+        if distance > self.range_m {
+            return Seen::OutOfRange;
+        }
+        let (sin, cos) = base[2].sin_cos();
+        let to_base = |p: &Vector3<f64>| {
+            let (dx, dy) = (p.x - base[0], p.y - base[1]);
+            [cos * dx + sin * dy, -sin * dx + cos * dy, p.z]
+        };
+        let (hl, hw) = (0.5 * self.footprint_m.0, 0.5 * self.footprint_m.1);
+        if mobiscan_algorithms::plan::tracker::ray_meets_box(
+            to_base(&tracker),
+            to_base(marker_in_world),
+            [-hl, -hw, 0.0],
+            [hl, hw, self.base_height_m],
+        ) {
+            return Seen::BehindBase;
+        }
+        // A centimetre short of the marker: it sits on the scanner.
+        if distance > 0.01
+            && part
+                .cast(&tracker, &(d / distance), distance - 0.01)
+                .is_some()
+        {
+            return Seen::BehindPart;
+        }
+        Seen::Yes
+    }
 }
 
 impl Default for SensorOptions {
@@ -534,6 +604,7 @@ impl Default for SensorOptions {
             truth_out: None,
             seed: 11,
             part: None,
+            tracker_sight: None,
         }
     }
 }
@@ -545,6 +616,12 @@ pub struct SensorStats {
     pub tracker_sent: u64,
     /// Of which "not visible".
     pub tracker_occluded: u64,
+    /// Of those, beyond the tracker's range ([`TrackerSight`]).
+    pub tracker_out_of_range: u64,
+    /// Of those, with the part in the way.
+    pub tracker_behind_part: u64,
+    /// Of those, with the robot's base in the way.
+    pub tracker_behind_base: u64,
     /// Profiles sent.
     pub profiles_sent: u64,
     /// Points sent.
@@ -677,6 +754,7 @@ pub struct TrackerDevice {
     offset_until: u64,
     offset_m: f64,
     occlusion_rate: f64,
+    sight: Option<TrackerSight>,
     latency_ns: u64,
     /// Mean of the exponential transport jitter, ns.
     jitter_mean_ns: f64,
@@ -713,6 +791,7 @@ impl TrackerDevice {
             offset_until: 0,
             offset_m: 0.0,
             occlusion_rate: opts.occlusion_rate,
+            sight: opts.tracker_sight,
             latency_ns: opts.tracker_latency_ns,
             jitter_mean_ns: 200e3,
         }
@@ -752,7 +831,14 @@ impl TrackerDevice {
 
     /// Samples the marker at `t` (the truth already carried to `t`) and
     /// queues the datagram for `t` + latency + jitter.
-    fn sample(&mut self, t: u64, truth: &TruthState, rig: &Rig, stats: &Mutex<SensorStats>) {
+    fn sample(
+        &mut self,
+        t: u64,
+        truth: &TruthState,
+        rig: &Rig,
+        part: &Part,
+        stats: &Mutex<SensorStats>,
+    ) {
         self.next = (self.next + self.period).max(t);
         let rng = &mut self.rng;
         if self.occlusion_rate > 0.0
@@ -761,7 +847,11 @@ impl TrackerDevice {
             self.occluded_until = t + (20e6 + 130e6 * rng.random::<f64>()) as u64;
         }
         let true_pose = rig.tracker_from_marker(truth);
-        let visible = t >= self.occluded_until;
+        let seen = self.sight.map_or(Seen::Yes, |sight| {
+            let marker_in_world = (rig.world_from_tracker * true_pose).translation.vector;
+            sight.sees(part, &rig.world_from_tracker, &marker_in_world, truth.base)
+        });
+        let visible = t >= self.occluded_until && seen == Seen::Yes;
         let mut translation = true_pose.translation.vector
             + Vector3::<f64>::from_fn(|_, _| rng.sample(StandardNormal)) * 20e-6;
         if t < self.offset_until {
@@ -794,6 +884,9 @@ impl TrackerDevice {
         if let Ok(mut st) = stats.lock() {
             st.tracker_sent += 1;
             st.tracker_occluded += u64::from(!visible);
+            st.tracker_out_of_range += u64::from(seen == Seen::OutOfRange);
+            st.tracker_behind_part += u64::from(seen == Seen::BehindPart);
+            st.tracker_behind_base += u64::from(seen == Seen::BehindBase);
         }
         if self.silent_until <= t {
             let jitter = (-(rng.random::<f64>().max(1e-12)).ln() * self.jitter_mean_ns) as u64;
@@ -984,6 +1077,9 @@ impl ScannerDevice {
                 *g = SensorStats {
                     tracker_sent: g.tracker_sent,
                     tracker_occluded: g.tracker_occluded,
+                    tracker_out_of_range: g.tracker_out_of_range,
+                    tracker_behind_part: g.tracker_behind_part,
+                    tracker_behind_base: g.tracker_behind_base,
                     tracker_datagrams: g.tracker_datagrams,
                     duplicated: g.duplicated,
                     ..st
@@ -1046,6 +1142,7 @@ pub fn spawn(
     let mut handles = Vec::new();
     {
         let (rig, opts, sh) = (rig.clone(), opts.clone(), shared.clone());
+        let tracker_part = Arc::clone(&part);
         handles.push(
             std::thread::Builder::new()
                 .name("sim-tracker".into())
@@ -1060,7 +1157,7 @@ pub fn spawn(
                             // wake-up must not label a later pose with the
                             // scheduled time).
                             let s = sh.truth.lock().map(|s| s.at(now)).unwrap_or_default();
-                            tracker.sample(now, &s, &rig, &sh.stats);
+                            tracker.sample(now, &s, &rig, &tracker_part, &sh.stats);
                         }
                         tracker.send_due(&tsock, &opts.tracker_addr, monotonic_ns(), &sh.stats);
                         let next = tracker.next_due();
@@ -1150,7 +1247,8 @@ impl SensorStepper {
                 break;
             }
             if tn <= sn {
-                self.tracker.sample(tn, &truth.at(tn), &self.rig, stats);
+                self.tracker
+                    .sample(tn, &truth.at(tn), &self.rig, &self.part, stats);
             } else {
                 let w = self.rig.world_from_scanner(&truth.at(sn));
                 self.scanner.measure(sn, &w, &self.part, stats, || sn);
@@ -1165,5 +1263,80 @@ impl SensorStepper {
     /// Flushes the ground-truth file.
     pub fn flush(&mut self) {
         self.scanner.flush();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 6 m long, 2.5 m tall wall along x at y = 0.
+    fn wall() -> Part {
+        let (x, y, z) = (3.0, 0.1, 2.5);
+        let verts: Vec<Point3<f64>> = (0..8u32)
+            .map(|i| {
+                Point3::new(
+                    if i & 1 == 0 { -x } else { x },
+                    if i & 2 == 0 { -y } else { y },
+                    if i & 4 == 0 { 0.0 } else { z },
+                )
+            })
+            .collect();
+        let idx = [
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
+        ];
+        Part::from_mesh(&verts, &idx).unwrap()
+    }
+
+    fn at(x: f64, y: f64, z: f64) -> Isometry3<f64> {
+        Isometry3::translation(x, y, z)
+    }
+
+    #[test]
+    fn the_tracker_sees_the_marker_only_in_range_and_in_line_of_sight() {
+        let part = wall();
+        let sight = TrackerSight {
+            range_m: 7.0,
+            footprint_m: (1.0, 0.7),
+            base_height_m: 0.75,
+        };
+        let base = [0.0, -2.0, 0.0];
+        // Over the base to a marker at arm height on the near side.
+        let marker = Vector3::new(0.0, -1.0, 1.0);
+        assert_eq!(
+            sight.sees(&part, &at(0.0, -4.0, 1.7), &marker, base),
+            Seen::Yes
+        );
+        // A low tracker behind the base, a low marker in front of it.
+        let low = Vector3::new(0.0, -1.0, 0.4);
+        assert_eq!(
+            sight.sees(&part, &at(0.0, -4.0, 0.3), &low, base),
+            Seen::BehindBase
+        );
+        // From the far side of the wall.
+        assert_eq!(
+            sight.sees(&part, &at(0.0, 4.0, 1.7), &marker, base),
+            Seen::BehindPart
+        );
+        // Past the wall's end it is in view again, and beyond the range not.
+        assert_eq!(
+            sight.sees(&part, &at(6.0, 0.5, 1.7), &marker, base),
+            Seen::Yes
+        );
+        assert_eq!(
+            sight.sees(&part, &at(0.0, -8.5, 1.7), &marker, base),
+            Seen::OutOfRange
+        );
     }
 }

@@ -57,6 +57,12 @@ struct Args {
     /// check must catch). Repeatable.
     #[arg(long = "fault-at")]
     faults: Vec<String>,
+    /// Give the simulated tracker this 6-DoF range (m) and a ray-cast line
+    /// of sight (the part and the base hide the marker); default: it sees
+    /// everywhere. The tracker stays where the robot configuration puts
+    /// it: this shows what the planned relocations are for.
+    #[arg(long)]
+    tracker_range: Option<f64>,
     /// Give up on a phase after this many seconds (wall clock; simulated
     /// time runs slower than real time on a loaded machine).
     #[arg(long, default_value_t = 1800.0)]
@@ -110,7 +116,19 @@ fn run(args: &Args) -> Result<()> {
     eprintln!("[demo] 2/4 plan: viewpoints, stations, order");
     let (plan, plan_path) = demo.plan(&survey_yaml)?;
     eprintln!("[demo] 3/4 execute: stations and sweeps, frames fused live by processing serve");
+    let execute_started = Instant::now();
     let (execute, serve, fused) = demo.execute(&plan_path, &mut processes)?;
+    let times = mission_times(&plan, &execute, execute_started.elapsed().as_secs_f64());
+    eprintln!(
+        "[demo]     {:.0} s of robot time in {:.0} s wall ({:.1}x real time); on the real robot: {:.0} s with {} tracker relocation(s) of {:.0} s each (the plan predicted {:.0} s)",
+        times["robot_s"].as_f64().unwrap_or(f64::NAN),
+        times["wall_s"].as_f64().unwrap_or(f64::NAN),
+        times["speed_vs_real_time"].as_f64().unwrap_or(f64::NAN),
+        times["real_robot_s"].as_f64().unwrap_or(f64::NAN),
+        times["tracker_relocations"],
+        times["relocation_s"].as_f64().unwrap_or(0.0),
+        times["predicted_s"].as_f64().unwrap_or(f64::NAN)
+    );
     eprintln!("[demo] 4/4 inspect: best fit to the design model, deviations, coverage, report");
     let (inspection, report_dir) = demo.inspect(&fused)?;
 
@@ -123,6 +141,7 @@ fn run(args: &Args) -> Result<()> {
         "execute": { "rt_control": execute, "serve": serve },
         "inspection": inspection,
         "coverage": { "predicted": predicted, "measured": measured },
+        "mission_time": times,
         "seconds": started.elapsed().as_secs_f64(),
     });
     fs::write(
@@ -231,6 +250,10 @@ impl Demo {
         for f in &args.faults {
             sim_args.push("--fault-at".into());
             sim_args.push(f.clone());
+        }
+        if let Some(range) = args.tracker_range {
+            sim_args.push("--tracker-range".into());
+            sim_args.push(format!("{range}"));
         }
         // The hall's walls 2 m outside the mission's cell: the LiDAR sees
         // the walls of the hall the mission was planned for.
@@ -436,6 +459,30 @@ fn write_simulation_config(source: &Path, target: &Path) -> Result<()> {
     let text =
         fs::read_to_string(source).with_context(|| format!("cannot read {}", source.display()))?;
     fs::write(target, text).with_context(|| format!("cannot write {}", target.display()))
+}
+
+/// How long the mission took: simulated robot time (rt-control's cycles in
+/// lockstep, what the real robot would take for the same motion), the wall
+/// time it took here, and the real robot's time with the tracker
+/// relocations the plan times but the simulator does not wait for.
+fn mission_times(plan: &Value, execute: &Value, wall_s: f64) -> Value {
+    #[allow(clippy::cast_precision_loss)]
+    let robot_s = execute["cycles"].as_u64().unwrap_or(0) as f64
+        * execute["period_ns"].as_f64().unwrap_or(f64::NAN)
+        * 1e-9;
+    let relocations = plan["tracker_relocations"].as_u64().unwrap_or(0);
+    let relocation_s = plan["tracker_relocation_s"].as_f64().unwrap_or(0.0);
+    #[allow(clippy::cast_precision_loss)]
+    let real_robot_s = robot_s + relocations as f64 * relocation_s;
+    json!({
+        "robot_s": robot_s,
+        "wall_s": wall_s,
+        "speed_vs_real_time": robot_s / wall_s,
+        "real_robot_s": real_robot_s,
+        "tracker_relocations": relocations,
+        "relocation_s": relocation_s,
+        "predicted_s": plan["predicted_time_s"],
+    })
 }
 
 /// rt-control ends a run with `phase: done` when its mission finished; a

@@ -146,6 +146,8 @@ pub struct PlanReport {
     pub tracker_stations: usize,
     /// Times the tracker moves.
     pub tracker_relocations: usize,
+    /// Time one move takes (`tracker.relocation_s`), s.
+    pub tracker_relocation_s: f64,
     /// LiDAR scans in the survey.
     pub survey_scans: usize,
     /// Grid cells: free, occupied, part, unknown.
@@ -702,6 +704,7 @@ fn assemble(
         predicted_time_s: tour.totals.time,
         tracker_stations: plan.summary.tracker_stations,
         tracker_relocations: plan.summary.tracker_relocations,
+        tracker_relocation_s: mission.tracker.as_ref().map_or(0.0, |t| t.relocation_s),
         survey_scans: setting.survey_scans,
         grid_cells: [free, occupied, part_cells, unknown],
     };
