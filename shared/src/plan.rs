@@ -431,11 +431,7 @@ stations:
                 ));
             }
         }
-        let relocations = self
-            .stations
-            .windows(2)
-            .filter(|w| w[0].tracker_station != w[1].tracker_station)
-            .count();
+        let relocations = tracker_relocations(&self.stations);
         if s.tracker_stations != self.tracker_stations.len() || s.tracker_relocations != relocations
         {
             return Err(bad(
@@ -609,6 +605,15 @@ impl Sweep {
         }
         Ok(())
     }
+}
+
+/// How many times the tracker moves along `stations` (in execution order):
+/// once between two stations followed by different tracker stations.
+pub fn tracker_relocations(stations: &[Station]) -> usize {
+    stations
+        .windows(2)
+        .filter(|w| w[0].tracker_station != w[1].tracker_station)
+        .count()
 }
 
 fn planar_gap(a: &[f64; 3], b: &[f64; 3]) -> f64 {

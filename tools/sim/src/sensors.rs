@@ -37,6 +37,7 @@
 
 use anyhow::{Context, Result};
 use mobiscan_algorithms::mesh::TriangleMesh;
+use mobiscan_algorithms::plan::tracker::{Sight, base_hides};
 use mobiscan_shared::clock::monotonic_ns;
 use mobiscan_shared::pose::Pose3;
 use mobiscan_shared::sensors::{
@@ -538,15 +539,6 @@ pub struct TrackerSight {
     pub base_height_m: f64,
 }
 
-/// Why a tracker sample saw the marker or not.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Seen {
-    Yes,
-    OutOfRange,
-    BehindPart,
-    BehindBase,
-}
-
 impl TrackerSight {
     /// Whether the tracker at `world_from_tracker` sees the marker at
     /// `marker_in_world` with the base at `base` (`[x, y, theta]`).
@@ -556,26 +548,21 @@ impl TrackerSight {
         world_from_tracker: &Isometry3<f64>,
         marker_in_world: &Vector3<f64>,
         base: [f64; 3],
-    ) -> Seen {
+    ) -> Sight {
         let tracker = world_from_tracker.translation.vector;
         let d = marker_in_world - tracker;
         let distance = d.norm();
         if distance > self.range_m {
-            return Seen::OutOfRange;
+            return Sight::OutOfRange;
         }
-        let (sin, cos) = base[2].sin_cos();
-        let to_base = |p: &Vector3<f64>| {
-            let (dx, dy) = (p.x - base[0], p.y - base[1]);
-            [cos * dx + sin * dy, -sin * dx + cos * dy, p.z]
-        };
-        let (hl, hw) = (0.5 * self.footprint_m.0, 0.5 * self.footprint_m.1);
-        if mobiscan_algorithms::plan::tracker::ray_meets_box(
-            to_base(&tracker),
-            to_base(marker_in_world),
-            [-hl, -hw, 0.0],
-            [hl, hw, self.base_height_m],
+        if base_hides(
+            self.footprint_m,
+            self.base_height_m,
+            base,
+            tracker.into(),
+            (*marker_in_world).into(),
         ) {
-            return Seen::BehindBase;
+            return Sight::Base;
         }
         // A centimetre short of the marker: it sits on the scanner.
         if distance > 0.01
@@ -583,9 +570,9 @@ impl TrackerSight {
                 .cast(&tracker, &(d / distance), distance - 0.01)
                 .is_some()
         {
-            return Seen::BehindPart;
+            return Sight::Part;
         }
-        Seen::Yes
+        Sight::Clear
     }
 }
 
@@ -847,11 +834,11 @@ impl TrackerDevice {
             self.occluded_until = t + (20e6 + 130e6 * rng.random::<f64>()) as u64;
         }
         let true_pose = rig.tracker_from_marker(truth);
-        let seen = self.sight.map_or(Seen::Yes, |sight| {
+        let seen = self.sight.map_or(Sight::Clear, |sight| {
             let marker_in_world = (rig.world_from_tracker * true_pose).translation.vector;
             sight.sees(part, &rig.world_from_tracker, &marker_in_world, truth.base)
         });
-        let visible = t >= self.occluded_until && seen == Seen::Yes;
+        let visible = t >= self.occluded_until && seen == Sight::Clear;
         let mut translation = true_pose.translation.vector
             + Vector3::<f64>::from_fn(|_, _| rng.sample(StandardNormal)) * 20e-6;
         if t < self.offset_until {
@@ -884,9 +871,9 @@ impl TrackerDevice {
         if let Ok(mut st) = stats.lock() {
             st.tracker_sent += 1;
             st.tracker_occluded += u64::from(!visible);
-            st.tracker_out_of_range += u64::from(seen == Seen::OutOfRange);
-            st.tracker_behind_part += u64::from(seen == Seen::BehindPart);
-            st.tracker_behind_base += u64::from(seen == Seen::BehindBase);
+            st.tracker_out_of_range += u64::from(seen == Sight::OutOfRange);
+            st.tracker_behind_part += u64::from(seen == Sight::Part);
+            st.tracker_behind_base += u64::from(seen == Sight::Base);
         }
         if self.silent_until <= t {
             let jitter = (-(rng.random::<f64>().max(1e-12)).ln() * self.jitter_mean_ns) as u64;
@@ -1272,31 +1259,9 @@ mod tests {
 
     /// A 6 m long, 2.5 m tall wall along x at y = 0.
     fn wall() -> Part {
-        let (x, y, z) = (3.0, 0.1, 2.5);
-        let verts: Vec<Point3<f64>> = (0..8u32)
-            .map(|i| {
-                Point3::new(
-                    if i & 1 == 0 { -x } else { x },
-                    if i & 2 == 0 { -y } else { y },
-                    if i & 4 == 0 { 0.0 } else { z },
-                )
-            })
-            .collect();
-        let idx = [
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ];
-        Part::from_mesh(&verts, &idx).unwrap()
+        let mesh = mobiscan_algorithms::mesh::shapes::cuboid([-3.0, -0.1, 0.0], [3.0, 0.1, 2.5]);
+        let verts: Vec<Point3<f64>> = mesh.vertices().iter().map(|v| Point3::from(*v)).collect();
+        Part::from_mesh(&verts, mesh.triangles()).unwrap()
     }
 
     fn at(x: f64, y: f64, z: f64) -> Isometry3<f64> {
@@ -1316,27 +1281,27 @@ mod tests {
         let marker = Vector3::new(0.0, -1.0, 1.0);
         assert_eq!(
             sight.sees(&part, &at(0.0, -4.0, 1.7), &marker, base),
-            Seen::Yes
+            Sight::Clear
         );
         // A low tracker behind the base, a low marker in front of it.
         let low = Vector3::new(0.0, -1.0, 0.4);
         assert_eq!(
             sight.sees(&part, &at(0.0, -4.0, 0.3), &low, base),
-            Seen::BehindBase
+            Sight::Base
         );
         // From the far side of the wall.
         assert_eq!(
             sight.sees(&part, &at(0.0, 4.0, 1.7), &marker, base),
-            Seen::BehindPart
+            Sight::Part
         );
         // Past the wall's end it is in view again, and beyond the range not.
         assert_eq!(
             sight.sees(&part, &at(6.0, 0.5, 1.7), &marker, base),
-            Seen::Yes
+            Sight::Clear
         );
         assert_eq!(
             sight.sees(&part, &at(0.0, -8.5, 1.7), &marker, base),
-            Seen::OutOfRange
+            Sight::OutOfRange
         );
     }
 }

@@ -121,13 +121,13 @@ fn run(args: &Args) -> Result<()> {
     let times = mission_times(&plan, &execute, execute_started.elapsed().as_secs_f64());
     eprintln!(
         "[demo]     {:.0} s of robot time in {:.0} s wall ({:.1}x real time); on the real robot: {:.0} s with {} tracker relocation(s) of {:.0} s each (the plan predicted {:.0} s)",
-        times["robot_s"].as_f64().unwrap_or(f64::NAN),
-        times["wall_s"].as_f64().unwrap_or(f64::NAN),
-        times["speed_vs_real_time"].as_f64().unwrap_or(f64::NAN),
-        times["real_robot_s"].as_f64().unwrap_or(f64::NAN),
-        times["tracker_relocations"],
-        times["relocation_s"].as_f64().unwrap_or(0.0),
-        times["predicted_s"].as_f64().unwrap_or(f64::NAN)
+        times.robot_s,
+        times.wall_s,
+        times.speed_vs_real_time,
+        times.real_robot_s,
+        times.tracker_relocations,
+        times.relocation_s,
+        times.predicted_s
     );
     eprintln!("[demo] 4/4 inspect: best fit to the design model, deviations, coverage, report");
     let (inspection, report_dir) = demo.inspect(&fused)?;
@@ -465,24 +465,36 @@ fn write_simulation_config(source: &Path, target: &Path) -> Result<()> {
 /// lockstep, what the real robot would take for the same motion), the wall
 /// time it took here, and the real robot's time with the tracker
 /// relocations the plan times but the simulator does not wait for.
-fn mission_times(plan: &Value, execute: &Value, wall_s: f64) -> Value {
+fn mission_times(plan: &Value, execute: &Value, wall_s: f64) -> MissionTimes {
     #[allow(clippy::cast_precision_loss)]
     let robot_s = execute["cycles"].as_u64().unwrap_or(0) as f64
         * execute["period_ns"].as_f64().unwrap_or(f64::NAN)
         * 1e-9;
-    let relocations = plan["tracker_relocations"].as_u64().unwrap_or(0);
+    let tracker_relocations = plan["tracker_relocations"].as_u64().unwrap_or(0);
     let relocation_s = plan["tracker_relocation_s"].as_f64().unwrap_or(0.0);
     #[allow(clippy::cast_precision_loss)]
-    let real_robot_s = robot_s + relocations as f64 * relocation_s;
-    json!({
-        "robot_s": robot_s,
-        "wall_s": wall_s,
-        "speed_vs_real_time": robot_s / wall_s,
-        "real_robot_s": real_robot_s,
-        "tracker_relocations": relocations,
-        "relocation_s": relocation_s,
-        "predicted_s": plan["predicted_time_s"],
-    })
+    let real_robot_s = robot_s + tracker_relocations as f64 * relocation_s;
+    MissionTimes {
+        robot_s,
+        wall_s,
+        speed_vs_real_time: robot_s / wall_s,
+        real_robot_s,
+        tracker_relocations,
+        relocation_s,
+        predicted_s: plan["predicted_time_s"].as_f64().unwrap_or(f64::NAN),
+    }
+}
+
+/// [`mission_times`]' figures, s (`summary.json`'s `mission_time`).
+#[derive(Debug, serde::Serialize)]
+struct MissionTimes {
+    robot_s: f64,
+    wall_s: f64,
+    speed_vs_real_time: f64,
+    real_robot_s: f64,
+    tracker_relocations: u64,
+    relocation_s: f64,
+    predicted_s: f64,
 }
 
 /// rt-control ends a run with `phase: done` when its mission finished; a

@@ -228,10 +228,9 @@ pub fn tiled_mean_distances<S: Real>(
             }
             stats.widened_points += still.len();
             pending = still;
+            // Capped at the cloud's extent: the next pass then covers all
+            // and accepts every point, which ends the loop.
             halo = (2.0 * halo).min(whole_cloud.max(tile));
-            if covers_all {
-                break;
-            }
         }
     }
     Ok((out, stats))

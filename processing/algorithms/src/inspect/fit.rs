@@ -791,30 +791,7 @@ mod tests {
 
     /// A closed slab `x` by `y` by `z` (outward normals).
     fn slab(x: f64, y: f64, z: f64) -> TriangleMesh {
-        let v = (0..8)
-            .map(|i| {
-                [
-                    if i & 1 == 1 { x } else { 0.0 },
-                    if i & 2 == 2 { y } else { 0.0 },
-                    if i & 4 == 4 { z } else { 0.0 },
-                ]
-            })
-            .collect();
-        let t = vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ];
-        TriangleMesh::try_new(v, t).unwrap()
+        crate::mesh::shapes::cuboid([0.0; 3], [x, y, z])
     }
 
     #[test]

@@ -336,6 +336,38 @@ pub fn grid_plane(size_x: f64, size_y: f64, cells_x: usize, cells_y: usize) -> T
     }
 }
 
+/// A closed, outward-facing box from corner `min` to corner `max` (twelve
+/// triangles): a wall, a slab, a fixture.
+pub fn cuboid(min: [f64; 3], max: [f64; 3]) -> TriangleMesh {
+    let vertices = (0..8u32)
+        .map(|i| {
+            [
+                if i & 1 == 0 { min[0] } else { max[0] },
+                if i & 2 == 0 { min[1] } else { max[1] },
+                if i & 4 == 0 { min[2] } else { max[2] },
+            ]
+        })
+        .collect();
+    let triangles = vec![
+        [0, 2, 1],
+        [1, 2, 3],
+        [4, 5, 6],
+        [5, 7, 6],
+        [0, 1, 4],
+        [1, 5, 4],
+        [2, 6, 3],
+        [3, 6, 7],
+        [0, 4, 2],
+        [2, 4, 6],
+        [1, 3, 5],
+        [3, 7, 5],
+    ];
+    TriangleMesh {
+        vertices,
+        triangles,
+    }
+}
+
 /// Several meshes as one (vertex indices shifted), e.g. the two spheres of
 /// a ball bar.
 pub fn merged(parts: &[TriangleMesh]) -> TriangleMesh {
@@ -366,9 +398,16 @@ mod tests {
             BladeSpec::default(),
             "the mission's default blade is the demo section"
         );
-        // Closed: every edge is shared by exactly two triangles, in opposite directions.
+        let volume = closed_volume(&blade);
+        assert!(volume > 0.0, "volume {volume}");
+    }
+
+    /// The enclosed volume of a closed mesh (panics naming the first edge
+    /// that is not shared by exactly two triangles in opposite directions);
+    /// positive when the normals face outward (divergence theorem).
+    fn closed_volume(mesh: &TriangleMesh) -> f64 {
         let mut edges = std::collections::HashMap::new();
-        for t in blade.triangles() {
+        for t in mesh.triangles() {
             for e in 0..3 {
                 *edges.entry((t[e], t[(e + 1) % 3])).or_insert(0) += 1;
             }
@@ -377,14 +416,18 @@ mod tests {
             assert_eq!(count, 1, "edge {a}-{b} repeated");
             assert_eq!(edges.get(&(b, a)), Some(&1), "edge {a}-{b} has no twin");
         }
-        // Outward: the divergence theorem gives a positive volume.
-        let volume: f64 = (0..blade.triangles().len())
+        (0..mesh.triangles().len())
             .map(|t| {
-                let [a, b, c] = blade.corners(t);
+                let [a, b, c] = mesh.corners(t);
                 dot(a, cross(sub(b, a), sub(c, a))) / 6.0
             })
-            .sum();
-        assert!(volume > 0.0, "volume {volume}");
+            .sum()
+    }
+
+    #[test]
+    fn cuboid_is_closed_and_outward() {
+        let volume = closed_volume(&cuboid([-1.0, 0.5, 0.0], [2.0, 1.5, 0.25]));
+        assert!((volume - 3.0 * 1.0 * 0.25).abs() < 1e-12, "volume {volume}");
     }
 
     #[test]

@@ -37,6 +37,7 @@ use mobiscan_shared::mission::{BuiltinPart, Mission, ModelSource, SurveyLog};
 use mobiscan_shared::mobile::wrap_angle;
 use mobiscan_shared::plan::{
     PLAN_VERSION, Plan, PlanJointLimits, PlanSummary, Station, Sweep, TrackerStation,
+    tracker_relocations,
 };
 use mobiscan_shared::pose::Pose3;
 
@@ -678,11 +679,7 @@ fn assemble(
             sweep_length_m: tour.totals.sweep_length,
             predicted_time_s: tour.totals.time,
             tracker_stations: tour.tracker_stations.len(),
-            tracker_relocations: tour
-                .stations
-                .windows(2)
-                .filter(|w| w[0].tracker_station != w[1].tracker_station)
-                .count(),
+            tracker_relocations: tracker_relocations(&tour.stations),
         },
         stations: tour.stations,
         tracker_stations: tour.tracker_stations,
@@ -1220,7 +1217,7 @@ pub fn plan_mission(mission: &Mission, file: &str) -> Result<PlanOutcome, PlanEr
                 st.tracker_station = Some(*t);
             }
             #[allow(clippy::cast_precision_loss)]
-            let moves = layout.stations.len().saturating_sub(1) as f64;
+            let moves = tracker_relocations(&plan_stations) as f64;
             totals.time += moves * spec.relocation_s;
             layout.stations
         }

@@ -152,6 +152,31 @@ pub enum Sight {
     Part,
 }
 
+/// Whether the robot's base at `base_pose` (`[x, y, theta]`), a box over
+/// its `footprint` (length, width) from the floor to `height`, stands
+/// between `tracker` and `marker`.
+pub fn base_hides(
+    footprint: (f64, f64),
+    height: f64,
+    base_pose: [f64; 3],
+    tracker: [f64; 3],
+    marker: [f64; 3],
+) -> bool {
+    // In the base's own frame the box is axis-aligned.
+    let (sin, cos) = base_pose[2].sin_cos();
+    let to_base = |p: [f64; 3]| {
+        let (dx, dy) = (p[0] - base_pose[0], p[1] - base_pose[1]);
+        [cos * dx + sin * dy, -sin * dx + cos * dy, p[2]]
+    };
+    let (hl, hw) = (0.5 * footprint.0, 0.5 * footprint.1);
+    ray_meets_box(
+        to_base(tracker),
+        to_base(marker),
+        [-hl, -hw, 0.0],
+        [hl, hw, height],
+    )
+}
+
 /// Whether a tracker head at `tracker` follows a marker at `marker`: within
 /// range and with neither the part nor the base (at `base_pose`) between.
 pub fn sees_marker(
@@ -179,19 +204,7 @@ pub fn sight(
     if !(spec.min_range..=spec.range).contains(&distance) {
         return Sight::OutOfRange;
     }
-    // The base, in its own frame (an axis-aligned box there).
-    let (sin, cos) = base_pose[2].sin_cos();
-    let to_base = |p: [f64; 3]| {
-        let (dx, dy) = (p[0] - base_pose[0], p[1] - base_pose[1]);
-        [cos * dx + sin * dy, -sin * dx + cos * dy, p[2]]
-    };
-    let (hl, hw) = (0.5 * body.footprint.0, 0.5 * body.footprint.1);
-    if ray_meets_box(
-        to_base(tracker),
-        to_base(marker),
-        [-hl, -hw, 0.0],
-        [hl, hw, body.height],
-    ) {
+    if base_hides(body.footprint, body.height, base_pose, tracker, marker) {
         return Sight::Base;
     }
     // Stop a centimetre short: the marker sits on the scanner, not on the part.
@@ -514,30 +527,7 @@ mod tests {
     /// An 11.6 m long, 2.5 m tall, 0.2 m thick wall along x at y = 0,
     /// across the whole cell but for 0.2 m at each end.
     fn wall() -> TriangleMesh {
-        let (x, y, z) = (5.8, 0.1, 2.5);
-        let v = |i: u32| {
-            [
-                if i & 1 == 0 { -x } else { x },
-                if i & 2 == 0 { -y } else { y },
-                if i & 4 == 0 { 0.0 } else { z },
-            ]
-        };
-        let vertices = (0..8).map(v).collect();
-        let triangles = vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ];
-        TriangleMesh::try_new(vertices, triangles).unwrap()
+        crate::mesh::shapes::cuboid([-5.8, -0.1, 0.0], [5.8, 0.1, 2.5])
     }
 
     fn open_cell(part: &TriangleMesh) -> OccupancyGrid {
@@ -681,45 +671,13 @@ mod tests {
         let query = part.to_query().unwrap();
         let s = spec(8.0);
         let base = [0.0, -2.0, 0.0];
+        let seen = |tracker, marker| sight(&s, &query, &body(), base, tracker, marker);
         // Low tracker behind the base, marker low in front of it.
-        assert_eq!(
-            sight(
-                &s,
-                &query,
-                &body(),
-                base,
-                [0.0, -4.5, 0.3],
-                [0.0, -1.0, 0.4]
-            ),
-            Sight::Base
-        );
+        assert_eq!(seen([0.0, -4.5, 0.3], [0.0, -1.0, 0.4]), Sight::Base);
         // The same marker from above the base: clear.
-        assert_eq!(
-            sight(
-                &s,
-                &query,
-                &body(),
-                base,
-                [0.0, -4.5, 2.5],
-                [0.0, -1.0, 0.4]
-            ),
-            Sight::Clear
-        );
+        assert_eq!(seen([0.0, -4.5, 2.5], [0.0, -1.0, 0.4]), Sight::Clear);
         // From the far side of the wall.
-        assert_eq!(
-            sight(&s, &query, &body(), base, [0.0, 4.0, 1.7], [0.0, -1.0, 1.0]),
-            Sight::Part
-        );
-        assert_eq!(
-            sight(
-                &s,
-                &query,
-                &body(),
-                base,
-                [0.0, -9.5, 1.7],
-                [0.0, -1.0, 1.0]
-            ),
-            Sight::OutOfRange
-        );
+        assert_eq!(seen([0.0, 4.0, 1.7], [0.0, -1.0, 1.0]), Sight::Part);
+        assert_eq!(seen([0.0, -9.5, 1.7], [0.0, -1.0, 1.0]), Sight::OutOfRange);
     }
 }

@@ -76,13 +76,7 @@ impl<'a, S: Real> KdTreeSearch<'a, S> {
                     .iter()
                     .map(|&i| {
                         let p = self.points[i as usize];
-                        S::nearest(tree, &p, k, &mut nearest);
-                        distances.clear();
-                        distances.extend(nearest.iter().map(|&j| {
-                            let q = self.points[j as usize];
-                            squared(p, q[0], q[1], q[2])
-                        }));
-                        distances.sort_unstable_by_key(|d| d.to_key());
+                        self.sorted_distances(tree, &p, k, &mut nearest, &mut distances);
                         (i, reduce(&distances))
                     })
                     .collect();
@@ -96,9 +90,7 @@ impl<'a, S: Real> KdTreeSearch<'a, S> {
         }
         Ok(result)
     }
-}
 
-impl<S: Real> KdTreeSearch<'_, S> {
     /// For each of `queries` (points that are themselves among the indexed
     /// ones), calls `reduce` with the ascending squared distances to its `k`
     /// nearest indexed points, itself included: the same numbers
@@ -126,16 +118,29 @@ impl<S: Real> KdTreeSearch<'_, S> {
             .map_init(
                 || (Vec::new(), Vec::new()),
                 |(nearest, distances): &mut (Vec<u32>, Vec<S>), p| {
-                    S::nearest(tree, p, k, nearest);
-                    distances.clear();
-                    distances.extend(nearest.iter().map(|&j| {
-                        let q = self.points[j as usize];
-                        squared(*p, q[0], q[1], q[2])
-                    }));
-                    distances.sort_unstable_by_key(|d| d.to_key());
+                    self.sorted_distances(tree, p, k, nearest, distances);
                     reduce(distances)
                 },
             )
             .collect())
+    }
+
+    /// Replaces `distances` with the ascending squared distances from `p` to
+    /// its `k` nearest indexed points (`nearest` is scratch).
+    fn sorted_distances(
+        &self,
+        tree: &S::Tree,
+        p: &[S; 3],
+        k: NonZero<usize>,
+        nearest: &mut Vec<u32>,
+        distances: &mut Vec<S>,
+    ) {
+        S::nearest(tree, p, k, nearest);
+        distances.clear();
+        distances.extend(nearest.iter().map(|&j| {
+            let q = self.points[j as usize];
+            squared(*p, q[0], q[1], q[2])
+        }));
+        distances.sort_unstable_by_key(|d| d.to_key());
     }
 }
